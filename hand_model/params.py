@@ -1,0 +1,299 @@
+"""Physical parameters of the hand, validated, with a TOML loader.
+
+HAND FRAME (fixed; other code relies on it): origin at the centre of the palm surface, X
+horizontal between the fingers (toward finger 1), Y vertical up; the fingers hang toward -Y.
+Joint zero = finger straight down; positive joint angles close the finger toward the centre.
+A finger is a planar 2R chain in its local frame
+    x_l = L1 cos t1 + L2 cos(t1 + t2),   y_l = L1 sin t1 + L2 sin(t1 + t2)
+mapped into the hand frame as x = base_x + side * y_l, y = base_y - x_l.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from hand_model.errors import ParamError
+
+
+def _number(obj: object, name: str) -> float:
+    """Check that field `name` is a finite real number and store it as float."""
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParamError(f"{name} must be a number (got {value!r})")
+    if not math.isfinite(value):
+        raise ParamError(f"{name} must be finite (got {value!r})")
+    object.__setattr__(obj, name, float(value))
+    return float(value)
+
+
+def _positive(obj: object, name: str) -> float:
+    value = _number(obj, name)
+    if value <= 0.0:
+        raise ParamError(f"{name} must be > 0 (got {value})")
+    return value
+
+
+def _integer(obj: object, name: str, minimum: int) -> int:
+    value = getattr(obj, name)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ParamError(f"{name} must be an integer (got {value!r})")
+    if value < minimum:
+        raise ParamError(f"{name} must be >= {minimum} (got {value})")
+    return value
+
+
+def _pair(obj: object, name: str) -> tuple[float, float]:
+    """Check that field `name` holds exactly two finite numbers; store it as a float tuple."""
+    value = getattr(obj, name)
+    if isinstance(value, str) or not isinstance(value, tuple | list) or len(value) != 2:
+        raise ParamError(f"{name} must be a sequence of 2 numbers (got {value!r})")
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
+            raise ParamError(f"{name} must hold finite numbers (got {value!r})")
+    pair = (float(value[0]), float(value[1]))
+    object.__setattr__(obj, name, pair)
+    return pair
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """One BLDC motor and its driver (BDUAV 5010 class, 360 KV, DRV8302, 12 V bus).
+
+    Convention: amplitude-invariant Clarke transform, so i_q is the amplitude of the phase
+    current space vector; KV is defined on the peak line-to-line back-EMF (no-load speed
+    = KV * V_bus with SVPWM); torque = 1.5 * p * lambda * i_q = kt * i_q.
+
+    current_limit_a derivation: at the reference press posture theta = (0.0, 0.8) rad a
+    purely vertical fingertip force F loads only motor 1 (n2 = 1 makes tau_q2 = 0) with
+    tau_q1 = F * L2 * sin(0.8) / n1. With F = 8.2 N (paper), L2 = 0.05031 m, n1 = 2.57:
+    tau_q1 = 0.11515 Nm, i_q = tau_q1 / kt = 0.11515 / 0.022972 = 5.0127 A -> 5.01 A.
+
+    quiescent_current_a derivation: for a static press along -Y at that posture the supply
+    current is I = I0 + c F^2 / V with c = 1.5 R (L2 sin(0.8) / (n1 kt))^2 = 0.11211 W/N^2
+    (copper loss only). F / I peaks at F* = sqrt(I0 V / c); F* = 2.2 N ("just over 2 N",
+    paper) gives I0 = c F*^2 / V = 0.0452 A -> 0.045 A (F* = 2.195 N).
+    """
+
+    kv_rpm_per_v: float = 360.0  # rpm/V, peak line-to-line; paper
+    pole_pairs: int = 7  # 14 magnets; paper (BDUAV 5010 class)
+    # ohm per phase (wye); chosen: typical 5010 ~360 KV winding (0.2-0.4 ohm line-to-line)
+    phase_resistance_ohm: float = 0.20
+    # H per phase, L_d = L_q; chosen: typical 5010 outer rotor (tens of uH)
+    phase_inductance_h: float = 80e-6
+    # kg m^2; chosen: 5010 outer rotor bell (~60 g at ~25 mm radius)
+    rotor_inertia_kgm2: float = 3.0e-5
+    current_limit_a: float = 5.01  # A, i_q limit; derived (class docstring): 8.2 N fingertip
+    bus_voltage_v: float = 12.0  # V; paper
+    # A, whole hand, motors idle; derived (class docstring): efficiency peak at 2.2 N
+    quiescent_current_a: float = 0.045
+    current_bandwidth_hz: float = 500.0  # Hz, current loop; chosen: well above 200 Hz outer loop
+    foc_substeps: int = 10  # electrical sub-steps per 1 ms tick; chosen: 10 kHz like an MCU loop
+
+    def __post_init__(self) -> None:
+        _positive(self, "kv_rpm_per_v")
+        _integer(self, "pole_pairs", 1)
+        for name in (
+            "phase_resistance_ohm",
+            "phase_inductance_h",
+            "rotor_inertia_kgm2",
+            "current_limit_a",
+            "bus_voltage_v",
+            "current_bandwidth_hz",
+        ):
+            _positive(self, name)
+        if _number(self, "quiescent_current_a") < 0.0:
+            raise ParamError(f"quiescent_current_a must be >= 0 (got {self.quiescent_current_a})")
+        _integer(self, "foc_substeps", 1)
+
+    @property
+    def kt_nm_per_a(self) -> float:
+        """Torque constant, Nm/A: 60 / (2 pi KV) * sqrt(3) / 2 (about 8.27 / KV)."""
+        return 60.0 / (2.0 * math.pi * self.kv_rpm_per_v) * math.sqrt(3.0) / 2.0
+
+    @property
+    def flux_linkage_wb(self) -> float:
+        """Rotor flux linkage amplitude lambda, Wb: kt / (1.5 p)."""
+        return self.kt_nm_per_a / (1.5 * self.pole_pairs)
+
+    @property
+    def torque_limit_nm(self) -> float:
+        """Largest motor torque, Nm: kt * current_limit_a."""
+        return self.kt_nm_per_a * self.current_limit_a
+
+    @property
+    def max_voltage_v(self) -> float:
+        """Largest phase voltage amplitude, V: bus / sqrt(3) (SVPWM linear range)."""
+        return self.bus_voltage_v / math.sqrt(3.0)
+
+
+@dataclass(frozen=True)
+class FingerParams:
+    """One planar 2R finger; see the module docstring for the frame and sign conventions."""
+
+    # m; the paper gives only the total 105.31 mm; chosen split 55.00 + 50.31 mm
+    link1_m: float = 0.055
+    link2_m: float = 0.05031
+    base_xy_m: tuple[float, float] = (-0.040, 0.0)  # m, joint 1 in the hand frame; chosen
+    side: int = 1  # +1: closes toward +X (finger 0), -1: closes toward -X (finger 1)
+    # rad, physical joint limits (t1, t2); chosen: plausible 3D-printed finger travel
+    joint_lower_rad: tuple[float, float] = (-0.6, -0.2)
+    joint_upper_rad: tuple[float, float] = (1.9, 2.4)
+    # kg, each link (3D-printed, light; centre of mass at mid-length); chosen
+    link_mass_kg: float = 0.015
+    tip_mass_kg: float = 0.002  # kg, fingertip pad at the end of link 2; chosen
+
+    def __post_init__(self) -> None:
+        _positive(self, "link1_m")
+        _positive(self, "link2_m")
+        _positive(self, "link_mass_kg")
+        _positive(self, "tip_mass_kg")
+        _pair(self, "base_xy_m")
+        side = self.side
+        if isinstance(side, bool) or side not in (1, -1):
+            raise ParamError(f"side must be +1 or -1 (got {side!r})")
+        lower = _pair(self, "joint_lower_rad")
+        upper = _pair(self, "joint_upper_rad")
+        for i in range(2):
+            if lower[i] >= upper[i]:
+                raise ParamError(
+                    f"joint_lower_rad[{i}] must be < joint_upper_rad[{i}] "
+                    f"(got {lower[i]} >= {upper[i]})"
+                )
+
+
+def _default_fingers() -> tuple[FingerParams, FingerParams]:
+    return (FingerParams(), FingerParams(base_xy_m=(0.040, 0.0), side=-1))
+
+
+@dataclass(frozen=True)
+class HandParams:
+    """The whole hand: transmission, encoder, motor and the two fingers."""
+
+    n1: float = 2.57  # belt reduction; paper
+    n2: float = 1.0  # bevel gear reduction of joint 2; paper
+    encoder_cpr: int = 16384  # counts per motor revolution; paper
+    motor: MotorParams = field(default_factory=MotorParams)  # all four motors alike
+    fingers: tuple[FingerParams, FingerParams] = field(default_factory=_default_fingers)
+    base_size_m: tuple[float, float] = (0.133, 0.120)  # m, palm width along X x depth; paper
+    # rad, posture defining the max fingertip force: tip 90 mm below the palm near the
+    # centre line, joint 2 bent so the vertical force has a moment arm L2 sin(0.8) on both
+    # joints (well conditioned, far from the straight-finger singularity); chosen
+    press_reference_joint_rad: tuple[float, float] = (0.0, 0.8)
+
+    def __post_init__(self) -> None:
+        for name in ("n1", "n2"):
+            if _number(self, name) == 0.0:
+                raise ParamError(f"{name} must be non-zero")
+            if getattr(self, name) < 0.0:
+                raise ParamError(f"{name} must be > 0 (got {getattr(self, name)})")
+        _integer(self, "encoder_cpr", 4)
+        if not isinstance(self.motor, MotorParams):
+            raise ParamError(f"motor must be MotorParams (got {self.motor!r})")
+        fingers = self.fingers
+        if not isinstance(fingers, tuple | list) or len(fingers) != 2:
+            raise ParamError(f"fingers must be a sequence of 2 FingerParams (got {fingers!r})")
+        for i, finger in enumerate(fingers):
+            if not isinstance(finger, FingerParams):
+                raise ParamError(f"fingers[{i}] must be FingerParams (got {finger!r})")
+        object.__setattr__(self, "fingers", tuple(fingers))
+        base = _pair(self, "base_size_m")
+        if min(base) <= 0.0:
+            raise ParamError(f"base_size_m must be > 0 (got {base})")
+        _pair(self, "press_reference_joint_rad")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (tuples as lists), JSON-able, for recording metadata."""
+        return _plain(dataclasses.asdict(self))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+DEFAULT_PARAMS = HandParams()
+
+
+def _merge(base: dict[str, Any], update: Mapping[str, Any], prefix: str) -> None:
+    """Merge a parsed TOML table into `base` in place, rejecting unknown keys."""
+    for key, value in update.items():
+        name = f"{prefix}{key}"
+        if key not in base:
+            raise ParamError(f"unknown parameter '{name}'")
+        current = base[key]
+        if isinstance(current, dict):
+            if not isinstance(value, Mapping):
+                raise ParamError(f"{name} must be a table (got {value!r})")
+            _merge(current, value, f"{name}.")
+        elif key == "fingers" and not prefix:
+            if not isinstance(value, list) or len(value) != len(current):
+                raise ParamError(f"fingers must be an array of {len(current)} tables")
+            for i, entry in enumerate(value):
+                if not isinstance(entry, Mapping):
+                    raise ParamError(f"fingers[{i}] must be a table (got {entry!r})")
+                _merge(current[i], entry, f"fingers[{i}].")
+        else:
+            base[key] = value
+
+
+def _apply_override(base: dict[str, Any], dotted: str, value: object) -> None:
+    """Set one dotted key such as 'motor.current_limit_a' or 'fingers.1.link2_m'."""
+    node: Any = base
+    parts = dotted.split(".")
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        if isinstance(node, dict) and part in node:
+            if last:
+                if isinstance(node[part], dict) or (node is base and part == "fingers"):
+                    raise ParamError(f"'{dotted}' is a group; override its fields instead")
+                node[part] = value
+            else:
+                node = node[part]
+        elif isinstance(node, list) and part.isdigit() and int(part) < len(node) and not last:
+            node = node[int(part)]
+        else:
+            raise ParamError(f"unknown parameter '{dotted}'")
+
+
+def _build(data: dict[str, Any]) -> HandParams:
+    """Construct validated dataclasses, prefixing error messages with the field path."""
+    try:
+        motor = MotorParams(**data.pop("motor"))
+    except ParamError as exc:
+        raise ParamError(f"motor.{exc}") from None
+    fingers = []
+    for i, entry in enumerate(data.pop("fingers")):
+        try:
+            fingers.append(FingerParams(**entry))
+        except ParamError as exc:
+            raise ParamError(f"fingers[{i}].{exc}") from None
+    return HandParams(motor=motor, fingers=(fingers[0], fingers[1]), **data)
+
+
+def load_params(
+    path: str | os.PathLike[str] | None = None,
+    overrides: Mapping[str, object] | None = None,
+) -> HandParams:
+    """Defaults, then the TOML file at `path` (tables mirror the dataclasses, `[[fingers]]`
+    holds two finger tables merged onto the default fingers), then flat dotted `overrides`.
+    Raises ParamError naming the field on unknown keys, wrong types and invalid values."""
+    data = DEFAULT_PARAMS.to_dict()
+    if path is not None:
+        with open(path, "rb") as f:
+            try:
+                table = tomllib.load(f)
+            except tomllib.TOMLDecodeError as exc:
+                raise ParamError(f"{os.fspath(path)}: invalid TOML: {exc}") from None
+        _merge(data, table, "")
+    for dotted, value in (overrides or {}).items():
+        _apply_override(data, dotted, value)
+    return _build(data)

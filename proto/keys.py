@@ -1,0 +1,138 @@
+"""Every Zenoh key expression of the system; no key string is written anywhere else.
+
+All keys live under ``hand/{hand_id}/`` so several hands share one Zenoh network.
+"""
+
+from __future__ import annotations
+
+import re
+
+from proto import messages as m
+from proto.errors import ProtoError
+
+ROOT = "hand"
+_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_SERVICE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+
+
+def check_hand_id(hand_id: str) -> str:
+    """Validate a hand id (it becomes a key segment)."""
+    if not isinstance(hand_id, str) or not _ID.match(hand_id):
+        raise ProtoError(f"hand id must match [A-Za-z0-9_-]{{1,32}} (got {hand_id!r})")
+    return hand_id
+
+
+def hand(hand_id: str) -> str:
+    return f"{ROOT}/{check_hand_id(hand_id)}"
+
+
+def everything(hand_id: str) -> str:
+    """Every stream of one hand (what the recorder subscribes to)."""
+    return f"{hand(hand_id)}/**"
+
+
+def rotor(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/rotor"
+
+
+def encoder(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/encoder"
+
+
+def command(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/command"
+
+
+def applied(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/applied"
+
+
+def applied_all(hand_id: str) -> str:
+    """Applied torque of every finger (physics waits on this one subscription)."""
+    return f"{hand(hand_id)}/finger/*/applied"
+
+
+def encoder_all(hand_id: str) -> str:
+    """Encoder readings of every finger (the coordinator waits on this one subscription)."""
+    return f"{hand(hand_id)}/finger/*/encoder"
+
+
+def truth(hand_id: str) -> str:
+    return f"{hand(hand_id)}/truth"
+
+
+def state(hand_id: str) -> str:
+    return f"{hand(hand_id)}/coordinator/state"
+
+
+def event(hand_id: str, service: str) -> str:
+    return f"{hand(hand_id)}/event/{_service(service)}"
+
+
+def health(hand_id: str, service: str) -> str:
+    return f"{hand(hand_id)}/health/{_service(service)}"
+
+
+def health_all(hand_id: str) -> str:
+    return f"{hand(hand_id)}/health/*"
+
+
+def alive(hand_id: str, service: str) -> str:
+    """Liveliness token of one service."""
+    return f"{hand(hand_id)}/alive/{_service(service)}"
+
+
+def alive_all(hand_id: str) -> str:
+    return f"{hand(hand_id)}/alive/*"
+
+
+def verdict(hand_id: str) -> str:
+    return f"{hand(hand_id)}/verdict"
+
+
+def control(hand_id: str) -> str:
+    """The coordinator's control queryable (payload ControlRequest, reply ControlReply)."""
+    return f"{hand(hand_id)}/control"
+
+
+def _service(name: str) -> str:
+    if not _SERVICE.match(name):
+        raise ProtoError(f"service name must match [a-z][a-z0-9_]{{0,31}} (got {name!r})")
+    return name
+
+
+# Key suffix patterns (after hand/{id}/) -> message type, for readers of arbitrary keys.
+_PATTERNS = (
+    (re.compile(r"^finger/[0-7]/rotor$"), m.RotorState),
+    (re.compile(r"^finger/[0-7]/encoder$"), m.EncoderReading),
+    (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
+    (re.compile(r"^finger/[0-7]/applied$"), m.AppliedTorque),
+    (re.compile(r"^truth$"), m.GroundTruth),
+    (re.compile(r"^coordinator/state$"), m.CoordinatorState),
+    (re.compile(r"^event/[a-z][a-z0-9_]*$"), m.Event),
+    (re.compile(r"^health/[a-z][a-z0-9_]*$"), m.Health),
+    (re.compile(r"^verdict$"), m.Verdict),
+)
+
+
+def split(key: str) -> tuple[str, str]:
+    """``hand/h0/finger/0/rotor`` -> (``h0``, ``finger/0/rotor``)."""
+    parts = key.split("/", 2)
+    if len(parts) != 3 or parts[0] != ROOT:
+        raise ProtoError(f"not a hand key: {key!r}")
+    return check_hand_id(parts[1]), parts[2]
+
+
+def message_type(key: str) -> type:
+    """The message type published on ``key``; ProtoError for a key outside the contract."""
+    _, suffix = split(key)
+    for pattern, cls in _PATTERNS:
+        if pattern.match(suffix):
+            return cls
+    raise ProtoError(f"no message type is published on {key!r}")
+
+
+def rehome(key: str, new_hand_id: str) -> str:
+    """The same stream under another hand id (replay under a new hand)."""
+    _, suffix = split(key)
+    return f"{hand(new_hand_id)}/{suffix}"

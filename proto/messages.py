@@ -1,0 +1,194 @@
+"""Every message type of the wire contract (DESIGN.md section 2), declared once.
+
+Units are in field names; ``tick`` is the control tick (1 ms FOC period by default) and
+``t_ns`` the control time in nanoseconds (tick * dt in lockstep, the sender's monotonic clock
+in realtime). Fields named ``wall_*`` are wall-clock readings and are left out of digests.
+"""
+
+from __future__ import annotations
+
+from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, mat, vec
+from proto.message import T_NS, TICK, field, message, record
+
+FINGER = Int(0, 7)
+NAME = Str(64)
+#: Bound on every physical quantity: refuses absurd values that are finite.
+PHYS = 1e9
+
+# Status bits of EncoderReading.status.
+STATUS_OK = 0
+STATUS_CMD_CLAMPED = 1  # the last command exceeded the current limit and was clamped
+STATUS_CMD_REJECTED = 2  # a malformed command was refused since the last reading
+STATUS_WATCHDOG = 4  # command watchdog tripped: torque forced to zero until re-armed
+STATUS_VOLTAGE_SAT = 8  # the current loop hit the bus voltage limit during the tick
+
+
+@message("rotor", version=1)
+class RotorState:
+    """physics -> foc: true rotor angle and velocity of one finger's two motors at tick k."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    finger: int = field(FINGER, "finger index")
+    angle_rad: tuple[float, float] = field(vec(2, PHYS), "rotor angles q1, q2 (multi-turn)")
+    velocity_rad_s: tuple[float, float] = field(vec(2, PHYS), "rotor velocities")
+
+
+@message("encoder", version=1)
+class EncoderReading:
+    """foc -> coordinator: what the motor board measures at tick k (all the coordinator sees)."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    finger: int = field(FINGER, "finger index")
+    counts: tuple[int, int] = field(Array(Int(), length=2), "multi-turn encoder counts")
+    velocity_rad_s: tuple[float, float] = field(vec(2, PHYS), "filtered velocity estimate")
+    i_q_a: tuple[float, float] = field(vec(2, PHYS), "measured q-axis current")
+    i_d_a: tuple[float, float] = field(vec(2, PHYS), "measured d-axis current")
+    bus_current_a: float = field(Float(PHYS), "board's mean DC bus current over the last tick")
+    status: int = field(Int(0, 2**31), "STATUS_* bits")
+
+
+@message("command", version=1)
+class TorqueCommand:
+    """coordinator -> foc: motor-shaft torque setpoints computed at tick k (act from k+1)."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    finger: int = field(FINGER, "finger index")
+    torque_nm: tuple[float, float] = field(vec(2, PHYS), "motor torque setpoints")
+
+
+@message("applied", version=1)
+class AppliedTorque:
+    """foc -> physics: mean electromagnetic torque of both motors over [k, k+1)."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    finger: int = field(FINGER, "finger index")
+    torque_nm: tuple[float, float] = field(vec(2, PHYS), "electromagnetic torques")
+
+
+@record
+class ObjectState:
+    """Ground-truth pose and contact load of one scenario object."""
+
+    name: str = field(NAME)
+    position_m: tuple[float, float, float] = field(vec(3, PHYS), "world position")
+    orientation_xyzw: tuple[float, float, float, float] = field(vec(4, 2.0), "quaternion")
+    contact_force_n: float = field(Float(PHYS), "normal force from the hand on it")
+
+
+@message("truth", version=1, max_bytes=65536)
+class GroundTruth:
+    """physics -> recorder only: the simulated world's truth. The coordinator never reads it."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    wrist_position_m: tuple[float, float, float] = field(vec(3, PHYS), "palm centre, world")
+    fingertip_m: tuple = field(mat(2, 2, PHYS), "fingertip (x, y) per finger, hand frame")
+    joint_angle_rad: tuple = field(mat(2, 2, PHYS), "(theta1, theta2) per finger")
+    scale_force_n: float = field(Float(PHYS), "normal force on the scale object(s)")
+    finger_contact_force_n: tuple[float, float] = field(vec(2, PHYS), "contact load per finger")
+    objects: tuple = field(Array(Nested(ObjectState), max_len=32), "scenario objects")
+
+
+@message("state", version=1)
+class CoordinatorState:
+    """coordinator: task, phase and each finger's impedance state at an impedance tick."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    task: str = field(NAME, "task name")
+    phase: str = field(NAME, "task phase")
+    space: tuple[str, str] = field(Array(Str(16, ("cartesian", "joint")), length=2))
+    x_m: tuple = field(mat(2, 2, PHYS), "fingertip estimate from encoders, hand frame")
+    x_d_m: tuple = field(mat(2, 2, PHYS), "desired fingertip (cartesian) / FK(theta_d)")
+    k: tuple = field(mat(2, 2, PHYS), "stiffness diagonal: N/m (cartesian) or N*m/rad (joint)")
+    b: tuple = field(mat(2, 2, PHYS), "damping diagonal: N*s/m or N*m*s/rad")
+    theta_rad: tuple = field(mat(2, 2, PHYS), "joint angles from encoders")
+    tau_nm: tuple = field(mat(2, 2, PHYS), "motor torque commands")
+
+
+@message("event", version=1)
+class Event:
+    """Any service: something happened (task start, phase change, contact, fault, ...)."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    source: str = field(NAME, "service name")
+    kind: str = field(NAME, "event kind, e.g. phase, contact, fault, watchdog")
+    finger: int = field(Int(-1, 7), "finger concerned, -1 for none")
+    detail: str = field(Str(1024), "human-readable detail")
+
+
+@message("health", version=1)
+class Health:
+    """Any service, a few times a second: how its loop is doing."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    service: str = field(NAME)
+    state: str = field(NAME, "e.g. starting, running, stopping, fault")
+    loop_hz: float = field(Float(PHYS), "measured loop iterations per wall second")
+    period_p50_us: float = field(Float(PHYS), "loop period median over the window")
+    period_p99_us: float = field(Float(PHYS))
+    period_max_us: float = field(Float(PHYS))
+    deadline_misses: int = field(Int(0), "loops that overran their deadline (total)")
+    rejected: int = field(Int(0), "malformed or invalid messages refused (total)")
+    queue_drops: int = field(Int(0), "receive-queue drops (total)")
+    sent: dict = field(StrMap(Int(0)), "messages published per stream (total)")
+    wall_ns: int = field(T_NS, "wall clock at publication")
+
+
+@message("verdict", version=1)
+class Verdict:
+    """physics at the end of a scenario: the success criterion evaluated on ground truth."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    scenario: str = field(NAME)
+    passed: bool = field(Bool())
+    reason: str = field(Str(1024))
+    metrics: dict = field(StrMap(Float(PHYS)), "named figures, units in the names")
+
+
+@message("control", version=1)
+class ControlRequest:
+    """operator -> coordinator (query payload): change the task or impedance live.
+
+    ``op``: ``set_task`` (task = name, params = task parameters), ``set_gains`` (finger,
+    params with k_x/k_y/b_x/b_y or k1/k2/b1/b2) or ``stop`` (zero torque on every finger).
+    """
+
+    tick: int = field(TICK, "0: as soon as possible")
+    t_ns: int = field(T_NS)
+    op: str = field(Str(16, ("set_task", "set_gains", "stop")))
+    task: str = field(NAME)
+    finger: int = field(Int(-1, 7), "-1: every finger")
+    params: dict = field(StrMap(Float(PHYS)))
+
+
+@message("control_reply", version=1)
+class ControlReply:
+    """coordinator -> operator: whether a ControlRequest was accepted, and why not."""
+
+    tick: int = field(TICK, "tick at which the change takes effect")
+    t_ns: int = field(T_NS)
+    accepted: bool = field(Bool())
+    reason: str = field(Str(1024))
+
+
+ALL_MESSAGES = (
+    RotorState,
+    EncoderReading,
+    TorqueCommand,
+    AppliedTorque,
+    GroundTruth,
+    CoordinatorState,
+    Event,
+    Health,
+    Verdict,
+    ControlRequest,
+    ControlReply,
+)

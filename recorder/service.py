@@ -1,0 +1,185 @@
+"""recorder service: every message of one hand into one MCAP file (DESIGN.md section 6).
+
+One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python callback per
+message: DESIGN.md section 9); the liveliness token is declared after it, so physics (which
+waits for the recorder) starts only once the recorder is subscribed. The file is flushed
+every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
+``DRAIN_S``) or when every watched service seen alive is gone and the verdict arrived (or
+``GRACE_S`` after they are all gone). Publishes nothing but its health and token.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import zenoh
+
+from proto import keys
+from proto import messages as m
+from proto.errors import ProtoError
+from recorder import format as fmt
+from recorder.errors import RecordingError
+from recorder.writer import SessionWriter
+from services.errors import ServiceError
+from services.scenario import Scenario, load_scenario
+from services.shell.bus import WAKE, Bus
+from services.shell.config import ServiceConfig
+from services.shell.health import HealthReporter, LoopStats
+from services.shell.log import ServiceLog
+from services.shell.params import hand_params
+
+WATCHED = frozenset({"physics", "foc0", "foc1", "coordinator"})
+QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
+FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
+GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone
+DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
+BATCH = 4096  # samples handled between two checks of the loop conditions
+IDLE_S = 0.001
+
+
+def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = None) -> Path:
+    """``cfg.record_path``, else ``{record_dir}/{YYYYmmdd-HHMMSS}_{scenario}_{hand}.mcap``."""
+    if cfg.record_path:
+        return Path(cfg.record_path)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now_s))
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", scenario_name)
+    base = Path(cfg.record_dir) / f"{stamp}_{name}_{cfg.hand_id}"
+    p, n = base.with_suffix(".mcap"), 1
+    while p.exists():  # two sessions started within one second
+        n += 1
+        p = base.parent / f"{base.name}-{n}.mcap"
+    return p
+
+
+def session_records(cfg: ServiceConfig, scenario: Scenario) -> dict[str, dict]:
+    """The ``session`` and ``hand_params`` metadata records (units in names)."""
+    return {
+        fmt.SESSION: {
+            "scenario": scenario.name,
+            "seed": cfg.seed,
+            "clock": cfg.clock,
+            "hand_id": cfg.hand_id,
+            "duration_s": scenario.duration_s,
+            "dt_s": scenario.dt_s,
+            "impedance_every": scenario.impedance_every,
+            "health_hz": cfg.health_hz,
+            "overrides": cfg.overrides(),
+            "config": cfg.to_dict(),
+        },
+        fmt.HAND_PARAMS: hand_params(cfg).to_dict(),
+    }
+
+
+def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes]]:
+    """The scenario TOML and the hand parameter file (if any), by file name."""
+    files = [Path(scenario.source)] + ([Path(cfg.params)] if cfg.params else [])
+    try:
+        return [(p.name, p.read_bytes()) for p in files]
+    except OSError as e:
+        raise ServiceError(f"cannot read a file to attach: {e}") from None
+
+
+class _Counter:
+    """Shows up in health's per-stream counts as ``recorded`` (HealthReporter reads
+    ``key``/``count`` of the bus publishers); nothing is published on it."""
+
+    def __init__(self, hand_id: str) -> None:
+        self.key = f"{keys.hand(hand_id)}/recorded"
+        self.count = 0
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    path = output_path(cfg, scenario.name)
+    sub = bus.session.declare_subscriber(
+        keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(QUEUE)
+    )
+    try:
+        writer = SessionWriter(path, session_records(cfg, scenario), attachments(cfg, scenario))
+    except RecordingError as e:
+        raise ServiceError(str(e)) from None
+    log.info("recording", path=str(path))
+    try:
+        with writer:
+            outcome = _record(cfg, bus, log, sub, writer)
+            writer.finish(outcome)
+    except RecordingError as e:
+        raise ServiceError(str(e)) from None
+    finally:
+        sub.undeclare()
+    for key, n in writer.counts().items():
+        log.info("channel", key=keys.split(key)[1], messages=n, rejected=writer.stats[key].rejected)
+    log.info("recording", path=str(path), messages=sum(writer.counts().values()))
+
+
+def _record(
+    cfg: ServiceConfig, bus: Bus, log: ServiceLog, sub: zenoh.Subscriber, w: SessionWriter
+) -> dict | None:
+    """The receive loop; returns the verdict as a dict (None if none arrived)."""
+    stats = LoopStats()
+    health = HealthReporter(bus, stats)
+    counter = _Counter(cfg.hand_id)
+    bus.publishers.append(counter)  # type: ignore[arg-type]
+    bus.watch(WATCHED)
+    bus.declare_token()
+    verdict_key = keys.verdict(cfg.hand_id)
+    verdict: m.Verdict | None = None
+    try_recv = sub.try_recv
+    seen: set[str] = set()
+    gone_since: float | None = None
+    next_flush = time.monotonic() + FLUSH_S
+
+    def handle(s: zenoh.Sample) -> None:
+        nonlocal verdict
+        att = s.attachment
+        if att is not None and att.to_bytes() == WAKE:
+            return
+        key = str(s.key_expr)
+        payload = s.payload.to_bytes()
+        ts = s.timestamp
+        pub_ns = ts.get_time_as_ntp64().as_nanos() if ts is not None else None
+        why = w.record(key, payload, time.time_ns(), pub_ns)
+        if why:
+            bus.reject(key, RecordingError(why))
+            return
+        counter.count += 1
+        if key == verdict_key and verdict is None:
+            try:
+                verdict = m.Verdict.decode(payload)
+            except ProtoError as e:
+                bus.reject(key, e)
+
+    while True:
+        n = 0
+        while n < BATCH and (s := try_recv()) is not None:
+            handle(s)
+            n += 1
+        now = time.monotonic()
+        if now >= next_flush:
+            w.flush()
+            next_flush = now + FLUSH_S
+        stats.mark(now)
+        health.poll(w.last_tick, w.last_t_ns)
+        if bus.stop.is_set():
+            log.info("stopping", reason=bus.stop_reason or "stop requested")
+            break
+        alive = bus.alive & WATCHED
+        seen |= alive
+        if seen and not alive:
+            gone_since = now if gone_since is None else gone_since
+            if verdict is not None or now - gone_since > GRACE_S:
+                log.info("session over", participants=",".join(sorted(seen)))
+                break
+        else:
+            gone_since = None
+        if n == 0:
+            time.sleep(IDLE_S)
+    deadline = time.monotonic() + DRAIN_S
+    while time.monotonic() < deadline and (s := try_recv()) is not None:
+        handle(s)
+    health.poll(w.last_tick, w.last_t_ns, state="done", force=True)
+    if verdict is None:
+        log.warning("no verdict received")
+    return verdict.to_dict() if verdict is not None else None

@@ -1,0 +1,185 @@
+"""``qddhand``: the one command of the project. Every subcommand has ``--help``.
+
+User mistakes (bad flags, unknown scenario, bad file) print one ``error:`` line and exit
+non-zero; they never print a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Sequence
+
+from services.errors import ServiceError
+from services.shell import config as cfgmod
+
+SERVICES = ("router", "physics", "foc", "coordinator", "recorder")
+
+
+def _service_body(name: str) -> Callable:
+    if name == "router":
+        from services.router.service import body
+    elif name == "physics":
+        from services.physics.service import body
+    elif name == "foc":
+        from services.foc.service import body
+    elif name == "coordinator":
+        from services.coordinator.service import body
+    else:
+        from recorder.service import body
+    return body
+
+
+def cmd_service(a: argparse.Namespace) -> int:
+    from services.shell.runner import run_service
+
+    cfg = cfgmod.resolve(a.name, a, finger=a.finger)
+    body = _service_body(a.name)
+    return run_service(cfg, lambda bus, log: body(cfg, bus, log), router=a.name == "router")
+
+
+def cmd_run(a: argparse.Namespace) -> int:
+    from services import launcher
+    from services.scenario import load_scenario
+
+    sets = tuple(a.set or ())
+    load_scenario(a.scenario, dict(s.split("=", 1) for s in sets if "=" in s))  # fail early
+    bad = [s for s in sets if "=" not in s]
+    if bad:
+        raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")
+    opts = launcher.RunOptions(
+        scenario=a.scenario,
+        hand_id=a.hand_id,
+        port=a.port,
+        clock=a.clock,
+        seed=a.seed,
+        sets=sets,
+        record=not a.no_record,
+        record_path=a.record_path or "",
+        log_dir=a.log_dir or "",
+        timeout_s=a.timeout_s,
+    )
+    print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
+    res = launcher.run(opts)
+    if res.verdict is not None:
+        v = res.verdict
+        print(f"verdict: {'PASS' if v.passed else 'FAIL'} - {v.reason}")
+        for k, val in sorted(v.metrics.items()):
+            print(f"  {k} = {val:.6g}")
+    if res.record_path:
+        print(f"recording: {res.record_path}")
+    print(f"logs: {res.log_dir}/")
+    return res.code
+
+
+def cmd_scenarios(a: argparse.Namespace) -> int:
+    from services.scenario import list_scenarios
+
+    rows = list_scenarios()
+    width = max((len(n) for n, _ in rows), default=4)
+    for name, desc in rows:
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+def cmd_params(a: argparse.Namespace) -> int:
+    from hand_model.errors import HandModelError
+    from hand_model.params import load_params
+
+    try:
+        p = load_params(a.file)
+    except HandModelError as e:
+        raise ServiceError(str(e)) from None
+    d = p.to_dict()
+    d["derived"] = {
+        "kt_nm_per_a": p.motor.kt_nm_per_a,
+        "torque_limit_nm": p.motor.torque_limit_nm,
+        "max_voltage_v": p.motor.max_voltage_v,
+    }
+    print(json.dumps(d, indent=2))
+    return 0
+
+
+def cmd_health(a: argparse.Namespace) -> int:
+    from services.probe import check_health
+
+    cfg = cfgmod.resolve("probe", a)
+    ok, detail = check_health(cfg, a.name, a.timeout)
+    print(detail)
+    return 0 if ok else 1
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="qddhand",
+        description="Control stack of the impedance-controlled quasi-direct-drive hand: "
+        "Zenoh services (router, physics, foc per finger, coordinator, recorder), scenarios, "
+        "recordings.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser(
+        "run",
+        help="run a scenario on a local stack (the services of compose.yaml) and judge it",
+        description="Start router, physics, foc per finger, coordinator and recorder as local "
+        "processes, run SCENARIO in lockstep, print the verdict and the recording's path. "
+        "Exit 0 on a passed verdict, 1 on a failed one, 2 on an error.",
+    )
+    s.add_argument("scenario", help="scenario name (see `qddhand scenarios`) or TOML path")
+    s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
+    s.add_argument("--clock", choices=cfgmod.CLOCKS, default="lockstep", help="clock mode")
+    s.add_argument("--hand-id", default="h0", help="hand id, the key prefix (default h0)")
+    s.add_argument(
+        "--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)"
+    )
+    s.add_argument("--no-record", action="store_true", help="do not record the session")
+    s.add_argument("--record-path", help="MCAP path (default recordings/DATE_SCENARIO_HAND.mcap)")
+    s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
+    s.add_argument("--timeout-s", type=float, default=10.0, help="longest wait for one message")
+    s.set_defaults(fn=cmd_run)
+
+    s = sub.add_parser(
+        "service",
+        help="run one service process (what compose.yaml and `qddhand run` start)",
+        description="Run one service in the foreground. Options come from flags, QDD_* "
+        "environment variables or a --config TOML file, in that order of precedence.",
+    )
+    s.add_argument("name", choices=SERVICES, help="which service")
+    s.add_argument("--finger", type=int, help="finger index (foc only)")
+    cfgmod.add_arguments(s)
+    s.set_defaults(fn=cmd_service)
+
+    s = sub.add_parser("scenarios", help="list the scenarios, one line each")
+    s.set_defaults(fn=cmd_scenarios)
+
+    s = sub.add_parser(
+        "params", help="print the hand parameters (the paper's hand, or FILE) and derived values"
+    )
+    s.add_argument("file", nargs="?", help="hand parameter TOML file")
+    s.set_defaults(fn=cmd_params)
+
+    s = sub.add_parser(
+        "health",
+        help="check that a service of a running stack is alive and its loop runs (healthcheck)",
+        description="Exit 0 when SERVICE's liveliness token is present and it published "
+        "health within --timeout seconds; 1 otherwise.",
+    )
+    s.add_argument("name", help="service instance name, e.g. router, physics, foc0")
+    s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
+    cfgmod.add_arguments(s, names=("hand_id", "connect"))
+    s.set_defaults(fn=cmd_health)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except ServiceError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130

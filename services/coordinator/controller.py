@@ -1,0 +1,99 @@
+"""The coordinator's pure step: encoder readings of every finger -> torque commands.
+
+``Coordinator.step(tick, encoders)`` is the whole control law (estimation, task, impedance,
+limits) with time as an input; the service shell only moves messages. ``qddhand resim``
+runs this same step on recorded encoders.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from hand_model.params import HandParams
+from proto import messages as m
+from services.coordinator.impedance import ImpedanceCore
+from services.coordinator.tasks import N_FINGERS, Task, make_task
+
+
+@dataclasses.dataclass(frozen=True)
+class StepOutput:
+    commands: list[m.TorqueCommand]
+    state: m.CoordinatorState
+    events: list[m.Event]
+
+
+class Coordinator:
+    def __init__(self, params: HandParams, task_spec: Mapping[str, Any], dt_s: float) -> None:
+        self.core = ImpedanceCore(params)
+        self.dt_s = dt_s
+        self.task: Task = make_task(task_spec)
+        self.started = False
+        self.pending: list[m.Event] = []
+
+    def _event(self, tick: int, t_ns: int, kind: str, detail: str, finger: int = -1) -> m.Event:
+        return m.Event(
+            tick=tick, t_ns=t_ns, source="coordinator", kind=kind, finger=finger, detail=detail
+        )
+
+    def step(self, tick: int, encoders: Sequence[m.EncoderReading]) -> StepOutput:
+        """One impedance step at ``tick`` from every finger's encoder reading of that tick."""
+        t_s = tick * self.dt_s
+        t_ns = round(t_s * 1e9)
+        est = [self.core.estimate(f, encoders[f]) for f in range(N_FINGERS)]
+        events, self.pending = self.pending, []
+        if not self.started:
+            self.task.begin(t_s, est)
+            self.started = True
+            events.append(self._event(tick, t_ns, "task_start", f"task {self.task.name}"))
+        phase = self.task.phase
+        goals = self.task.goals(t_s, est)
+        if self.task.phase != phase:
+            events.append(self._event(tick, t_ns, "phase", f"{phase} -> {self.task.phase}"))
+        grav = self.task.gravity_comp
+        taus = [self.core.torques(f, est[f], goals[f], grav) for f in range(N_FINGERS)]
+        commands = [
+            m.TorqueCommand(tick=tick, t_ns=t_ns, finger=f, torque_nm=taus[f])
+            for f in range(N_FINGERS)
+        ]
+        state = m.CoordinatorState(
+            tick=tick,
+            t_ns=t_ns,
+            task=self.task.name,
+            phase=self.task.phase,
+            space=(goals[0].space, goals[1].space),
+            x_m=tuple(tuple(map(float, e.x_m)) for e in est),
+            x_d_m=tuple(
+                tuple(map(float, self.core.target_point(f, goals[f]))) for f in range(N_FINGERS)
+            ),
+            k=tuple(g.k for g in goals),
+            b=tuple(g.b for g in goals),
+            theta_rad=tuple(tuple(map(float, e.theta_rad)) for e in est),
+            tau_nm=tuple(taus),
+        )
+        return StepOutput(commands, state, events)
+
+    def request(self, tick: int, req: m.ControlRequest) -> m.ControlReply:
+        """Apply a live control request at the next step; reply accepted or why not."""
+        t_ns = round(tick * self.dt_s * 1e9)
+        try:
+            if req.op == "set_gains":
+                self.task.set_gains(req.finger, req.params)
+                detail = f"gains {dict(req.params)} finger {req.finger}"
+            elif req.op == "set_task":
+                new = make_task({"kind": req.task, **req.params})
+                self.task = new
+                self.started = False
+                detail = f"task {req.task}"
+            else:  # stop: zero stiffness and damping, i.e. zero torque
+                self.task.set_gains(-1, dict.fromkeys(_gain_names(self.task), 0.0))
+                detail = "stop: zero torque"
+        except ValueError as e:
+            return m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
+        self.pending.append(self._event(tick, t_ns, "control", detail))
+        return m.ControlReply(tick=tick, t_ns=t_ns, accepted=True, reason=detail)
+
+
+def _gain_names(task: Task) -> tuple[str, ...]:
+    return ("k_x", "k_y", "b_x", "b_y") if task.space == "cartesian" else ("k1", "k2", "b1", "b2")

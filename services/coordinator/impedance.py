@@ -1,0 +1,117 @@
+"""The one impedance core every task shares: encoders in, motor torque commands out.
+
+Sees the hand only through encoder counts and velocity estimates (as on the real hand):
+q = counts * 2 pi / CPR, theta = D q, x = FK(theta), xdot = J thetadot. Cartesian
+(tau = J^T (K (x_d - x) - B xdot)) or joint-space (tau = K (theta_d - theta) - B thetadot)
+impedance plus the model's gravity torque (optional), then tau_q = D^T tau_theta, clamped
+to the motors' torque limit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from hand_model.gravity import gravity_torque_nm
+from hand_model.impedance import cartesian_impedance, joint_impedance
+from hand_model.kinematics import FingerKinematics
+from hand_model.params import HandParams
+from hand_model.transmission import Differential
+from proto.messages import EncoderReading
+
+SPACES = ("cartesian", "joint")
+
+
+@dataclasses.dataclass(frozen=True)
+class FingerEstimate:
+    """One finger's state as estimated from its encoders."""
+
+    theta_rad: np.ndarray
+    thetadot_rad_s: np.ndarray
+    x_m: np.ndarray
+    xdot_m_s: np.ndarray
+    jacobian: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class FingerGoal:
+    """What the impedance core should do with one finger this step.
+
+    ``space`` cartesian: target = x_d (m, hand frame), k in N/m, b in N*s/m;
+    ``space`` joint: target = theta_d (rad), k in N*m/rad, b in N*m*s/rad.
+    """
+
+    space: str
+    target: tuple[float, float]
+    k: tuple[float, float]
+    b: tuple[float, float]
+
+    def __post_init__(self) -> None:
+        if self.space not in SPACES:
+            raise ValueError(f"space must be one of {SPACES} (got {self.space!r})")
+        for name in ("target", "k", "b"):
+            v = getattr(self, name)
+            if len(v) != 2 or not all(math.isfinite(x) for x in v):
+                raise ValueError(f"{name} must be 2 finite numbers (got {v!r})")
+        if min(self.k) < 0 or min(self.b) < 0:
+            raise ValueError("stiffness and damping must be >= 0")
+
+
+class ImpedanceCore:
+    """Estimation and the impedance law for every finger of one hand."""
+
+    def __init__(self, params: HandParams) -> None:
+        self.params = params
+        self.diff = Differential.from_params(params)
+        self.kin = [FingerKinematics.from_params(f) for f in params.fingers]
+        self.rad_per_count = 2.0 * math.pi / params.encoder_cpr
+        self.torque_limit_nm = params.motor.torque_limit_nm
+
+    def estimate(self, finger: int, enc: EncoderReading) -> FingerEstimate:
+        q = np.array(enc.counts, dtype=float) * self.rad_per_count
+        theta = self.diff.joint_from_motor(q)
+        thetadot = self.diff.joint_from_motor(enc.velocity_rad_s)
+        kin = self.kin[finger]
+        jac = kin.jacobian(theta)
+        return FingerEstimate(theta, thetadot, kin.fk(theta), jac @ thetadot, jac)
+
+    def target_point(self, finger: int, goal: FingerGoal) -> np.ndarray:
+        """The goal as a fingertip point (x_d, or FK(theta_d) for joint space)."""
+        if goal.space == "cartesian":
+            return np.asarray(goal.target, dtype=float)
+        return self.kin[finger].fk(goal.target)
+
+    def torques(
+        self, finger: int, est: FingerEstimate, goal: FingerGoal, gravity_comp: bool = True
+    ) -> tuple[float, float]:
+        """Motor torque commands, Nm, clamped to the torque limit."""
+        if goal.space == "cartesian":
+            tau_theta = cartesian_impedance(
+                est.jacobian, est.x_m, est.xdot_m_s, goal.target, goal.k, goal.b
+            )
+        else:
+            tau_theta = joint_impedance(
+                est.theta_rad, est.thetadot_rad_s, goal.target, goal.k, goal.b
+            )
+        if gravity_comp:
+            tau_theta = tau_theta + gravity_torque_nm(self.params.fingers[finger], est.theta_rad)
+        tau_q = self.diff.motor_torque_from_joint_torque(tau_theta)
+        lim = self.torque_limit_nm
+        return (
+            float(max(-lim, min(lim, tau_q[0]))),
+            float(max(-lim, min(lim, tau_q[1]))),
+        )
+
+
+def pair(v: Sequence[float], what: str) -> tuple[float, float]:
+    """A validated pair of finite floats from task parameters."""
+    try:
+        a, b = (float(x) for x in v)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be a pair of numbers (got {v!r})") from None
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise ValueError(f"{what} must be finite (got {v!r})")
+    return (a, b)

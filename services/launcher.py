@@ -1,0 +1,241 @@
+"""`qddhand run`: the stack of compose.yaml as local OS processes, one scenario, one verdict.
+
+Starts the router, waits until it accepts connections, starts every other service with the
+environment compose.yaml gives it, follows the run through an operator Zenoh session
+(verdict and events), and stops everything at the end. Whatever happens (a service crash,
+Ctrl-C, SIGTERM) no process is left behind: children are in their own process groups,
+receive SIGTERM then SIGKILL, and stop by themselves when the launcher dies
+(``QDD_PARENT_PID``, watched by each service's alarm thread).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+
+import zenoh
+
+from proto import keys
+from proto import messages as m
+from proto.errors import ProtoError
+from services.errors import ServiceError
+from services.topology import ServiceSpec, load_topology
+
+EXIT_PASS, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclasses.dataclass
+class RunOptions:
+    scenario: str
+    hand_id: str = "h0"
+    port: int = 0
+    clock: str = "lockstep"
+    seed: int = 0
+    sets: tuple[str, ...] = ()
+    record: bool = True
+    record_path: str = ""
+    log_dir: str = ""
+    timeout_s: float = 10.0
+    quiet: bool = False
+
+
+@dataclasses.dataclass
+class RunResult:
+    code: int
+    verdict: m.Verdict | None
+    events: list[m.Event]
+    record_path: str
+    log_dir: str
+    failed: str = ""
+
+
+class Stack:
+    """The running processes of one stack; ``stop()`` is idempotent and kills everything."""
+
+    def __init__(self, env: Mapping[str, str], log_dir: Path) -> None:
+        self.env = dict(env)
+        self.log_dir = log_dir
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, spec: ServiceSpec) -> subprocess.Popen:
+        cmd = list(spec.command)
+        if cmd[0] == "qddhand":
+            cmd = [sys.executable, "-m", "services", *cmd[1:]]
+        env = {
+            **self.env,
+            **spec.environment,
+            "PYTHONUNBUFFERED": "1",
+            "QDD_PARENT_PID": str(os.getpid()),  # services stop if the launcher dies
+        }
+        log = open(self.log_dir / f"{spec.name}.log", "wb")  # noqa: SIM115 (owned by Popen)
+        p = subprocess.Popen(
+            cmd,
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            process_group=0,
+        )
+        log.close()
+        self.procs[spec.name] = p
+        return p
+
+    def stop(self, grace_s: float = 2.0) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace_s
+        for p in self.procs.values():
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        for p in self.procs.values():
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)  # the whole group, even if the leader exited
+            p.wait()
+
+    def tail(self, name: str, n: int = 8) -> str:
+        try:
+            lines = (self.log_dir / f"{name}.log").read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in lines[-n:])
+
+
+def _wait_port(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise ServiceError(f"router exited with code {proc.returncode} at start-up")
+        with socket.socket() as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.02)
+    raise ServiceError(f"router did not listen on 127.0.0.1:{port} within {timeout_s:g} s")
+
+
+class Operator:
+    """The launcher's own Zenoh session: follows the verdict and events of one hand."""
+
+    def __init__(self, port: int, hand_id: str, on_event: Callable[[m.Event], None]) -> None:
+        conf = zenoh.Config.from_json5(
+            '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
+        )
+        conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+        self.session = zenoh.open(conf)
+        self.verdict: m.Verdict | None = None
+        self.events: list[m.Event] = []
+        self.done = threading.Event()
+        self._on_event = on_event
+        self.session.declare_subscriber(keys.verdict(hand_id), self._verdict)
+        self.session.declare_subscriber(f"{keys.hand(hand_id)}/event/*", self._event)
+
+    def _verdict(self, s: zenoh.Sample) -> None:
+        with contextlib.suppress(ProtoError):
+            self.verdict = m.Verdict.decode(s.payload.to_bytes())
+            self.done.set()
+
+    def _event(self, s: zenoh.Sample) -> None:
+        with contextlib.suppress(ProtoError):
+            e = m.Event.decode(s.payload.to_bytes())
+            self.events.append(e)
+            self._on_event(e)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
+    """Run one scenario on a fresh local stack; returns the outcome (never leaves processes)."""
+    port = opts.port or free_port()
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    tag = f"{stamp}_{Path(opts.scenario).stem}_{opts.hand_id}"
+    log_dir = Path(opts.log_dir or f"logs/{tag}")
+    log_dir.mkdir(parents=True, exist_ok=True)
+    record_path = opts.record_path or (f"recordings/{tag}.mcap" if opts.record else "")
+    env = {
+        **os.environ,
+        "QDD_HAND_ID": opts.hand_id,
+        "QDD_SCENARIO": opts.scenario,
+        "QDD_CLOCK": opts.clock,
+        "QDD_SEED": str(opts.seed),
+        "QDD_SET": ";".join(opts.sets),
+        "QDD_PORT": str(port),
+        "QDD_RECORD": "true" if opts.record else "false",
+        "QDD_RECORD_PATH": str(Path(record_path).resolve()) if record_path else "",
+        "QDD_TIMEOUT_S": str(opts.timeout_s),
+    }
+    topo = load_topology(env)
+    if not opts.record:
+        topo.pop("recorder", None)
+    stack = Stack(env, log_dir)
+    say = (lambda s: None) if opts.quiet else out
+    interrupted: list[int] = []
+    old = {
+        sig: signal.signal(sig, lambda n, f: interrupted.append(n))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    operator = None
+    failed = ""
+    try:
+        router = stack.start(topo["router"])
+        _wait_port(port, router, 10.0)
+        operator = Operator(
+            port, opts.hand_id, lambda e: say(f"  [{e.source}] {e.kind}: {e.detail}")
+        )
+        for name, spec in topo.items():
+            if name != "router":
+                stack.start(spec)
+        say(f"stack up on tcp/127.0.0.1:{port} (hand {opts.hand_id}), logs in {log_dir}/")
+        finals = [n for n in topo if n != "router"]
+        while not interrupted:
+            codes = {n: stack.procs[n].poll() for n in finals}
+            bad = [n for n, c in codes.items() if c not in (None, 0)]
+            if bad:
+                failed = bad[0]
+                break
+            if all(c == 0 for c in codes.values()):
+                break
+            time.sleep(0.05)
+        if not failed and not interrupted:
+            operator.done.wait(2.0)  # the verdict may still be in flight
+    finally:
+        stack.stop()
+        if operator is not None:
+            operator.close()
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    verdict = operator.verdict if operator else None
+    events = operator.events if operator else []
+    if interrupted:
+        say(f"interrupted by {signal.Signals(interrupted[0]).name}: stack stopped")
+        return RunResult(EXIT_ERROR, verdict, events, record_path, str(log_dir), "interrupted")
+    if failed:
+        code = stack.procs[failed].returncode
+        out(
+            f"error: service {failed} exited with code {code}; last lines of {log_dir}/{failed}.log:"
+        )
+        out(stack.tail(failed))
+        return RunResult(EXIT_ERROR, verdict, events, record_path, str(log_dir), failed)
+    if verdict is None:
+        out("error: the run ended without a verdict")
+        return RunResult(EXIT_ERROR, None, events, record_path, str(log_dir), "no verdict")
+    return RunResult(
+        EXIT_PASS if verdict.passed else EXIT_FAIL, verdict, events, record_path, str(log_dir)
+    )

@@ -1,0 +1,121 @@
+"""physics service: the PyBullet stand-in for the hand; owns the clock in lockstep mode.
+
+Lockstep (DESIGN.md section 3): publish rotor(0); for each tick k wait applied torque(k) of
+every finger, step the world, publish rotor(k+1) and truth(k+1). At the end the scenario's
+success criterion is judged on the ground truth and published as a Verdict.
+"""
+
+from __future__ import annotations
+
+import time
+
+from proto import keys
+from proto import messages as m
+from services.errors import ConfigError
+from services.physics.judge import make_judge
+from services.physics.world import HandWorld, WorldTruth
+from services.physics.world_spec import WorldSpec, WorldSpecError
+from services.scenario import load_scenario
+from services.shell.bus import Bus
+from services.shell.config import ServiceConfig
+from services.shell.health import HealthReporter, LoopStats
+from services.shell.log import ServiceLog
+from services.shell.params import hand_params
+
+N_FINGERS = 2
+FOCS = [f"foc{f}" for f in range(N_FINGERS)]
+
+
+def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
+    return m.GroundTruth(
+        tick=tick,
+        t_ns=t_ns,
+        wrist_position_m=w.wrist_position_m,
+        fingertip_m=w.fingertip_m,
+        joint_angle_rad=w.joint_angle_rad,
+        scale_force_n=w.scale_force_n,
+        finger_contact_force_n=w.finger_contact_force_n,
+        objects=tuple(
+            m.ObjectState(
+                name=o.name,
+                position_m=o.position_m,
+                orientation_xyzw=o.orientation_xyzw,
+                contact_force_n=o.contact_force_n,
+            )
+            for o in w.objects
+        ),
+    )
+
+
+def participants(cfg: ServiceConfig) -> list[str]:
+    """Who physics waits for before tick 0."""
+    return (
+        [f"foc{f}" for f in range(N_FINGERS)]
+        + ["coordinator"]
+        + (["recorder"] if cfg.record else [])
+    )
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    params = hand_params(cfg)
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    try:
+        spec = WorldSpec.from_dict(scenario.world)
+    except WorldSpecError as e:
+        raise ConfigError(f"scenario {scenario.name}: {e}") from None
+    judge = make_judge(scenario.success, scenario.dt_s)
+    h = cfg.hand_id
+    rotor_pubs = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
+    truth_pub = bus.publisher(keys.truth(h))
+    verdict_pub = bus.publisher(keys.verdict(h))
+    applied = bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS)
+    stats = LoopStats()
+    health = HealthReporter(bus, stats)
+    bus.declare_token()
+    dt_ns = scenario.dt_ns
+    with HandWorld(params, spec, scenario.dt_s) as world:
+        log.info("waiting for participants", participants=",".join(participants(cfg)))
+        bus.wait_alive(participants(cfg), cfg.startup_timeout_s, publishers=rotor_pubs)
+        n = scenario.n_ticks
+        log.info("running", scenario=scenario.name, ticks=n, dt_s=scenario.dt_s)
+
+        def publish(k: int) -> None:
+            t_ns = k * dt_ns
+            for f, (angle, vel) in enumerate(world.rotor_state()):
+                rotor_pubs[f].put(
+                    m.RotorState(tick=k, t_ns=t_ns, finger=f, angle_rad=angle, velocity_rad_s=vel)
+                )
+            truth = truth_message(k, t_ns, world.truth())
+            truth_pub.put(truth)
+            judge.observe(truth)
+
+        publish(0)
+        t_start = time.monotonic()
+        torques: list = [None] * N_FINGERS
+        for k in range(n):
+            got = 0
+            torques[:] = [None] * N_FINGERS
+            while got < N_FINGERS:
+                a = applied.get()
+                if a.tick != k or a.finger >= N_FINGERS or torques[a.finger] is not None:
+                    bus.reject(
+                        applied.key,
+                        ValueError(f"unexpected applied tick {a.tick} finger {a.finger} at {k}"),
+                    )
+                    continue
+                torques[a.finger] = a.torque_nm
+                got += 1
+            world.step(torques, k * scenario.dt_s)
+            publish(k + 1)
+            stats.mark(time.monotonic())
+            health.poll(k + 1, (k + 1) * dt_ns)
+        wall = time.monotonic() - t_start
+        verdict = judge.verdict(scenario.name, n, n * dt_ns)
+        verdict_pub.put(verdict)
+        health.poll(n, n * dt_ns, state="done", force=True)
+        log.info(
+            "done",
+            passed=verdict.passed,
+            reason=f'"{verdict.reason}"',
+            real_time_factor=f"{scenario.duration_s / wall:.2f}",
+        )

@@ -1,0 +1,147 @@
+"""Scenarios: a world, a wrist motion, a task, gains, a duration and a success criterion.
+
+A scenario is one TOML file in ``scenarios/`` (or any path). Top-level keys::
+
+    name = "press"                  # must match the file name
+    description = "one line shown by `qddhand scenarios`"
+    duration_s = 3.0
+    [clock]   dt_s = 0.001, impedance_every = 5
+    [world]   objects, wrist keyframes, initial joint angles (physics only)
+    [task]    kind = "hold" | "press" | ...  plus the task's parameters (coordinator only)
+    [success] kind = "contact_force" | "track" | ...  (judged by physics on ground truth)
+
+``--set key=value`` overrides any dotted key before validation; the value is read as a TOML
+value (``task.k_y_n_m=50``, ``duration_s=2``, ``task.x_d_m=[0.0,-0.09]``), else as a string.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import tomllib
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from services.errors import ConfigError
+
+_ALLOWED = {"name", "description", "duration_s", "clock", "world", "task", "success", "random"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration_s: float
+    dt_s: float
+    impedance_every: int
+    world: Mapping[str, Any]
+    task: Mapping[str, Any]
+    success: Mapping[str, Any]
+    source: str
+    raw: Mapping[str, Any]
+
+    @property
+    def n_ticks(self) -> int:
+        """Number of control ticks (physics steps) in the run."""
+        return round(self.duration_s / self.dt_s)
+
+    @property
+    def dt_ns(self) -> int:
+        return round(self.dt_s * 1e9)
+
+
+def scenario_dir() -> Path:
+    return Path(str(resources.files("scenarios")))
+
+
+def list_scenarios() -> list[tuple[str, str]]:
+    """(name, description) of every packaged scenario, sorted by name."""
+    out = []
+    for p in sorted(scenario_dir().glob("*.toml")):
+        try:
+            out.append((p.stem, str(tomllib.loads(p.read_text()).get("description", ""))))
+        except tomllib.TOMLDecodeError as e:
+            out.append((p.stem, f"(invalid TOML: {e})"))
+    return out
+
+
+def _path_for(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or "/" in name_or_path:
+        if not p.is_file():
+            raise ConfigError(f"scenario file {name_or_path} does not exist")
+        return p
+    p = scenario_dir() / f"{name_or_path}.toml"
+    if not p.is_file():
+        known = ", ".join(n for n, _ in list_scenarios())
+        raise ConfigError(f"unknown scenario {name_or_path!r} (known: {known})")
+    return p
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_overrides(raw: dict, overrides: Mapping[str, str]) -> dict:
+    """Set dotted keys (``task.k_y_n_m``) to TOML-parsed values; unknown top-level keys fail."""
+    out = copy.deepcopy(raw)
+    for key, text in overrides.items():
+        parts = key.split(".")
+        if parts[0] not in _ALLOWED:
+            raise ConfigError(f"--set {key}: unknown scenario key {parts[0]!r}")
+        node = out
+        for part in parts[:-1]:
+            nxt = node.get(part) if isinstance(node, dict) else None
+            if nxt is None:
+                nxt = node[part] = {}
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"--set {key}: {part!r} is not a table")
+            node = nxt
+        node[parts[-1]] = _parse_value(text)
+    return out
+
+
+def load_scenario(name_or_path: str, overrides: Mapping[str, str] | None = None) -> Scenario:
+    """Load, override and validate a scenario; ConfigError names the offending key."""
+    path = _path_for(name_or_path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"scenario {path}: invalid TOML: {e}") from None
+    raw = apply_overrides(raw, overrides or {})
+    unknown = sorted(set(raw) - _ALLOWED)
+    if unknown:
+        raise ConfigError(f"scenario {path}: unknown key {unknown[0]!r}")
+    clock = raw.get("clock", {})
+    try:
+        duration = float(raw.get("duration_s", 0))
+        dt = float(clock.get("dt_s", 0.001))
+        every = int(clock.get("impedance_every", 5))
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"scenario {path}: {e}") from None
+    if not duration > 0:
+        raise ConfigError(f"scenario {path}: duration_s must be > 0")
+    if not 1e-5 <= dt <= 0.01:
+        raise ConfigError(f"scenario {path}: clock.dt_s must be within [1e-5, 0.01] s")
+    if not 1 <= every <= 100:
+        raise ConfigError(f"scenario {path}: clock.impedance_every must be within [1, 100]")
+    for table in ("task", "success"):
+        if not isinstance(raw.get(table), dict) or "kind" not in raw[table]:
+            raise ConfigError(f"scenario {path}: [{table}] with a kind is required")
+    return Scenario(
+        name=str(raw.get("name", path.stem)),
+        description=str(raw.get("description", "")),
+        duration_s=duration,
+        dt_s=dt,
+        impedance_every=every,
+        world=raw.get("world", {}),
+        task=raw["task"],
+        success=raw["success"],
+        source=str(path),
+        raw=raw,
+    )

@@ -1,0 +1,328 @@
+"""The Zenoh bus of one service: exactly one session, counted publishers, validated inboxes.
+
+Loops read their inputs in their own thread from FIFO channels (no Python callback on the
+network thread: DESIGN.md section 9). zenoh-python's ``recv()`` has no timeout, and a thread
+blocked in it runs no Python signal handler, so one *alarm* thread per process watches the
+signal wake-up fd, liveliness losses and wait deadlines, and wakes a blocked inbox with a
+session-local sample carrying the ``WAKE`` attachment. The inbox then raises
+:class:`Stopping`, :class:`ParticipantLost` or :class:`WaitTimeout`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import select
+import signal
+import threading
+import time
+from collections.abc import Iterable
+from importlib import resources
+from typing import Any
+
+import zenoh
+
+from proto import keys
+from proto.errors import ProtoError
+from services.errors import ConfigError, ParticipantLost, Stopping, WaitTimeout
+from services.shell.config import ServiceConfig
+from services.shell.log import ServiceLog
+
+WAKE = b"qdd-wake"
+_ALARM_PERIOD_S = 0.02
+EXPRESS = os.environ.get("QDD_EXPRESS", "1") == "1"
+
+
+def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
+    """The session config: the packaged JSON5 file (or ``cfg.zenoh_config``) plus options."""
+    if cfg.zenoh_config:
+        try:
+            conf = zenoh.Config.from_file(cfg.zenoh_config)
+        except Exception as e:  # zenoh raises ZError with the parser's message
+            raise ConfigError(f"zenoh config {cfg.zenoh_config}: {e}") from None
+    else:
+        name = "router.json5" if router else "client.json5"
+        conf = zenoh.Config.from_json5(resources.files("services.zenoh").joinpath(name).read_text())
+    eps = json.dumps(list(cfg.connect))
+    if router:
+        conf.insert_json5("listen/endpoints", eps)
+    else:
+        conf.insert_json5("mode", json.dumps(cfg.mode))
+        conf.insert_json5("connect/endpoints", eps)
+        if cfg.mode == "peer":  # direct links between services, found through the router
+            conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+            conf.insert_json5("scouting/gossip/enabled", "true")
+    return conf
+
+
+class Publisher:
+    """A declared publisher that encodes messages and counts them (reported in health)."""
+
+    __slots__ = ("_put", "count", "key", "zpub")
+
+    def __init__(self, session: zenoh.Session, key: str) -> None:
+        pub = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS
+        )
+        self.zpub = pub
+        self._put = pub.put
+        self.key = key
+        self.count = 0
+
+    def put(self, msg: Any) -> None:
+        self._put(msg.encode())
+        self.count += 1
+
+    def put_raw(self, payload: bytes) -> None:
+        self._put(payload)
+        self.count += 1
+
+
+class Inbox:
+    """A subscription read in the loop thread; ``get()`` returns the next *valid* message."""
+
+    def __init__(
+        self, bus: Bus, key: str, msg_type: type, capacity: int, sources: Iterable[str]
+    ) -> None:
+        self.bus = bus
+        self.sources = frozenset(sources)
+        self.key = key
+        self.msg_type = msg_type
+        self._decode = msg_type.decode
+        self._sub = bus.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._recv = self._sub.recv
+        self._try = self._sub.try_recv
+        self.wake_key = "/".join("_wake" if c in ("*", "**") else c for c in key.split("/"))
+        self.waiting_since: float | None = None
+        self.timeout_s = bus.cfg.timeout_s
+        self.timed_out = False
+
+    def get(self, timeout_s: float | None = None) -> Any:
+        """Block for the next valid message; malformed ones are counted and skipped."""
+        if timeout_s is not None:
+            self.timeout_s = timeout_s
+        decode = self._decode
+        while True:
+            s = self._try()
+            if s is None:
+                self.waiting_since = time.monotonic()
+                s = self._recv()
+                self.waiting_since = None
+            att = s.attachment
+            if att is not None and att.to_bytes() == WAKE:
+                self.bus.check_wake(self)
+                continue
+            try:
+                return decode(s.payload.to_bytes())
+            except ProtoError as e:
+                self.bus.reject(self.key, e)
+
+    def drain(self) -> list:
+        """Every valid message already received (non-blocking)."""
+        out = []
+        while (s := self._try()) is not None:
+            att = s.attachment
+            if att is not None and att.to_bytes() == WAKE:
+                continue
+            try:
+                out.append(self._decode(s.payload.to_bytes()))
+            except ProtoError as e:
+                self.bus.reject(self.key, e)
+        return out
+
+
+class Queryable:
+    """A queryable read in the loop thread: ``drain()`` returns pending queries to answer."""
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int) -> None:
+        self._q = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
+        self.key = key
+
+    def drain(self) -> list:
+        out = []
+        while (q := self._q.try_recv()) is not None:
+            out.append(q)
+        return out
+
+
+class Bus:
+    """One service's Zenoh session and everything declared on it; closed on every exit path."""
+
+    def __init__(self, cfg: ServiceConfig, log: ServiceLog, router: bool = False) -> None:
+        self.cfg = cfg
+        self.log = log
+        self.name = cfg.name
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        self.rejected = 0
+        self._reject_logged = 0.0
+        self.publishers: list[Publisher] = []
+        self.inboxes: list[Inbox] = []
+        self.alive: set[str] = set()
+        self.watched: set[str] = set()
+        self.lost: set[str] = set()
+        self._closed = False
+        self._parent = int(os.environ.get("QDD_PARENT_PID") or 0)
+        self._wake_r, self._wake_w = os.pipe()
+        os.set_blocking(self._wake_w, False)
+        self._install_signals()
+        try:
+            self.session = zenoh.open(zenoh_config(cfg, router))
+        except zenoh.ZError as e:
+            self._uninstall()
+            raise ConfigError(
+                f"cannot open a Zenoh session to {','.join(cfg.connect)}: {e}"
+            ) from None
+        self._alarm = threading.Thread(target=self._alarm_loop, name="alarm", daemon=True)
+        self._alarm.start()
+
+    # -- declarations -------------------------------------------------------------------
+    def publisher(self, key: str) -> Publisher:
+        p = Publisher(self.session, key)
+        self.publishers.append(p)
+        return p
+
+    def inbox(
+        self, key: str, msg_type: type, sources: Iterable[str] = (), capacity: int = 1024
+    ) -> Inbox:
+        """Subscribe ``key``; a blocked ``get()`` fails if one of ``sources`` vanishes."""
+        box = Inbox(self, key, msg_type, capacity, sources)
+        self.watch(box.sources)
+        self.inboxes.append(box)
+        return box
+
+    def queryable(self, key: str, capacity: int = 64) -> Queryable:
+        q = Queryable(self.session, key, capacity)
+        return q
+
+    def declare_token(self) -> None:
+        """Announce this service alive (call after every subscription is declared)."""
+        self._token = self.session.liveliness().declare_token(
+            keys.alive(self.cfg.hand_id, self.name)
+        )
+
+    def watch(self, names: Iterable[str]) -> None:
+        """Track the liveliness of these services (see :meth:`inbox` and :meth:`wait_alive`)."""
+        self.watched |= set(names)
+        if self.watched and not hasattr(self, "_live_sub"):
+            self._live_sub = self.session.liveliness().declare_subscriber(
+                keys.alive_all(self.cfg.hand_id), self._on_liveliness, history=True
+            )
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.alive.add(name)
+        else:
+            self.alive.discard(name)
+            if name in self.watched:
+                self.lost.add(name)
+                self._poke()
+
+    def wait_alive(
+        self, names: Iterable[str], timeout_s: float, publishers: Iterable[Publisher] = ()
+    ) -> None:
+        """Start barrier: every named service alive and every given publisher matched."""
+        names = set(names)
+        pubs = list(publishers)
+        self.watch(names)
+        deadline = time.monotonic() + timeout_s
+        while not names <= self.alive or not all(p.zpub.matching_status for p in pubs):
+            self.check_stop()
+            if time.monotonic() > deadline:
+                missing = sorted(names - self.alive) or ["(subscriptions not matched)"]
+                raise WaitTimeout(
+                    f"participants not up after {timeout_s:.0f} s: {', '.join(missing)}"
+                )
+            time.sleep(0.01)
+
+    # -- stop, loss, timeouts -----------------------------------------------------------
+    def check_stop(self, sources: Iterable[str] | None = None) -> None:
+        """Raise Stopping on a stop request, ParticipantLost if one of ``sources`` is gone."""
+        if self.stop.is_set():
+            raise Stopping(self.stop_reason or "stop requested")
+        gone = sorted(self.lost & set(self.watched if sources is None else sources))
+        if gone:
+            raise ParticipantLost(f"participant {', '.join(gone)} vanished (liveliness lost)")
+
+    def check_wake(self, box: Inbox) -> None:
+        self.check_stop(box.sources)
+        if box.timed_out:
+            box.timed_out = False
+            raise WaitTimeout(f"no message on {box.key} for {box.timeout_s:g} s")
+
+    def reject(self, key: str, err: Exception) -> None:
+        """Count a malformed message; log at most one line per second."""
+        self.rejected += 1
+        now = time.monotonic()
+        if now - self._reject_logged > 1.0:
+            self._reject_logged = now
+            self.log.warning("rejected message", key=key, error=str(err), rejected=self.rejected)
+
+    def _poke(self) -> None:
+        with contextlib.suppress(OSError):
+            os.write(self._wake_w, b"\0")
+
+    def _alarm_loop(self) -> None:
+        while not self._closed:
+            r, _, _ = select.select([self._wake_r], [], [], _ALARM_PERIOD_S)
+            if r:
+                try:
+                    os.read(self._wake_r, 512)
+                except OSError:
+                    return
+            if self._parent and os.getppid() != self._parent and not self.stop.is_set():
+                self.stop_reason = "launcher exited"
+                self.stop.set()
+            now = time.monotonic()
+            for box in list(self.inboxes):
+                since = box.waiting_since
+                if since is None:
+                    continue
+                late = now - since > box.timeout_s
+                if late:
+                    box.timed_out = True
+                if late or self.stop.is_set() or box.sources & self.lost:
+                    self._wake(box)
+
+    def _wake(self, box: Inbox) -> None:
+        with contextlib.suppress(zenoh.ZError):
+            self.session.put(
+                box.wake_key, b"", attachment=WAKE, allowed_destination=zenoh.Locality.SESSION_LOCAL
+            )
+
+    def _install_signals(self) -> None:
+        self._old_wakeup = signal.set_wakeup_fd(self._wake_w, warn_on_full_buffer=False)
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.stop_reason = f"{signal.Signals(signum).name} received"
+        self.stop.set()
+        self._poke()
+
+    def _uninstall(self) -> None:
+        signal.set_wakeup_fd(self._old_wakeup)
+        for fd in (self._wake_r, self._wake_w):
+            os.close(fd)
+
+    # -- lifecycle ----------------------------------------------------------------------
+    def close(self) -> None:
+        """Close the session (a zenoh-python process that exits unclosed hangs: DESIGN §9)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._poke()
+        try:
+            self.session.close()
+        except zenoh.ZError as e:
+            self.log.warning("session close failed", error=str(e))
+        self._alarm.join(timeout=1.0)
+        self._uninstall()
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,214 @@
+"""Service configuration from flags, environment and a TOML file — declared once.
+
+Precedence: command-line flag > environment variable (``QDD_<NAME>``) > config file
+(``--config FILE`` / ``QDD_CONFIG``, a TOML table of the same names) > default.
+Everything is validated at start-up; an invalid value raises :class:`ConfigError` naming the
+option, the source it came from and what is accepted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import re
+import tomllib
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from proto.errors import ProtoError
+from proto.keys import check_hand_id
+from services.errors import ConfigError
+
+ENV_PREFIX = "QDD_"
+CLOCKS = ("lockstep", "realtime")
+MODES = ("client", "peer")
+
+
+def _endpoints(s: str) -> tuple[str, ...]:
+    eps = tuple(e.strip() for e in s.split(",") if e.strip())
+    for e in eps:
+        if not re.match(r"^(tcp|udp|tls|quic|unixsock-stream)/\S+$", e):
+            raise ValueError(f"{e!r} is not a Zenoh endpoint like tcp/127.0.0.1:7447")
+    return eps
+
+
+def _hand_id(s: str) -> str:
+    try:
+        return check_hand_id(s)
+    except ProtoError as e:
+        raise ValueError(str(e)) from None
+
+
+def _choice(*choices: str) -> Callable[[str], str]:
+    def parse(s: str) -> str:
+        if s not in choices:
+            raise ValueError(f"must be one of {', '.join(choices)}")
+        return s
+
+    return parse
+
+
+def _positive(kind: type) -> Callable[[str], Any]:
+    def parse(s: str) -> Any:
+        v = kind(s)
+        if not v > 0:
+            raise ValueError("must be > 0")
+        return v
+
+    return parse
+
+
+def _sets(s: str) -> tuple[str, ...]:
+    items = tuple(x.strip() for x in s.split(";") if x.strip())
+    for x in items:
+        if "=" not in x:
+            raise ValueError(f"{x!r} is not key=value")
+    return items
+
+
+def _bool(s: str) -> bool:
+    low = str(s).lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise ValueError("must be true or false")
+
+
+@dataclasses.dataclass(frozen=True)
+class Option:
+    name: str
+    parse: Callable[[str], Any]
+    default: Any
+    help: str
+
+
+OPTIONS: tuple[Option, ...] = (
+    Option("hand_id", _hand_id, "h0", "hand id: every stream lives under hand/{id}/"),
+    Option("connect", _endpoints, ("tcp/127.0.0.1:7447",), "Zenoh endpoint(s), comma-separated"),
+    Option("mode", _choice(*MODES), "client", "Zenoh session mode (client: via the router)"),
+    Option("zenoh_config", str, "", "extra Zenoh JSON5 config file (default: the packaged one)"),
+    Option("clock", _choice(*CLOCKS), "lockstep", "lockstep (physics is the clock) or realtime"),
+    Option("scenario", str, "press", "scenario name (see `qddhand scenarios`) or a TOML path"),
+    Option("seed", int, 0, "random seed of the scenario's randomised ranges"),
+    Option("set", _sets, (), "scenario overrides key=value, ';'-separated"),
+    Option("params", str, "", "hand parameter TOML file (default: the paper's hand)"),
+    Option("record", _bool, True, "physics waits for the recorder before the first tick"),
+    Option("record_dir", str, "recordings", "directory for the recorder's MCAP files"),
+    Option("record_path", str, "", "exact MCAP output path (overrides record_dir)"),
+    Option("timeout_s", _positive(float), 10.0, "longest wait for any one message"),
+    Option("startup_timeout_s", _positive(float), 30.0, "longest wait for every participant"),
+    Option("health_hz", _positive(float), 4.0, "health messages per second"),
+    Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
+)
+_BY_NAME = {o.name: o for o in OPTIONS}
+
+
+@dataclasses.dataclass(frozen=True)
+class ServiceConfig:
+    """The validated configuration of one service process."""
+
+    service: str
+    finger: int | None
+    hand_id: str
+    connect: tuple[str, ...]
+    mode: str
+    zenoh_config: str
+    clock: str
+    scenario: str
+    seed: int
+    set: tuple[str, ...]
+    params: str
+    record: bool
+    record_dir: str
+    record_path: str
+    timeout_s: float
+    startup_timeout_s: float
+    health_hz: float
+    log_level: str
+    sources: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
+
+    @property
+    def name(self) -> str:
+        """The service instance name (``foc0`` for ``foc --finger 0``)."""
+        return f"{self.service}{self.finger}" if self.finger is not None else self.service
+
+    def overrides(self) -> dict[str, str]:
+        """The ``--set`` overrides as a dict."""
+        return dict(x.split("=", 1) for x in self.set)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("sources")
+        return d
+
+
+def add_arguments(parser: argparse.ArgumentParser, names: Sequence[str] | None = None) -> None:
+    """Add the service options as ``--flag`` arguments (default None: unset)."""
+    parser.add_argument("--config", help="TOML file of options (env QDD_CONFIG)")
+    for o in OPTIONS:
+        if names is not None and o.name not in names:
+            continue
+        flag = "--" + o.name.replace("_", "-")
+        shown = ",".join(o.default) if isinstance(o.default, tuple) else o.default
+        extra = f" [env {ENV_PREFIX}{o.name.upper()}; default {shown!s}]"
+        if o.name == "set":
+            parser.add_argument(flag, action="append", metavar="KEY=VALUE", help=o.help + extra)
+        else:
+            parser.add_argument(flag, help=o.help + extra)
+
+
+def resolve(
+    service: str,
+    args: argparse.Namespace | None = None,
+    env: Mapping[str, str] | None = None,
+    finger: int | None = None,
+) -> ServiceConfig:
+    """Merge defaults, config file, environment and flags; validate everything."""
+    env = os.environ if env is None else env
+    args = args or argparse.Namespace()
+    raw: dict[str, tuple[Any, str]] = {o.name: (o.default, "default") for o in OPTIONS}
+    cfg_path = getattr(args, "config", None) or env.get(ENV_PREFIX + "CONFIG")
+    if cfg_path:
+        for k, v in _read_file(cfg_path).items():
+            if k not in _BY_NAME:
+                raise ConfigError(
+                    f"{cfg_path}: unknown option {k!r} (known: {', '.join(_BY_NAME)})"
+                )
+            raw[k] = (v, f"config file {cfg_path}")
+    for o in OPTIONS:
+        ev = env.get(ENV_PREFIX + o.name.upper())
+        if ev is not None and ev != "":
+            raw[o.name] = (ev, f"environment {ENV_PREFIX}{o.name.upper()}")
+        fv = getattr(args, o.name, None)
+        if fv is not None:
+            raw[o.name] = (";".join(fv) if o.name == "set" else fv, f"flag --{o.name}")
+    values: dict[str, Any] = {}
+    for o in OPTIONS:
+        v, src = raw[o.name]
+        if src == "default":
+            values[o.name] = v
+            continue
+        if isinstance(v, list):  # TOML arrays for connect / set
+            v = (";" if o.name == "set" else ",").join(map(str, v))
+        try:
+            values[o.name] = o.parse(str(v))
+        except ValueError as e:
+            raise ConfigError(f"invalid {o.name} from {src}: {e}") from None
+    if service == "foc" and (finger is None or not 0 <= finger <= 7):
+        raise ConfigError("foc needs --finger N (0 or 1 for this hand)")
+    sources = {o.name: raw[o.name][1] for o in OPTIONS}
+    return ServiceConfig(service=service, finger=finger, sources=sources, **values)
+
+
+def _read_file(path: str) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise ConfigError(f"config file {path} is not valid TOML: {e}") from None
+    return data

@@ -1,0 +1,57 @@
+"""Lockstep waits: gather exactly one message per finger for a given tick.
+
+Messages for a later tick (within ``horizon``) are kept for later; duplicates, unknown
+fingers and ticks beyond the horizon are rejected and counted. Older ticks are dropped —
+counted as rejected where every tick is consumed (``count_stale``), silently where the
+reader samples a subset of ticks (the coordinator reads every 5th encoder reading).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from services.shell.bus import Inbox
+
+
+class TickCollector:
+    def __init__(
+        self, inbox: Inbox, fingers: Sequence[int], horizon: int = 50, count_stale: bool = True
+    ) -> None:
+        self.inbox = inbox
+        self.index = {f: i for i, f in enumerate(fingers)}
+        self.n = len(fingers)
+        self.horizon = horizon
+        self.count_stale = count_stale
+        self.pending: dict[int, list[Any]] = {}
+
+    def collect(self, tick: int) -> list[Any]:
+        """Block until every finger's message of ``tick`` is in; returns them in finger order."""
+        slot = self.pending.pop(tick, None) or [None] * self.n
+        get, index, bus = self.inbox.get, self.index, self.inbox.bus
+        missing = slot.count(None)
+        while missing:
+            msg = get()
+            i = index.get(msg.finger)
+            t = msg.tick
+            if i is None:
+                bus.reject(self.inbox.key, ValueError(f"finger {msg.finger} is not served here"))
+            elif t == tick:
+                if slot[i] is None:
+                    slot[i] = msg
+                    missing -= 1
+                else:
+                    bus.reject(
+                        self.inbox.key, ValueError(f"duplicate tick {t} finger {msg.finger}")
+                    )
+            elif tick < t <= tick + self.horizon:
+                later = self.pending.setdefault(t, [None] * self.n)
+                if later[i] is None:
+                    later[i] = msg
+                else:
+                    bus.reject(
+                        self.inbox.key, ValueError(f"duplicate tick {t} finger {msg.finger}")
+                    )
+            elif t > tick or self.count_stale:
+                bus.reject(self.inbox.key, ValueError(f"tick {t} out of order (expected {tick})"))
+        return slot

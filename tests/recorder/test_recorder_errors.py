@@ -1,0 +1,90 @@
+import pytest
+from mcap.writer import Writer
+
+from recorder import synthetic
+from recorder.errors import RecordingError
+from recorder.reader import open_recording
+from recorder.tools import digest, export_csv, info
+
+
+def _foreign(path, schema_encoding="protobuf", message_encoding="protobuf"):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("foo.Bar", schema_encoding, b"\x00")
+        cid = w.register_channel("hand/h0/finger/0/rotor", message_encoding, sid)
+        w.add_message(cid, 1, b"\x01", 1)
+        w.add_metadata("session", {"scenario": '"press"'})
+        w.finish()
+    return path
+
+
+def test_directory(tmp_path):
+    with pytest.raises(RecordingError, match="is a directory"):
+        open_recording(tmp_path)
+
+
+def test_missing(tmp_path):
+    with pytest.raises(RecordingError, match="no such recording"):
+        info(tmp_path / "nope.mcap")
+
+
+def test_empty(tmp_path):
+    (tmp_path / "e.mcap").write_bytes(b"")
+    with pytest.raises(RecordingError, match="empty"):
+        digest(tmp_path / "e.mcap")
+
+
+def test_not_mcap(tmp_path):
+    (tmp_path / "t.mcap").write_text("just some text\n")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        open_recording(tmp_path / "t.mcap")
+
+
+def test_truncated_suggests_recover(tmp_path):
+    p = tmp_path / "s.mcap"
+    synthetic.write_session(p, ticks=20)
+    data = p.read_bytes()
+    for size in (8, 100, len(data) // 2, len(data) - 1):
+        p.write_bytes(data[:size])
+        with pytest.raises(RecordingError, match=r"truncated.*qddhand recover"):
+            open_recording(p)
+
+
+def test_foreign_schema_encoding(tmp_path):
+    p = _foreign(tmp_path / "f.mcap", message_encoding="msgpack")
+    with pytest.raises(
+        RecordingError, match=r"not a qddhand recording.*schema encoding 'protobuf'"
+    ):
+        open_recording(p)
+
+
+def test_foreign_message_encoding(tmp_path):
+    p = _foreign(tmp_path / "f.mcap", schema_encoding="jsonschema")
+    with pytest.raises(RecordingError, match="message encoding 'protobuf'"):
+        export_csv(p, tmp_path / "out")
+
+
+def test_foreign_schema_version(tmp_path):
+    p = tmp_path / "f.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema(
+            "qddhand.rotor", "jsonschema", b'{"properties": {"v": {"const": 9}}}'
+        )
+        w.register_channel("hand/h0/finger/0/rotor", "msgpack", sid)
+        w.add_metadata("session", {})
+        w.finish()
+    with pytest.raises(RecordingError, match="schema version 9"):
+        open_recording(p)
+
+
+def test_mcap_without_session_metadata(tmp_path):
+    p = tmp_path / "f.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.finish()
+    with pytest.raises(RecordingError, match="no 'session' metadata"):
+        open_recording(p)
