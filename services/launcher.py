@@ -187,10 +187,12 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     stack = Stack(env, log_dir)
     say = (lambda s: None) if opts.quiet else out
     interrupted: list[int] = []
-    old = {
-        sig: signal.signal(sig, lambda n, f: interrupted.append(n))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        old = {
+            sig: signal.signal(sig, lambda n, f: interrupted.append(n))
+            for sig in (signal.SIGINT, signal.SIGTERM)
+        }
     operator = None
     failed = ""
     try:

@@ -1,0 +1,236 @@
+"""Round trip and JSON Schema of every message type of the wire contract."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from typing import Any
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_proto_factories import example, strategy_for, wire
+
+from proto import messages as m
+from proto.message import VERSION_KEY
+
+BY_NAME = pytest.mark.parametrize("cls", m.ALL_MESSAGES, ids=lambda c: c.__name__)
+HAS_JSONSCHEMA = importlib.util.find_spec("jsonschema") is not None
+
+
+def _validate(value: Any, schema: dict, where: str = "$") -> None:
+    """A tiny validator for the JSON Schema subset proto emits (used when jsonschema is absent).
+
+    Fails loudly on any keyword it does not know, so the check cannot silently go stale.
+    """
+    known = {
+        "$schema",
+        "title",
+        "description",
+        "type",
+        "properties",
+        "required",
+        "additionalProperties",
+        "maxProperties",
+        "minimum",
+        "maximum",
+        "maxLength",
+        "enum",
+        "const",
+        "items",
+        "minItems",
+        "maxItems",
+    }
+    assert set(schema) <= known, f"{where}: unknown schema keywords {set(schema) - known}"
+    t = schema.get("type")
+    if t == "object":
+        assert isinstance(value, dict), where
+        props = schema.get("properties", {})
+        for r in schema.get("required", []):
+            assert r in value, f"{where}: missing {r}"
+        addl = schema.get("additionalProperties", True)
+        for k, v in value.items():
+            if k in props:
+                _validate(v, props[k], f"{where}.{k}")
+            elif addl is False:
+                raise AssertionError(f"{where}: additional property {k}")
+            elif isinstance(addl, dict):
+                _validate(v, addl, f"{where}[{k!r}]")
+        if "maxProperties" in schema:
+            assert len(value) <= schema["maxProperties"], where
+    elif t == "array":
+        assert isinstance(value, list), where
+        assert len(value) >= schema.get("minItems", 0), where
+        assert len(value) <= schema.get("maxItems", math.inf), where
+        for i, x in enumerate(value):
+            _validate(x, schema["items"], f"{where}[{i}]")
+    elif t == "integer":
+        assert type(value) is int, where
+    elif t == "number":
+        assert type(value) in (int, float) and math.isfinite(value), where
+    elif t == "boolean":
+        assert type(value) is bool, where
+    elif t == "string":
+        assert type(value) is str, where
+        assert len(value) <= schema["maxLength"], where
+    else:
+        assert t is None, f"{where}: unknown type {t}"
+    if "minimum" in schema:
+        assert value >= schema["minimum"], where
+    if "maximum" in schema:
+        assert value <= schema["maximum"], where
+    if "enum" in schema:
+        assert value in schema["enum"], where
+    if "const" in schema:
+        assert value == schema["const"] and type(value) is type(schema["const"]), where
+
+
+def _check_valid(cls: type, payload: bytes) -> None:
+    doc = msgpack.unpackb(payload, raw=False)
+    schema = cls.json_schema()
+    _validate(doc, schema)
+    if HAS_JSONSCHEMA:
+        import jsonschema
+
+        jsonschema.validate(doc, schema)
+
+
+@BY_NAME
+def test_roundtrip_example(cls: type) -> None:
+    x = example(cls)
+    payload = x.encode()
+    assert isinstance(payload, bytes)
+    assert len(payload) <= cls.MAX_BYTES
+    y = cls.decode(payload)
+    assert y == x
+    assert type(y) is cls
+    # decoding accepts every buffer type the Zenoh bindings may hand over
+    assert cls.decode(bytearray(payload)) == x
+    assert cls.decode(memoryview(payload)) == x
+    # the wire form is the declared fields plus v
+    assert msgpack.unpackb(payload, raw=False) == wire(cls)
+
+
+@BY_NAME
+def test_to_dict_has_no_version_and_is_json(cls: type) -> None:
+    x = example(cls)
+    d = x.to_dict()
+    assert VERSION_KEY not in d
+    assert list(d) == [n for n, _ in cls.KINDS]
+    assert json.loads(json.dumps(d)) == d
+    assert cls.from_mapping({**d, VERSION_KEY: cls.VERSION}) == x
+
+
+@BY_NAME
+def test_json_schema_shape(cls: type) -> None:
+    s = cls.json_schema()
+    names = [n for n, _ in cls.KINDS]
+    assert s["type"] == "object"
+    assert s["$schema"].startswith("https://json-schema.org/")
+    assert s["title"] == f"qddhand.{cls.NAME}"
+    assert s["additionalProperties"] is False
+    assert s["required"] == [*names, VERSION_KEY]
+    assert set(s["properties"]) == {*names, VERSION_KEY}
+    assert s["properties"][VERSION_KEY]["const"] == cls.VERSION
+    assert s["description"]
+    for n in ("tick", "t_ns"):
+        assert s["properties"][n]["type"] == "integer"
+        assert s["properties"][n]["minimum"] == 0
+    json.dumps(s)  # serialisable as written into MCAP
+
+
+def test_nested_record_schema() -> None:
+    s = m.GroundTruth.json_schema()["properties"]["objects"]
+    assert s["type"] == "array"
+    assert s["maxItems"] == 32
+    rec = s["items"]
+    assert rec["type"] == "object"
+    assert rec["additionalProperties"] is False
+    assert rec["required"] == [n for n, _ in m.ObjectState.KINDS]
+    assert VERSION_KEY not in rec["properties"]
+    assert "$schema" not in rec
+
+
+def test_schema_details() -> None:
+    props = m.RotorState.json_schema()["properties"]
+    assert props["angle_rad"]["minItems"] == props["angle_rad"]["maxItems"] == 2
+    assert props["angle_rad"]["items"]["type"] == "number"
+    assert "finite" in props["angle_rad"]["items"]["description"]
+    assert m.ControlRequest.json_schema()["properties"]["op"]["enum"] == [
+        "set_task",
+        "set_gains",
+        "stop",
+    ]
+    fp = m.GroundTruth.json_schema()["properties"]["fingertip_m"]
+    assert fp["items"]["minItems"] == fp["items"]["maxItems"] == 2
+
+
+@BY_NAME
+def test_example_validates_against_schema(cls: type) -> None:
+    _check_valid(cls, example(cls).encode())
+
+
+@pytest.mark.skipif(not HAS_JSONSCHEMA, reason="jsonschema not installed (structural check used)")
+def test_schemas_are_valid_draft_2020_12() -> None:
+    import jsonschema
+
+    for cls in m.ALL_MESSAGES:
+        jsonschema.Draft202012Validator.check_schema(cls.json_schema())
+
+
+@settings(
+    max_examples=60, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow]
+)
+@given(data=st.data())
+def test_roundtrip_generated(data: st.DataObject) -> None:
+    """Hypothesis-generated instances (every numeric field over its full bound)."""
+    cls = data.draw(st.sampled_from(m.ALL_MESSAGES))
+    x = data.draw(strategy_for(cls))
+    payload = x.encode()
+    assert cls.decode(payload) == x
+    assert VERSION_KEY not in x.to_dict()
+    _check_valid(cls, payload)
+
+
+def test_numpy_arrays_encode_like_tuples() -> None:
+    np = pytest.importorskip("numpy")
+    x = m.RotorState(
+        tick=1,
+        t_ns=1,
+        finger=0,
+        angle_rad=np.array([0.5, -0.5]),
+        velocity_rad_s=np.array([1.0, 2.0]),
+    )
+    y = m.RotorState.decode(x.encode())
+    assert y.angle_rad == (0.5, -0.5)
+    assert y.velocity_rad_s == (1.0, 2.0)
+
+
+def test_int_is_accepted_for_float_and_becomes_float() -> None:
+    d = wire(m.TorqueCommand)
+    d["torque_nm"] = [1, -2]
+    x = m.TorqueCommand.decode(msgpack.packb(d))
+    assert x.torque_nm == (1.0, -2.0)
+    assert all(type(v) is float for v in x.torque_nm)
+
+
+def test_decoded_arrays_are_tuples() -> None:
+    x = m.GroundTruth.decode(example(m.GroundTruth).encode())
+    assert type(x.fingertip_m) is tuple
+    assert all(type(r) is tuple for r in x.fingertip_m)
+    assert type(x.objects) is tuple
+    assert type(x.objects[0]) is m.ObjectState
+    hash(m.RotorState.decode(example(m.RotorState).encode()))
+
+
+def test_boundaries_are_inclusive() -> None:
+    d = wire(m.RotorState)
+    d["tick"] = 2**62
+    d["t_ns"] = 2**63 - 1
+    d["finger"] = 7
+    d["angle_rad"] = [1e9, -1e9]
+    x = m.RotorState.decode(msgpack.packb(d))
+    assert x.tick == 2**62
+    assert x.angle_rad == (1e9, -1e9)

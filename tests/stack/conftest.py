@@ -1,0 +1,81 @@
+"""Fixtures for multi-process tests: real router and services on loopback, one hand id and
+port per test, and a check that no process of the test is left behind, pass or fail."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+
+from services.launcher import free_port
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def processes_with_env(var: str, value: str) -> list[int]:
+    """PIDs whose environment has ``var=value`` (how a test finds every process it started)."""
+    needle = f"{var}={value}".encode()
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            if needle in (d / "environ").read_bytes().split(b"\0"):
+                out.append(int(d.name))
+        except OSError:
+            continue
+    return out
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def wait_for(pred, timeout_s: float, what: str, interval_s: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+@pytest.fixture
+def hand_id() -> str:
+    """A hand id of its own, and afterwards: no process with it may remain."""
+    hid = "t" + uuid.uuid4().hex[:10]
+    yield hid
+    left = processes_with_env("QDD_HAND_ID", hid)
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f"processes left behind: {[cmdline(p) for p in left]}"
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
+    """Start ``qddhand ARGS`` (the venv's interpreter) in the background."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "services", *args],
+        cwd=REPO,
+        env={**os.environ, **(env or {})},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kw,
+    )

@@ -1,0 +1,234 @@
+"""Failure paths of the lockstep stack: killed services, malformed input, signals."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+
+import msgpack
+import pytest
+import zenoh
+from conftest import processes_with_env, qddhand, wait_for
+
+from proto import keys
+from proto import messages as m
+from recorder.reader import open_recording
+
+pytestmark = pytest.mark.stack
+
+
+def client(port: int) -> zenoh.Session:
+    conf = zenoh.Config.from_json5(
+        '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
+    )
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    return zenoh.open(conf)
+
+
+def service_pid(hand_id: str, needle: str) -> int | None:
+    for pid in processes_with_env("QDD_HAND_ID", hand_id):
+        cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
+        if needle in cmd:
+            return pid
+    return None
+
+
+def alive(session: zenoh.Session, hand_id: str, name: str) -> bool:
+    return any(r.ok for r in session.liveliness().get(keys.alive(hand_id, name), timeout=1.0))
+
+
+@pytest.mark.parametrize("victim", ["foc --finger 1", "coordinator", "physics"])
+def test_killed_service_ends_run_with_clear_error(hand_id, port, tmp_path, victim):
+    p = qddhand(
+        "run",
+        "press",
+        "--set",
+        "duration_s=60",
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--no-record",
+        "--log-dir",
+        str(tmp_path),
+        "--timeout-s",
+        "3",
+    )
+    try:
+        wait_for(
+            lambda: (
+                (tmp_path / "physics.log").exists()
+                and "running" in (tmp_path / "physics.log").read_text()
+            ),
+            30,
+            "the run to start",
+        )
+        time.sleep(0.5)
+        pid = service_pid(hand_id, f"service {victim}")
+        assert pid, f"no process for {victim}"
+        t0 = time.monotonic()
+        os.kill(pid, signal.SIGKILL)
+        out, _ = p.communicate(timeout=20)
+        took = time.monotonic() - t0
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 2, out
+    assert "error: service" in out
+    assert took < 10, f"took {took:.1f} s to end the run"
+
+
+GARBAGE = [
+    b"\xc1",  # never valid msgpack
+    b"\x00\x01\x02 not msgpack at all",
+    msgpack.packb([1, 2, 3]),
+    msgpack.packb({"v": 1, "tick": "zero"}),
+    msgpack.packb({"v": 99, "tick": 1, "t_ns": 1}),
+    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [float("nan"), 0.0]}),
+    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [1e30, 0.0]}),
+    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [0.0]}),
+    b"\x92" * 70000,  # oversized
+]
+
+
+def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, port, tmp_path):
+    rec = tmp_path / "hostile.mcap"
+    p = qddhand(
+        "run",
+        "press",
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--record-path",
+        str(rec),
+        "--log-dir",
+        str(tmp_path),
+    )
+    subscribed = [keys.rotor(hand_id, f) for f in range(2)]
+    subscribed += [keys.command(hand_id, f) for f in range(2)]
+    subscribed += [keys.applied(hand_id, f) for f in range(2)]
+    subscribed += [keys.encoder(hand_id, f) for f in range(2)]
+    rng = random.Random(1)
+    try:
+        session = wait_for(lambda: _try_client(port), 20, "the router")
+        try:
+            wait_for(lambda: alive(session, hand_id, "coordinator"), 20, "the coordinator")
+            replies = []
+            for _ in range(30):
+                for key in subscribed:
+                    session.put(key, rng.choice(GARBAGE))
+                session.put(keys.rotor(hand_id, 0), rng.randbytes(64))
+                time.sleep(0.01)
+            # the control queryable answers, accepted or with a reason
+            for req, want in (
+                (
+                    m.ControlRequest(
+                        tick=0, t_ns=0, op="set_gains", task="", finger=1, params={"k_x": 120.0}
+                    ),
+                    True,
+                ),
+                (
+                    m.ControlRequest(
+                        tick=0, t_ns=0, op="set_gains", task="", finger=0, params={"k_z": 1.0}
+                    ),
+                    False,
+                ),
+            ):
+                for r in session.get(keys.control(hand_id), payload=req.encode(), timeout=5.0):
+                    replies.append((m.ControlReply.decode(r.ok.payload.to_bytes()), want))
+            for r in session.get(keys.control(hand_id), payload=b"\xc1", timeout=5.0):
+                replies.append((m.ControlReply.decode(r.ok.payload.to_bytes()), False))
+        finally:
+            session.close()
+        out, _ = p.communicate(timeout=60)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 0, out
+    assert len(replies) == 3
+    for reply, want in replies:
+        assert reply.accepted is want, reply
+    assert "k_z" in replies[1][0].reason
+    health = {}
+    for key, _, msg in open_recording(rec).decoded(
+        [keys.health(hand_id, s) for s in ("physics", "foc0", "foc1", "coordinator")]
+    ):
+        health[msg.service] = msg
+    for service in ("physics", "foc0", "foc1", "coordinator"):
+        assert health[service].rejected > 0, service
+
+
+def _try_client(port):
+    try:
+        return client(port)
+    except zenoh.ZError:
+        return None
+
+
+@pytest.mark.parametrize("service", ["router", "physics", "foc", "coordinator", "recorder"])
+def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, service):
+    env = {
+        "QDD_HAND_ID": hand_id,
+        "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
+        "QDD_RECORD_PATH": str(tmp_path / "r.mcap"),
+    }
+    router = qddhand("service", "router", env=env)
+    procs = [router]
+    try:
+        wait_for(lambda: _try_client(port), 20, "the router").close()
+        if service == "router":
+            target = router
+        else:
+            extra = ["--finger", "0"] if service == "foc" else []
+            target = qddhand("service", service, *extra, env=env)
+            procs.append(target)
+        with client(port) as s:
+            name = "foc0" if service == "foc" else service
+            wait_for(lambda: alive(s, hand_id, name), 20, f"{name} alive")
+        t0 = time.monotonic()
+        target.send_signal(signal.SIGTERM)
+        target.wait(timeout=5)
+        took = time.monotonic() - t0
+        out = target.stdout.read()
+    finally:
+        for q in procs:
+            q.kill()
+            q.wait()
+    assert target.returncode == 0, out
+    assert "stopping" in out and "SIGTERM" in out
+    assert took < 1.0, f"{service} took {took:.2f} s"
+
+
+def test_launcher_interrupt_stops_everything(hand_id, port, tmp_path):
+    p = qddhand(
+        "run",
+        "press",
+        "--set",
+        "duration_s=60",
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--no-record",
+        "--log-dir",
+        str(tmp_path),
+    )
+    try:
+        wait_for(
+            lambda: (
+                (tmp_path / "physics.log").exists()
+                and "running" in (tmp_path / "physics.log").read_text()
+            ),
+            30,
+            "the run to start",
+        )
+        p.send_signal(signal.SIGINT)
+        out, _ = p.communicate(timeout=10)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 2
+    assert "interrupted" in out
