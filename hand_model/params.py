@@ -288,11 +288,13 @@ def load_params(
     Raises ParamError naming the field on unknown keys, wrong types and invalid values."""
     data = DEFAULT_PARAMS.to_dict()
     if path is not None:
-        with open(path, "rb") as f:
-            try:
+        try:
+            with open(path, "rb") as f:
                 table = tomllib.load(f)
-            except tomllib.TOMLDecodeError as exc:
-                raise ParamError(f"{os.fspath(path)}: invalid TOML: {exc}") from None
+        except OSError as exc:
+            raise ParamError(f"{os.fspath(path)}: cannot read: {exc.strerror}") from None
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise ParamError(f"{os.fspath(path)}: invalid TOML: {exc}") from None
         _merge(data, table, "")
     for dotted, value in (overrides or {}).items():
         _apply_override(data, dotted, value)

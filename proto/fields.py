@@ -155,7 +155,9 @@ class StrMap:
         out = {}
         for k, x in v.items():
             if type(k) is not str or len(k) > self.key_max_len:
-                raise _fail(where, "keys must be strings of at most 128 characters", k)
+                raise _fail(
+                    where, f"keys must be strings of at most {self.key_max_len} characters", k
+                )
             out[k] = self.value.check(x, f"{where}[{k!r}]")
         return out
 

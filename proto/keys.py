@@ -11,13 +11,13 @@ from proto import messages as m
 from proto.errors import ProtoError
 
 ROOT = "hand"
-_ID = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
-_SERVICE = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+_SERVICE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 
 
 def check_hand_id(hand_id: str) -> str:
     """Validate a hand id (it becomes a key segment)."""
-    if not isinstance(hand_id, str) or not _ID.match(hand_id):
+    if not isinstance(hand_id, str) or not _ID.fullmatch(hand_id):
         raise ProtoError(f"hand id must match [A-Za-z0-9_-]{{1,32}} (got {hand_id!r})")
     return hand_id
 
@@ -96,7 +96,7 @@ def control(hand_id: str) -> str:
 
 
 def _service(name: str) -> str:
-    if not _SERVICE.match(name):
+    if not _SERVICE.fullmatch(name):
         raise ProtoError(f"service name must match [a-z][a-z0-9_]{{0,31}} (got {name!r})")
     return name
 
@@ -127,7 +127,7 @@ def message_type(key: str) -> type:
     """The message type published on ``key``; ProtoError for a key outside the contract."""
     _, suffix = split(key)
     for pattern, cls in _PATTERNS:
-        if pattern.match(suffix):
+        if pattern.fullmatch(suffix):
             return cls
     raise ProtoError(f"no message type is published on {key!r}")
 

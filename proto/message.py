@@ -62,15 +62,15 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     convert = tuple((n, not isinstance(k, (Int, Float, Bool, Str))) for n, k in kinds)
     qual = cls.__name__
 
+    allowed = names | {VERSION_KEY} if version is not None else names
+
     def from_mapping(klass: type, m: Any, where: str = qual) -> Any:
-        if len(m) != len(kinds) + (version is not None) or not names.issuperset(
-            k for k in m if k != VERSION_KEY
-        ):
-            missing = sorted(names - set(m))
-            if missing:
-                raise ProtoError(f"{where}.{missing[0]}: missing field")
-            extra = sorted(str(k) for k in m if k not in names and k != VERSION_KEY)
-            raise ProtoError(f"{where}.{extra[0]}: unknown field")
+        if len(m) != len(allowed) or not allowed.issuperset(m):
+            extra = sorted(str(k) for k in m if k not in allowed)
+            if extra:
+                raise ProtoError(f"{where}.{extra[0]}: unknown field")
+            missing = sorted(allowed - set(m))
+            raise ProtoError(f"{where}.{missing[0]}: missing field")
         vals = [kind.check(m[n], f"{where}.{n}") for n, kind in kinds]
         return klass(*vals)
 

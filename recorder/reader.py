@@ -72,7 +72,7 @@ def is_complete(path: Path) -> bool:
 def _truncated(p: Path, detail: str = "") -> RecordingError:
     return RecordingError(
         f"{p} is truncated or unfinished ({p.stat().st_size} bytes{detail}): the recorder "
-        f"did not close it. Salvage its complete chunks with `qddhand recover {p} OUT.mcap`"
+        f"did not close it. Salvage its complete chunks with `qddhand recover {p} -o OUT.mcap`"
     )
 
 

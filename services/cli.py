@@ -151,11 +151,19 @@ def build_parser() -> argparse.ArgumentParser:
     cfgmod.add_arguments(s)
     s.set_defaults(fn=cmd_service)
 
-    s = sub.add_parser("scenarios", help="list the scenarios, one line each")
+    s = sub.add_parser(
+        "scenarios",
+        help="list the scenarios, one line each",
+        description="List the packaged scenarios (scenarios/*.toml) with their one-line "
+        "description. Run one with `qddhand run NAME`.",
+    )
     s.set_defaults(fn=cmd_scenarios)
 
     s = sub.add_parser(
-        "params", help="print the hand parameters (the paper's hand, or FILE) and derived values"
+        "params",
+        help="print the hand parameters (the paper's hand, or FILE) and derived values",
+        description="Print the hand parameters as JSON: the paper's hand by default, or FILE "
+        "(a TOML file overriding any of them), plus derived values (K_t, torque limit).",
     )
     s.add_argument("file", nargs="?", help="hand parameter TOML file")
     s.set_defaults(fn=cmd_params)

@@ -230,9 +230,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         return RunResult(EXIT_ERROR, verdict, events, record_path, str(log_dir), "interrupted")
     if failed:
         code = stack.procs[failed].returncode
-        out(
-            f"error: service {failed} exited with code {code}; last lines of {log_dir}/{failed}.log:"
-        )
+        out(f"error: service {failed} exited with code {code}; end of {log_dir}/{failed}.log:")
         out(stack.tail(failed))
         return RunResult(EXIT_ERROR, verdict, events, record_path, str(log_dir), failed)
     if verdict is None:

@@ -2,7 +2,7 @@
 
 A scenario is one TOML file in ``scenarios/`` (or any path). Top-level keys::
 
-    name = "press"                  # must match the file name
+    name = "press"                  # shown in recordings and verdicts
     description = "one line shown by `qddhand scenarios`"
     duration_s = 3.0
     [clock]   dt_s = 0.001, impedance_every = 5
@@ -118,14 +118,20 @@ def load_scenario(name_or_path: str, overrides: Mapping[str, str] | None = None)
     if unknown:
         raise ConfigError(f"scenario {path}: unknown key {unknown[0]!r}")
     clock = raw.get("clock", {})
+    if not isinstance(clock, dict):
+        raise ConfigError(f"scenario {path}: [clock] must be a table (dt_s, impedance_every)")
     try:
         duration = float(raw.get("duration_s", 0))
         dt = float(clock.get("dt_s", 0.001))
-        every = int(clock.get("impedance_every", 5))
+        every = clock.get("impedance_every", 5)
     except (TypeError, ValueError) as e:
         raise ConfigError(f"scenario {path}: {e}") from None
-    if not duration > 0:
-        raise ConfigError(f"scenario {path}: duration_s must be > 0")
+    if not 0 < duration <= 3600:
+        raise ConfigError(f"scenario {path}: duration_s must be within (0, 3600] s")
+    if type(every) is not int:
+        raise ConfigError(
+            f"scenario {path}: clock.impedance_every must be an integer (got {every!r})"
+        )
     if not 1e-5 <= dt <= 0.01:
         raise ConfigError(f"scenario {path}: clock.dt_s must be within [1e-5, 0.01] s")
     if not 1 <= every <= 100:

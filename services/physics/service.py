@@ -19,6 +19,7 @@ from services.scenario import load_scenario
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
+from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.params import hand_params
 
@@ -47,6 +48,26 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
     )
 
 
+class PhaseTimes:
+    """Where a lockstep tick's wall time goes in physics (waiting for foc, stepping, publishing)."""
+
+    def __init__(self) -> None:
+        self.wait_s = self.step_s = self.publish_s = 0.0
+
+    def add(self, wait_s: float, step_s: float, publish_s: float) -> None:
+        self.wait_s += wait_s
+        self.step_s += step_s
+        self.publish_s += publish_s
+
+    def summary(self, n: int) -> dict[str, str]:
+        n = max(n, 1)
+        return {
+            "wait_us_per_tick": f"{self.wait_s / n * 1e6:.0f}",
+            "step_us_per_tick": f"{self.step_s / n * 1e6:.0f}",
+            "publish_us_per_tick": f"{self.publish_s / n * 1e6:.0f}",
+        }
+
+
 def participants(cfg: ServiceConfig) -> list[str]:
     """Who physics waits for before tick 0."""
     return (
@@ -68,7 +89,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     rotor_pubs = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
     truth_pub = bus.publisher(keys.truth(h))
     verdict_pub = bus.publisher(keys.verdict(h))
-    applied = bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS)
+    applied = TickCollector(
+        bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS), range(N_FINGERS)
+    )
     stats = LoopStats()
     health = HealthReporter(bus, stats)
     bus.declare_token()
@@ -91,24 +114,18 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
 
         publish(0)
         t_start = time.monotonic()
+        phase = PhaseTimes()
         torques: list = [None] * N_FINGERS
         for k in range(n):
-            got = 0
-            torques[:] = [None] * N_FINGERS
-            while got < N_FINGERS:
-                a = applied.get()
-                if a.tick != k or a.finger >= N_FINGERS or torques[a.finger] is not None:
-                    bus.reject(
-                        applied.key,
-                        ValueError(f"unexpected applied tick {a.tick} finger {a.finger} at {k}"),
-                    )
-                    continue
-                torques[a.finger] = a.torque_nm
-                got += 1
+            t0 = time.perf_counter()
+            torques[:] = [a.torque_nm for a in applied.collect(k)]
+            t1 = time.perf_counter()
             world.step(torques, k * scenario.dt_s)
+            t2 = time.perf_counter()
             publish(k + 1)
             stats.mark(time.monotonic())
             health.poll(k + 1, (k + 1) * dt_ns)
+            phase.add(t1 - t0, t2 - t1, time.perf_counter() - t2)
         wall = time.monotonic() - t_start
         verdict = judge.verdict(scenario.name, n, n * dt_ns)
         verdict_pub.put(verdict)
@@ -118,4 +135,5 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             passed=verdict.passed,
             reason=f'"{verdict.reason}"',
             real_time_factor=f"{scenario.duration_s / wall:.2f}",
+            **phase.summary(n),
         )

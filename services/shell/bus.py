@@ -31,7 +31,6 @@ from services.shell.log import ServiceLog
 
 WAKE = b"qdd-wake"
 _ALARM_PERIOD_S = 0.02
-EXPRESS = os.environ.get("QDD_EXPRESS", "1") == "1"
 
 
 def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
@@ -62,9 +61,7 @@ class Publisher:
     __slots__ = ("_put", "count", "key", "zpub")
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
-        pub = session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, express=EXPRESS
-        )
+        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
         self.zpub = pub
         self._put = pub.put
         self.key = key

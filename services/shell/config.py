@@ -53,8 +53,8 @@ def _choice(*choices: str) -> Callable[[str], str]:
 def _positive(kind: type) -> Callable[[str], Any]:
     def parse(s: str) -> Any:
         v = kind(s)
-        if not v > 0:
-            raise ValueError("must be > 0")
+        if not 0 < v < 1e6:
+            raise ValueError("must be > 0 and finite")
         return v
 
     return parse
@@ -184,7 +184,8 @@ def resolve(
             raw[o.name] = (ev, f"environment {ENV_PREFIX}{o.name.upper()}")
         fv = getattr(args, o.name, None)
         if fv is not None:
-            raw[o.name] = (";".join(fv) if o.name == "set" else fv, f"flag --{o.name}")
+            flag = "--" + o.name.replace("_", "-")
+            raw[o.name] = (";".join(fv) if o.name == "set" else fv, f"flag {flag}")
     values: dict[str, Any] = {}
     for o in OPTIONS:
         v, src = raw[o.name]

@@ -10,7 +10,7 @@ import time
 import msgpack
 import pytest
 import zenoh
-from conftest import processes_with_env, qddhand, wait_for
+from conftest import cmdline, processes_with_env, qddhand, wait_for
 
 from proto import keys
 from proto import messages as m
@@ -29,8 +29,7 @@ def client(port: int) -> zenoh.Session:
 
 def service_pid(hand_id: str, needle: str) -> int | None:
     for pid in processes_with_env("QDD_HAND_ID", hand_id):
-        cmd = open(f"/proc/{pid}/cmdline", "rb").read().replace(b"\0", b" ").decode()
-        if needle in cmd:
+        if needle in cmdline(pid):
             return pid
     return None
 
@@ -153,7 +152,7 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
         assert reply.accepted is want, reply
     assert "k_z" in replies[1][0].reason
     health = {}
-    for key, _, msg in open_recording(rec).decoded(
+    for _, _, msg in open_recording(rec).decoded(
         [keys.health(hand_id, s) for s in ("physics", "foc0", "foc1", "coordinator")]
     ):
         health[msg.service] = msg

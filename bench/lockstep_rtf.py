@@ -1,0 +1,177 @@
+"""Benchmark: real-time factor of the full lockstep stack vs the raw Zenoh round trip.
+
+Runs, in one invocation on this machine:
+  1. a ping-pong between two processes through a router, with the services' own session
+     settings (client mode, packaged JSON5 config) — the baseline: median round trip;
+  2. the full stack (router, physics, foc x2, coordinator, recorder) in lockstep on a 5 s
+     scenario, ``--repeat`` times — the real-time factor (simulated s per wall s) and, from
+     physics' log, where a tick's wall time goes.
+Prints medians and the ratios: tick period / round trip (the best RTF a stack that needs one
+physics<->foc round trip per tick could reach) and the achieved RTF against it.
+
+    ./dev bench lockstep_rtf [--repeat 3] [--duration 5] [--mode client|peer]
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from services.launcher import RunOptions, free_port, run  # noqa: E402
+
+
+def pingpong_role(port: int, role: str, n: int, mode: str) -> None:
+    import zenoh
+
+    from services.shell.bus import zenoh_config
+    from services.shell.config import resolve
+
+    cfg = resolve("bench", env={"QDD_CONNECT": f"tcp/127.0.0.1:{port}", "QDD_MODE": mode})
+    with zenoh.open(zenoh_config(cfg)) as s:
+        inkey, outkey = (
+            ("bench/ping", "bench/pong") if role == "pong" else ("bench/pong", "bench/ping")
+        )
+        pub = s.declare_publisher(outkey, congestion_control=zenoh.CongestionControl.BLOCK)
+        sub = s.declare_subscriber(inkey, zenoh.handlers.FifoChannel(64))
+        deadline = time.monotonic() + 10
+        while not pub.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        payload = b"x" * 120  # the size of an encoder reading
+        if role == "pong":
+            for _ in range(n + 200):
+                pub.put(sub.recv().payload.to_bytes())
+            return
+        for _ in range(200):
+            pub.put(payload)
+            sub.recv()
+        rtts = []
+        for _ in range(n):
+            t = time.perf_counter()
+            pub.put(payload)
+            sub.recv()
+            rtts.append(time.perf_counter() - t)
+        print(" ".join(f"{r * 1e6:.1f}" for r in rtts))
+
+
+def pingpong(n: int, mode: str) -> list[float]:
+    port = free_port()
+    router = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services",
+            "service",
+            "router",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        time.sleep(1.0)
+        args = [sys.executable, __file__, "--role"]
+        pong = subprocess.Popen(
+            [*args, "pong", "--port", str(port), "--n", str(n), "--mode", mode], cwd=REPO
+        )
+        ping = subprocess.run(
+            [*args, "ping", "--port", str(port), "--n", str(n), "--mode", mode],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=True,
+        )
+        pong.wait(timeout=30)
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
+    return [float(x) for x in ping.stdout.split()]
+
+
+def stack_run(duration_s: float, mode: str, tmp: Path, i: int) -> dict[str, float]:
+    import os
+
+    os.environ["QDD_MODE"] = mode
+    log_dir = tmp / f"logs{i}"
+    res = run(
+        RunOptions(
+            scenario="press",
+            hand_id=f"bench{i}",
+            sets=(f"duration_s={duration_s}",),
+            record_path=str(tmp / f"bench{i}.mcap"),
+            log_dir=str(log_dir),
+            quiet=True,
+        ),
+        out=lambda s: None,
+    )
+    if res.code != 0:
+        raise SystemExit(f"stack run failed ({res.failed or res.verdict}); logs in {log_dir}")
+    done = [ln for ln in (log_dir / "physics.log").read_text().splitlines() if 'msg="done"' in ln][
+        -1
+    ]
+    return {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--repeat", type=int, default=3, help="stack runs (median reported)")
+    ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
+    ap.add_argument("--pings", type=int, default=3000, help="ping-pong round trips")
+    ap.add_argument(
+        "--mode", choices=("client", "peer"), default="client", help="Zenoh session mode"
+    )
+    ap.add_argument("--role", help=argparse.SUPPRESS)
+    ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    a = ap.parse_args()
+    if a.role:
+        pingpong_role(a.port, a.role, a.n, a.mode)
+        return
+    print(
+        f"baseline: {a.pings} ping-pong round trips through a router ({a.mode} mode) ...",
+        flush=True,
+    )
+    rtts = pingpong(a.pings, a.mode)
+    rtt = statistics.median(rtts)
+    p90 = sorted(rtts)[int(0.9 * len(rtts))]
+    with tempfile.TemporaryDirectory() as d:
+        runs = []
+        for i in range(a.repeat):
+            print(
+                f"stack run {i + 1}/{a.repeat}: press, {a.duration:g} s lockstep, recorded ...",
+                flush=True,
+            )
+            runs.append(stack_run(a.duration, a.mode, Path(d), i))
+    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+    rtf = med["real_time_factor"]
+    tick_us = 1000.0
+    bound = tick_us / rtt
+    each = ", ".join(f"{r['real_time_factor']:.2f}" for r in runs)
+    wait, step, pub = (med[f"{k}_us_per_tick"] for k in ("wait", "step", "publish"))
+    print()
+    print(f"zenoh round trip (baseline)   median {rtt:7.0f} us   p90 {p90:7.0f} us")
+    print(f"tick period / round trip      {bound:7.2f}   (RTF bound at one round trip per tick)")
+    print(f"stack real-time factor        median {rtf:7.2f}   runs {each}")
+    print(f"RTF / bound                   {rtf / bound:7.2f}")
+    print(
+        f"tick wall time                {tick_us / rtf:7.0f} us (physics: wait for foc {wait:.0f}"
+    )
+    print(f"                              + step {step:.0f} + publish {pub:.0f} us)")
+    print(f"target RTF >= 2 at 1 kHz FOC / 200 Hz impedance: {'met' if rtf >= 2 else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()

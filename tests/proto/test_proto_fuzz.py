@@ -1,0 +1,168 @@
+"""Fuzz the validating decoders: whatever arrives, decode succeeds or raises ProtoError."""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import msgpack
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_proto_factories import EXAMPLES, example, wire
+
+from proto import messages as m
+from proto.errors import ProtoError
+
+FUZZ = settings(
+    max_examples=300,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+CLASSES = st.sampled_from(m.ALL_MESSAGES)
+
+# Keys that reach deep into validation (real field names) mixed with arbitrary text.
+FIELD_NAMES = sorted({n for cls in m.ALL_MESSAGES for n, _ in cls.KINDS} | {"v"})
+KEYS = st.sampled_from(FIELD_NAMES) | st.text(max_size=8)
+
+SCALARS = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**63), 2**64 - 1)
+    | st.floats()  # includes nan and +-inf
+    | st.text(max_size=20)
+    | st.binary(max_size=20)
+)
+OBJECTS = st.recursive(
+    SCALARS,
+    lambda children: (
+        st.lists(children, max_size=5)
+        | st.dictionaries(KEYS, children, max_size=5)
+        | st.dictionaries(st.integers(-5, 5), children, max_size=3)  # non-str map keys
+    ),
+    max_leaves=25,
+)
+
+
+def _decode_or_refuse(cls: type, payload: bytes) -> Any:
+    """The property: a result of ``cls`` or ProtoError; any other exception fails the test."""
+    try:
+        x = cls.decode(payload)
+    except ProtoError:
+        return None
+    assert type(x) is cls
+    # anything accepted is canonical: it re-encodes and decodes to itself
+    assert cls.decode(x.encode()) == x
+    return x
+
+
+@FUZZ
+@given(payload=st.binary(max_size=300))
+def test_random_bytes(payload: bytes) -> None:
+    for cls in m.ALL_MESSAGES:
+        _decode_or_refuse(cls, payload)
+
+
+@FUZZ
+@given(obj=OBJECTS)
+def test_random_msgpack_objects(obj: Any) -> None:
+    payload = msgpack.packb(obj)
+    for cls in m.ALL_MESSAGES:
+        _decode_or_refuse(cls, payload)
+
+
+@FUZZ
+@given(cls=CLASSES, value=OBJECTS, data=st.data())
+def test_valid_message_with_one_field_replaced(cls: type, value: Any, data: st.DataObject) -> None:
+    """Structure-aware: a valid top-level map with one field set to an arbitrary value."""
+    d = wire(cls)
+    name = data.draw(st.sampled_from(sorted(d)))
+    d[name] = value
+    _decode_or_refuse(cls, msgpack.packb(d))
+
+
+@FUZZ
+@given(cls=CLASSES, key=KEYS, value=OBJECTS, drop=st.booleans(), data=st.data())
+def test_valid_message_with_keys_added_or_dropped(
+    cls: type, key: str, value: Any, drop: bool, data: st.DataObject
+) -> None:
+    d = wire(cls)
+    if drop:
+        del d[data.draw(st.sampled_from(sorted(d)))]
+    d[key] = value
+    _decode_or_refuse(cls, msgpack.packb(d))
+
+
+def _mutate(payload: bytes, ops: list[tuple[str, int, int]]) -> bytes:
+    b = bytearray(payload)
+    for op, pos, val in ops:
+        if not b:
+            break
+        i = pos % len(b)
+        if op == "flip":
+            b[i] ^= 1 << (val % 8)
+        elif op == "set":
+            b[i] = val
+        elif op == "insert":
+            b.insert(i, val)
+        elif op == "delete":
+            del b[i]
+        elif op == "truncate":
+            del b[i:]
+    return bytes(b)
+
+
+OPS = st.lists(
+    st.tuples(
+        st.sampled_from(["flip", "set", "insert", "delete", "truncate"]),
+        st.integers(0, 10_000),
+        st.integers(0, 255),
+    ),
+    min_size=1,
+    max_size=6,
+)
+
+
+@FUZZ
+@given(cls=CLASSES, ops=OPS)
+def test_mutated_valid_payloads(cls: type, ops: list) -> None:
+    payload = _mutate(example(cls).encode(), ops)
+    _decode_or_refuse(cls, payload)
+
+
+@FUZZ
+@given(cls=CLASSES, ops=OPS, other=CLASSES)
+def test_mutated_payload_decoded_as_another_type(cls: type, ops: list, other: type) -> None:
+    payload = _mutate(example(cls).encode(), ops)
+    _decode_or_refuse(other, payload)
+
+
+def test_a_payload_of_one_type_is_refused_by_every_other() -> None:
+    for cls in m.ALL_MESSAGES:
+        payload = example(cls).encode()
+        for other in m.ALL_MESSAGES:
+            if other is cls:
+                continue
+            # identical field sets would make the types interchangeable on the wire
+            same = set(EXAMPLES[other]) == set(EXAMPLES[cls])
+            if same:
+                assert other.decode(payload).to_dict() == copy.deepcopy(EXAMPLES[cls])
+            else:
+                try:
+                    other.decode(payload)
+                except ProtoError:
+                    continue
+                raise AssertionError(f"{other.__name__} accepted a {cls.__name__} payload")
+
+
+@FUZZ
+@given(key=KEYS, value=OBJECTS, drop=st.booleans(), data=st.data())
+def test_nested_record_mutated(key: str, value: Any, drop: bool, data: st.DataObject) -> None:
+    """Structure-aware, one level down: GroundTruth.objects[i] with a field changed."""
+    d = wire(m.GroundTruth)
+    d["objects"] = [dict(d["objects"][0], name=f"o{i}") for i in range(3)]
+    obj = d["objects"][data.draw(st.integers(0, 2))]
+    if drop:
+        del obj[data.draw(st.sampled_from(sorted(obj)))]
+    obj[key] = value
+    _decode_or_refuse(m.GroundTruth, msgpack.packb(d))
