@@ -81,15 +81,6 @@ def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes
         raise ServiceError(f"cannot read a file to attach: {e}") from None
 
 
-class _Counter:
-    """Shows up in health's per-stream counts as ``recorded`` (HealthReporter reads
-    ``key``/``count`` of the bus publishers); nothing is published on it."""
-
-    def __init__(self, hand_id: str) -> None:
-        self.key = f"{keys.hand(hand_id)}/recorded"
-        self.count = 0
-
-
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     path = output_path(cfg, scenario.name)
@@ -119,9 +110,8 @@ def _record(
 ) -> dict | None:
     """The receive loop; returns the verdict as a dict (None if none arrived)."""
     stats = LoopStats()
-    health = HealthReporter(bus, stats)
-    counter = _Counter(cfg.hand_id)
-    bus.publishers.append(counter)  # type: ignore[arg-type]
+    recorded = [0]
+    health = HealthReporter(bus, stats, extra_counts=lambda: {"recorded": recorded[0]})
     bus.watch(WATCHED)
     bus.declare_token()
     verdict_key = keys.verdict(cfg.hand_id)
@@ -144,7 +134,7 @@ def _record(
         if why:
             bus.reject(key, RecordingError(why))
             return
-        counter.count += 1
+        recorded[0] += 1
         if key == verdict_key and verdict is None:
             try:
                 verdict = m.Verdict.decode(payload)

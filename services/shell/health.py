@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Callable, Mapping
 
 from proto import keys
 from proto import messages as m
@@ -41,8 +42,12 @@ class LoopStats:
 class HealthReporter:
     """Publishes a Health message every ``1/health_hz`` wall seconds when polled."""
 
-    def __init__(self, bus, stats: LoopStats) -> None:
+    def __init__(
+        self, bus, stats: LoopStats, extra_counts: Callable[[], Mapping[str, int]] | None = None
+    ) -> None:
+        """``extra_counts`` adds service-specific totals to ``sent`` (e.g. ``recorded``)."""
         self.bus = bus
+        self.extra_counts = extra_counts
         self.stats = stats
         self.pub = bus.publisher(keys.health(bus.cfg.hand_id, bus.name))
         self.period_s = 1.0 / bus.cfg.health_hz
@@ -61,6 +66,8 @@ class HealthReporter:
         p50, p99, pmax = self.stats.percentiles_us()
         prefix = len(keys.hand(self.bus.cfg.hand_id)) + 1
         sent = {p.key[prefix:]: p.count for p in self.bus.publishers if p is not self.pub}
+        if self.extra_counts is not None:
+            sent.update(self.extra_counts())
         self.pub.put(
             m.Health(
                 tick=tick,

@@ -1,0 +1,106 @@
+"""Every session recorded, nothing lost, and a killed recorder's file salvageable (issue 4)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+
+import jsonschema
+import pytest
+import zenoh
+from conftest import qddhand, wait_for
+from mcap.reader import make_reader
+from test_stack_closed_loop import run_scenario
+from test_stack_faults import client, service_pid
+
+from proto import keys
+from proto import messages as m
+from recorder.reader import open_recording
+from recorder.tools import recover
+
+pytestmark = pytest.mark.stack
+SERVICES = ("physics", "foc0", "foc1", "coordinator", "router")
+
+
+def test_every_published_message_is_recorded_and_validates(hand_id, tmp_path):
+    res = run_scenario("press", hand_id, tmp_path)
+    rec = open_recording(res.record_path)
+    last = {}
+    for _, _, h in rec.decoded([keys.health(hand_id, s) for s in SERVICES]):
+        last[h.service] = h
+    assert set(last) == set(SERVICES)
+    checked = 0
+    for service, h in last.items():
+        for suffix, sent in h.sent.items():
+            key = f"{keys.hand(hand_id)}/{suffix}"
+            assert rec.counts.get(key, 0) == sent, f"{service} published {sent} on {key}"
+            checked += 1
+    assert checked >= 10
+    # an independent read with the mcap library's own reader: schema per channel, every
+    # message validates against its JSON Schema and decodes with the proto declaration
+    with open(res.record_path, "rb") as f:
+        n = 0
+        validators = {}
+        for schema, channel, message in make_reader(f).iter_messages():
+            assert schema is not None and schema.encoding == "jsonschema"
+            assert channel.message_encoding == "msgpack"
+            if channel.id not in validators:
+                validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
+            msg = keys.message_type(channel.topic).decode(message.data)
+            validators[channel.id].validate(json.loads(json.dumps({**msg.to_dict(), "v": 1})))
+            n += 1
+    assert n == sum(rec.counts.values())
+    assert rec.outcome["passed"] is True
+
+
+def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port, tmp_path):
+    path = tmp_path / "killed.mcap"
+    p = qddhand(
+        "run",
+        "press",
+        "--set",
+        "duration_s=30",
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--record-path",
+        str(path),
+        "--log-dir",
+        str(tmp_path),
+    )
+    latest = [0]
+
+    def on_truth(s: zenoh.Sample) -> None:
+        latest[0] = max(latest[0], m.GroundTruth.decode(s.payload.to_bytes()).tick)
+
+    try:
+        session = wait_for(lambda: _client_or_none(port), 20, "the router")
+        try:
+            session.declare_subscriber(keys.truth(hand_id), on_truth)
+            wait_for(lambda: latest[0] > 2500, 60, "2.5 s of simulated time")
+            pid = service_pid(hand_id, "service recorder")
+            kill_tick = latest[0]
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            session.close()
+        p.communicate(timeout=20)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 2  # the launcher reports the recorder's death
+    out = tmp_path / "recovered.mcap"
+    n_messages, n_chunks = recover(path, out)
+    rec = open_recording(out)
+    assert n_chunks >= 1 and n_messages == sum(rec.counts.values())
+    ticks = [t.tick for _, _, t in rec.decoded([keys.truth(hand_id)])]
+    assert ticks == list(range(len(ticks)))  # nothing missing before the end
+    assert ticks[-1] >= kill_tick - 1000, (ticks[-1], kill_tick)  # at most ~1 s lost
+
+
+def _client_or_none(port):
+    try:
+        return client(port)
+    except zenoh.ZError:
+        return None
