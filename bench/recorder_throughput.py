@@ -168,17 +168,14 @@ def main() -> None:
     size = len(payload(0, 12345))
     print()
     print(f"message size                 {size} bytes, {a.publishers} publisher processes")
-    print(
-        f"recorder, zero loss          median {med['rec']:9.0f} msg/s  (runs {', '.join(f'{x:.0f}' for x in res['rec'])})"
-    )
+    runs = ", ".join(f"{x:.0f}" for x in res["rec"])
+    print(f"recorder, zero loss          median {med['rec']:9.0f} msg/s  (runs {runs})")
     print(f"mcap raw writer (baseline)   median {med['raw']:9.0f} msg/s")
     print(f"recorder / raw writer        {med['rec'] / med['raw']:9.2f}")
     print(f"read, qddhand reader         median {med['read']:9.0f} msg/s")
     print(f"read, mcap raw reader        median {med['rawread']:9.0f} msg/s")
     print(f"qddhand / raw reader         {med['read'] / med['rawread']:9.2f}")
-    print(
-        f"stack load for comparison    ~{2 * 1000 * 4 + 3 * 200:.0f} msg/s at 1 kHz (lockstep, RTF 1)"
-    )
+    print("stack load for comparison    ~8600 msg/s at 1 kHz (lockstep, RTF 1)")
 
 
 if __name__ == "__main__":
