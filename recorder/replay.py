@@ -20,7 +20,7 @@ import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from importlib import resources
 from typing import TextIO
 
@@ -33,6 +33,10 @@ DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 #: Gap between the last message of one pass and the first of the next when looping.
 LOOP_GAP_NS = 1_000_000
 _PROGRESS_PERIOD_S = 0.2
+#: Wait after the last put before closing: ``session.close()`` discards what is still in
+#: the transmission queue (measured here: with --max the tail of a replay, sometimes all of
+#: it, was lost without this), and zenoh-python has no flush.
+LINGER_S = 0.5
 
 
 @dataclasses.dataclass
@@ -82,7 +86,7 @@ def select_topics(rec: Recording, globs: Sequence[str] | None) -> list[str]:
     return wanted
 
 
-def zenoh_config(connect: str):
+def zenoh_config(connect: str, timeout_s: float = 5.0):
     """The client session config of the services (services/zenoh/client.json5)."""
     import zenoh
 
@@ -90,7 +94,7 @@ def zenoh_config(connect: str):
     conf = zenoh.Config.from_json5(text)
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
-    conf.insert_json5("connect/timeout_ms", "5000")
+    conf.insert_json5("connect/timeout_ms", str(max(1, round(timeout_s * 1000))))
     return conf
 
 
@@ -132,6 +136,7 @@ class _Progress:
 
 def replay(
     path: str | os.PathLike[str],
+    *,
     rate: float | None = 1.0,
     loop: bool = False,
     topics: str | Sequence[str] | None = None,
@@ -140,7 +145,8 @@ def replay(
     progress: bool | None = None,
     stream: TextIO | None = None,
     max_passes: int | None = None,
-    session_factory: Callable | None = None,
+    connect_timeout_s: float = 5.0,
+    linger_s: float = LINGER_S,
 ) -> ReplayResult:
     """Republish ``path`` (see the module docstring); returns what was published.
 
@@ -174,11 +180,15 @@ def replay(
 
     import zenoh
 
-    try:
-        session = (session_factory or zenoh.open)(zenoh_config(connect))
-    except zenoh.ZError as e:
-        raise RecordingError(f"cannot open a Zenoh session to {connect}: {e}") from None
     t0 = time.monotonic()
+    try:
+        session = zenoh.open(zenoh_config(connect, connect_timeout_s))
+    except zenoh.ZError as e:
+        detail = str(e).split(" at /", 1)[0]  # drop the Rust source location
+        raise RecordingError(
+            f"cannot open a Zenoh session to {connect}: {detail} (is a router running there? "
+            "start one with `qddhand service router`)"
+        ) from None
     try:
         pubs = {
             k: session.declare_publisher(
@@ -187,6 +197,7 @@ def replay(
             for k in wanted
         }
         offset_ns = 0  # wall offset of the current pass, in recorded-time ns
+        t0 = time.monotonic()  # pacing starts now, not before the session was open
         while True:
             first_ns: int | None = None
             last_ns = 0
@@ -209,10 +220,12 @@ def replay(
                 break
             offset_ns += last_ns - (first_ns or 0) + LOOP_GAP_NS
         bar.update(total, res.messages, res.passes - 1, time.monotonic() - t0, force=True)
+        res.elapsed_s = time.monotonic() - t0
+        time.sleep(linger_s)  # let the transmission queue drain (see LINGER_S)
     except KeyboardInterrupt:
         res.interrupted = True
-    finally:
         res.elapsed_s = time.monotonic() - t0
+    finally:
         bar.end()
         session.close()
     return res

@@ -110,9 +110,9 @@ class ResimResult:
             )
         for (f, j), err in sorted(self.max_error_nm.items()):
             n = self.over.get((f, j), 0)
+            where = f" at tick {self.max_error_tick[(f, j)]}" if err > 0 else " (exact)"
             lines.append(
-                f"  finger {f} motor {j}: max |error| {err:.3e} Nm at tick "
-                f"{self.max_error_tick[(f, j)]}, {n} ticks over tolerance"
+                f"  finger {f} motor {j}: max |error| {err:.3e} Nm{where}, {n} ticks over tolerance"
             )
         if self.first is None:
             word = "identical" if self.tolerance_nm == 0 else "within tolerance"

@@ -11,6 +11,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
+from recorder.errors import RecordingError
 from services.errors import ServiceError
 from services.shell import config as cfgmod
 
@@ -178,6 +179,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
     cfgmod.add_arguments(s, names=("hand_id", "connect"))
     s.set_defaults(fn=cmd_health)
+
+    from recorder.cli import add_commands
+
+    add_commands(sub)  # info, digest, export, recover, replay, resim, plot
     return p
 
 
@@ -185,7 +190,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except ServiceError as e:
+    except (ServiceError, RecordingError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

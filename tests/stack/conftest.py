@@ -13,6 +13,7 @@ import uuid
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from services.launcher import free_port
 
@@ -79,3 +80,41 @@ def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
         text=True,
         **kw,
     )
+
+
+def start_run(hand_id: str, port: int, log_dir: Path, *args: str) -> subprocess.Popen:
+    """``qddhand run press`` on its own hand id and port, in the background; returns once
+    physics runs its loop."""
+    p = qddhand(
+        "run",
+        "press",
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--log-dir",
+        str(log_dir),
+        *args,
+    )
+    log = log_dir / "physics.log"
+    wait_for(lambda: log.exists() and "running" in log.read_text(), 30, "the run to start")
+    return p
+
+
+def client(port: int) -> zenoh.Session:
+    """A test's own Zenoh client session to the stack's router."""
+    conf = zenoh.Config.from_json5(
+        '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
+    )
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    return zenoh.open(conf)
+
+
+def client_when_up(port: int, timeout_s: float = 20) -> zenoh.Session:
+    def attempt():
+        try:
+            return client(port)
+        except zenoh.ZError:
+            return None
+
+    return wait_for(attempt, timeout_s, f"a router on port {port}")

@@ -10,21 +10,21 @@ import time
 import msgpack
 import pytest
 import zenoh
-from conftest import cmdline, processes_with_env, qddhand, wait_for
+from conftest import (
+    client,
+    client_when_up,
+    cmdline,
+    processes_with_env,
+    qddhand,
+    start_run,
+    wait_for,
+)
 
 from proto import keys
 from proto import messages as m
 from recorder.reader import open_recording
 
 pytestmark = pytest.mark.stack
-
-
-def client(port: int) -> zenoh.Session:
-    conf = zenoh.Config.from_json5(
-        '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
-    )
-    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-    return zenoh.open(conf)
 
 
 def service_pid(hand_id: str, needle: str) -> int | None:
@@ -40,30 +40,10 @@ def alive(session: zenoh.Session, hand_id: str, name: str) -> bool:
 
 @pytest.mark.parametrize("victim", ["foc --finger 1", "coordinator", "physics"])
 def test_killed_service_ends_run_with_clear_error(hand_id, port, tmp_path, victim):
-    p = qddhand(
-        "run",
-        "press",
-        "--set",
-        "duration_s=60",
-        "--hand-id",
-        hand_id,
-        "--port",
-        str(port),
-        "--no-record",
-        "--log-dir",
-        str(tmp_path),
-        "--timeout-s",
-        "3",
+    p = start_run(
+        hand_id, port, tmp_path, "--set", "duration_s=60", "--no-record", "--timeout-s", "3"
     )
     try:
-        wait_for(
-            lambda: (
-                (tmp_path / "physics.log").exists()
-                and "running" in (tmp_path / "physics.log").read_text()
-            ),
-            30,
-            "the run to start",
-        )
         time.sleep(0.5)
         pid = service_pid(hand_id, f"service {victim}")
         assert pid, f"no process for {victim}"
@@ -112,7 +92,7 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
     subscribed += [keys.encoder(hand_id, f) for f in range(2)]
     rng = random.Random(1)
     try:
-        session = wait_for(lambda: _try_client(port), 20, "the router")
+        session = client_when_up(port)
         try:
             wait_for(lambda: alive(session, hand_id, "coordinator"), 20, "the coordinator")
             replies = []
@@ -160,13 +140,6 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
         assert health[service].rejected > 0, service
 
 
-def _try_client(port):
-    try:
-        return client(port)
-    except zenoh.ZError:
-        return None
-
-
 @pytest.mark.parametrize("service", ["router", "physics", "foc", "coordinator", "recorder"])
 def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, service):
     env = {
@@ -177,7 +150,7 @@ def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, servic
     router = qddhand("service", "router", env=env)
     procs = [router]
     try:
-        wait_for(lambda: _try_client(port), 20, "the router").close()
+        client_when_up(port).close()
         if service == "router":
             target = router
         else:
@@ -202,28 +175,8 @@ def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, servic
 
 
 def test_launcher_interrupt_stops_everything(hand_id, port, tmp_path):
-    p = qddhand(
-        "run",
-        "press",
-        "--set",
-        "duration_s=60",
-        "--hand-id",
-        hand_id,
-        "--port",
-        str(port),
-        "--no-record",
-        "--log-dir",
-        str(tmp_path),
-    )
+    p = start_run(hand_id, port, tmp_path, "--set", "duration_s=60", "--no-record")
     try:
-        wait_for(
-            lambda: (
-                (tmp_path / "physics.log").exists()
-                and "running" in (tmp_path / "physics.log").read_text()
-            ),
-            30,
-            "the run to start",
-        )
         p.send_signal(signal.SIGINT)
         out, _ = p.communicate(timeout=10)
     finally:

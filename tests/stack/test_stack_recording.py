@@ -9,10 +9,10 @@ import signal
 import jsonschema
 import pytest
 import zenoh
-from conftest import qddhand, wait_for
+from conftest import client_when_up, qddhand, wait_for
 from mcap.reader import make_reader
 from test_stack_closed_loop import run_scenario
-from test_stack_faults import client, service_pid
+from test_stack_faults import service_pid
 
 from proto import keys
 from proto import messages as m
@@ -76,7 +76,7 @@ def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port,
         latest[0] = max(latest[0], m.GroundTruth.decode(s.payload.to_bytes()).tick)
 
     try:
-        session = wait_for(lambda: _client_or_none(port), 20, "the router")
+        session = client_when_up(port)
         try:
             session.declare_subscriber(keys.truth(hand_id), on_truth)
             wait_for(lambda: latest[0] > 2500, 60, "2.5 s of simulated time")
@@ -97,10 +97,3 @@ def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port,
     ticks = [t.tick for _, _, t in rec.decoded([keys.truth(hand_id)])]
     assert ticks == list(range(len(ticks)))  # nothing missing before the end
     assert ticks[-1] >= kill_tick - 1000, (ticks[-1], kill_tick)  # at most ~1 s lost
-
-
-def _client_or_none(port):
-    try:
-        return client(port)
-    except zenoh.ZError:
-        return None
