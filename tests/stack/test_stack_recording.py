@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import time
 
 import jsonschema
 import pytest
@@ -17,6 +18,7 @@ from test_stack_faults import service_pid
 from proto import keys
 from proto import messages as m
 from recorder.reader import open_recording
+from recorder.replay import replay
 from recorder.tools import recover
 
 pytestmark = pytest.mark.stack
@@ -97,3 +99,48 @@ def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port,
     ticks = [t.tick for _, _, t in rec.decoded([keys.truth(hand_id)])]
     assert ticks == list(range(len(ticks)))  # nothing missing before the end
     assert ticks[-1] >= kill_tick - 1000, (ticks[-1], kill_tick)  # at most ~1 s lost
+
+
+def test_replay_under_new_hand_id_records_the_same_messages(hand_id, port, tmp_path):
+    """A second recorder sees a replay exactly as the first saw the live session."""
+    res = run_scenario("press", hand_id, tmp_path, "duration_s=0.5", tag="live")
+    new_id = hand_id + "r"  # its prefix is the test's hand id, so the leak check covers it
+    second = tmp_path / "replayed.mcap"
+    env = {"QDD_HAND_ID": hand_id, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"}
+    router = qddhand("service", "router", env=env)
+    recorder = None
+    try:
+        client_when_up(port).close()
+        recorder = qddhand(
+            "service", "recorder", "--hand-id", new_id, "--record-path", str(second), env=env
+        )
+        with client_when_up(port) as s:
+            wait_for(
+                lambda: any(r.ok for r in s.liveliness().get(keys.alive(new_id, "recorder"))),
+                20,
+                "the second recorder",
+            )
+        result = replay(res.record_path, rate=None, hand_id=new_id, connect=env["QDD_CONNECT"])
+        assert not result.interrupted
+        time.sleep(1.0)
+        recorder.send_signal(signal.SIGTERM)
+        recorder.wait(timeout=10)
+        assert recorder.returncode == 0
+    finally:
+        for p in (recorder, router):
+            if p is not None:
+                p.kill()
+                p.wait()
+
+    def streams(path, hid):
+        skip = keys.health(hid, "recorder")  # the second file also has its own recorder's
+        out = {}
+        for key, log_ns, _, payload in open_recording(path).messages():
+            if key != skip:
+                out.setdefault(keys.split(key)[1], []).append((log_ns, payload))
+        return out
+
+    live, replayed = streams(res.record_path, hand_id), streams(second, new_id)
+    assert set(live) == set(replayed)
+    for suffix, msgs in live.items():
+        assert replayed[suffix] == msgs, suffix
