@@ -30,6 +30,7 @@ class Coordinator:
         self.dt_s = dt_s
         self.task: Task = make_task(task_spec)
         self.started = False
+        self.stopped = False  # after a `stop` request: zero torque until a new task is set
         self.pending: list[m.Event] = []
 
     def _event(self, tick: int, t_ns: int, kind: str, detail: str, finger: int = -1) -> m.Event:
@@ -52,7 +53,10 @@ class Coordinator:
         if self.task.phase != phase:
             events.append(self._event(tick, t_ns, "phase", f"{phase} -> {self.task.phase}"))
         grav = self.task.gravity_comp
-        taus = [self.core.torques(f, est[f], goals[f], grav) for f in range(N_FINGERS)]
+        taus = [
+            (0.0, 0.0) if self.stopped else self.core.torques(f, est[f], goals[f], grav)
+            for f in range(N_FINGERS)
+        ]
         commands = [
             m.TorqueCommand(tick=tick, t_ns=t_ns, finger=f, torque_nm=taus[f])
             for f in range(N_FINGERS)
@@ -61,7 +65,7 @@ class Coordinator:
             tick=tick,
             t_ns=t_ns,
             task=self.task.name,
-            phase=self.task.phase,
+            phase="stopped" if self.stopped else self.task.phase,
             space=(goals[0].space, goals[1].space),
             x_m=tuple(tuple(map(float, e.x_m)) for e in est),
             x_d_m=tuple(
@@ -85,15 +89,13 @@ class Coordinator:
                 new = make_task({"kind": req.task, **req.params})
                 self.task = new
                 self.started = False
+                self.stopped = False
                 detail = f"task {req.task}"
-            else:  # stop: zero stiffness and damping, i.e. zero torque
-                self.task.set_gains(-1, dict.fromkeys(_gain_names(self.task), 0.0))
-                detail = "stop: zero torque"
+            else:  # stop: zero torque on every finger (the backdrivable hand's safe state)
+                self.stopped = True
+                detail = "stop: zero torque until a new task is set"
         except ValueError as e:
             return m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
         self.pending.append(self._event(tick, t_ns, "control", detail))
         return m.ControlReply(tick=tick, t_ns=t_ns, accepted=True, reason=detail)
 
-
-def _gain_names(task: Task) -> tuple[str, ...]:
-    return ("k_x", "k_y", "b_x", "b_y") if task.space == "cartesian" else ("k1", "k2", "b1", "b2")

@@ -1,0 +1,130 @@
+"""The services' pure cores, driven directly: foc board, coordinator step, lockstep waits."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hand_model.params import DEFAULT_PARAMS as P
+from proto import messages as m
+from services.coordinator.controller import Coordinator
+from services.foc.board import FocBoard
+from services.shell.lockstep import TickCollector
+
+DT = 1e-3
+LIMIT = P.motor.torque_limit_nm
+
+
+@settings(max_examples=50, deadline=None)
+@given(start=st.floats(-50.0, 50.0), velocity=st.floats(-300.0, 300.0))
+def test_encoder_counts_follow_the_rotor_across_wraps(start, velocity):
+    board = FocBoard(P, 0)
+    for k in range(200):  # up to ~10 turns at 300 rad/s
+        angle = start + velocity * k * DT
+        counts = board.read_encoders((angle, -angle), DT)
+        for c, a in zip(counts, (angle, -angle), strict=True):
+            assert abs(c * 2 * math.pi / P.encoder_cpr - a) < 2 * 2 * math.pi / P.encoder_cpr
+    assert board.velocity[0] == pytest.approx(velocity, abs=0.5)
+
+
+def test_commands_are_clamped_and_flagged_and_never_exceed_the_limit():
+    board = FocBoard(P, 1)
+    board.read_encoders((0.0, 0.0), DT)
+    board.command((10.0, -1e6))
+    assert board.torque_cmd == (LIMIT, -LIMIT)
+    torques = [board.run_tick((0.0, 0.0), (0.0, 0.0), DT) for _ in range(20)]
+    assert all(abs(t) <= LIMIT * (1 + 1e-9) for pair in torques for t in pair)
+    assert torques[-1] == pytest.approx((LIMIT, -LIMIT), rel=0.01)  # at stall K_t i_q = cmd
+    reading = board.reading(0, 0)
+    assert reading.status & m.STATUS_CMD_CLAMPED
+    assert board.reading(1, 0).status == m.STATUS_OK  # status bits are per reading
+
+
+def test_a_refused_command_keeps_the_last_valid_one():
+    board = FocBoard(P, 0)
+    board.read_encoders((0.0, 0.0), DT)
+    board.command((0.01, 0.02))
+    board.refuse()
+    assert board.torque_cmd == (0.01, 0.02)
+    assert board.reading(0, 0).status & m.STATUS_CMD_REJECTED
+
+
+def _encoders(board_pair, k):
+    return [b.reading(k, k * 1_000_000) for b in board_pair]
+
+
+def _coordinator(**task):
+    spec = {"kind": "hold", "x_d_m": [[-0.0104, -0.0989], [0.0104, -0.0989]], **task}
+    return Coordinator(P, spec, DT)
+
+
+def test_coordinator_step_is_deterministic_and_tick_stamped():
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b, q in zip(boards, ((0.5, 0.6), (0.7, 0.4)), strict=True):
+        b.read_encoders(q, DT)
+    a, b = _coordinator(), _coordinator()
+    for k in (0, 5, 10):
+        out_a, out_b = a.step(k, _encoders(boards, k)), b.step(k, _encoders(boards, k))
+        assert out_a.commands == out_b.commands
+        assert [c.tick for c in out_a.commands] == [k, k]
+        assert all(abs(t) <= LIMIT for c in out_a.commands for t in c.torque_nm)
+    assert [e.kind for e in a.step(15, _encoders(boards, 15)).events] == []
+
+
+def test_live_gains_are_validated_and_stop_means_zero_torque():
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b in boards:
+        b.read_encoders((0.5, 0.6), DT)
+    c = _coordinator()
+    c.step(0, _encoders(boards, 0))
+    req = m.ControlRequest(tick=0, t_ns=0, op="set_gains", task="", finger=0, params={"k_x": 50.0})
+    assert c.request(5, req).accepted
+    assert c.task.k[0] == (50.0, c.task.k[1][1])
+    bad = m.ControlRequest(tick=0, t_ns=0, op="set_gains", task="", finger=0, params={"k1": 1.0})
+    reply = c.request(5, bad)
+    assert not reply.accepted and "k1" in reply.reason
+    stop = m.ControlRequest(tick=0, t_ns=0, op="stop", task="", finger=-1, params={})
+    assert c.request(5, stop).accepted
+    out = c.step(5, _encoders(boards, 5))
+    assert all(cmd.torque_nm == (0.0, 0.0) for cmd in out.commands)
+    assert out.state.phase == "stopped"
+    assert [e.kind for e in out.events] == ["control", "control"]  # the two accepted requests
+
+
+class FakeInbox:
+    """A scripted inbox (the lockstep collector's only dependency)."""
+
+    def __init__(self, msgs):
+        self.msgs = list(msgs)
+        self.key = "hand/h0/finger/*/applied"
+        self.rejected = []
+        self.bus = SimpleNamespace(reject=lambda key, err: self.rejected.append(str(err)))
+
+    def get(self):
+        return self.msgs.pop(0)
+
+
+def _applied(tick, finger):
+    return m.AppliedTorque(tick=tick, t_ns=tick, finger=finger, torque_nm=(0.0, 0.0))
+
+
+def test_collector_orders_buffers_and_rejects():
+    inbox = FakeInbox(
+        [
+            _applied(1, 1),  # early: kept for tick 1
+            _applied(0, 0),
+            _applied(0, 0),  # duplicate: rejected
+            _applied(0, 7),  # no such finger: rejected
+            _applied(999, 0),  # beyond the horizon: rejected
+            _applied(0, 1),
+            _applied(1, 0),
+        ]
+    )
+    c = TickCollector(inbox, range(2))
+    assert [a.finger for a in c.collect(0)] == [0, 1]
+    assert [(a.tick, a.finger) for a in c.collect(1)] == [(1, 0), (1, 1)]
+    assert len(inbox.rejected) == 3
