@@ -57,6 +57,7 @@ class TorqueCommand:
     t_ns: int = field(T_NS)
     finger: int = field(FINGER, "finger index")
     torque_nm: tuple[float, float] = field(vec(2, PHYS), "motor torque setpoints")
+    arm: bool = field(Bool(), "clears a latched watchdog fault (first command of a task)")
 
 
 @message("applied", version=1)

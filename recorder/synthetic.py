@@ -50,7 +50,7 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
         )
         if k % 5 == 0:
             for f in range(FINGERS):
-                yield keys.command(h, f), m.TorqueCommand(k, t, f, (0.01, -0.01))
+                yield keys.command(h, f), m.TorqueCommand(k, t, f, (0.01, -0.01), k == 0)
             mat = ((1.0, 2.0), (3.0, 4.0))
             yield (
                 keys.state(h),

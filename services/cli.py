@@ -181,7 +181,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_health)
 
     from recorder.cli import add_commands
+    from services.batch import add_command as add_batch
 
+    add_batch(sub)
     add_commands(sub)  # info, digest, export, recover, replay, resim, plot
     return p
 

@@ -44,6 +44,7 @@ class Coordinator:
         t_ns = round(t_s * 1e9)
         est = [self.core.estimate(f, encoders[f]) for f in range(N_FINGERS)]
         events, self.pending = self.pending, []
+        arm = not self.started  # a (re)started task re-arms the boards' watchdogs
         if not self.started:
             self.task.begin(t_s, est)
             self.started = True
@@ -58,7 +59,7 @@ class Coordinator:
             for f in range(N_FINGERS)
         ]
         commands = [
-            m.TorqueCommand(tick=tick, t_ns=t_ns, finger=f, torque_nm=taus[f])
+            m.TorqueCommand(tick=tick, t_ns=t_ns, finger=f, torque_nm=taus[f], arm=arm)
             for f in range(N_FINGERS)
         ]
         state = m.CoordinatorState(
@@ -98,4 +99,3 @@ class Coordinator:
             return m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
         self.pending.append(self._event(tick, t_ns, "control", detail))
         return m.ControlReply(tick=tick, t_ns=t_ns, accepted=True, reason=detail)
-

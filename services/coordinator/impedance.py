@@ -3,8 +3,8 @@
 Sees the hand only through encoder counts and velocity estimates (as on the real hand):
 q = counts * 2 pi / CPR, theta = D q, x = FK(theta), xdot = J thetadot. Cartesian
 (tau = J^T (K (x_d - x) - B xdot)) or joint-space (tau = K (theta_d - theta) - B thetadot)
-impedance plus the model's gravity torque (optional), then tau_q = D^T tau_theta, clamped
-to the motors' torque limit.
+impedance plus the model's gravity torque (optional), then tau_q = D^T tau_theta, scaled
+down as a vector when a motor would exceed its torque limit.
 """
 
 from __future__ import annotations
@@ -99,11 +99,10 @@ class ImpedanceCore:
         if gravity_comp:
             tau_theta = tau_theta + gravity_torque_nm(self.params.fingers[finger], est.theta_rad)
         tau_q = self.diff.motor_torque_from_joint_torque(tau_theta)
-        lim = self.torque_limit_nm
-        return (
-            float(max(-lim, min(lim, tau_q[0]))),
-            float(max(-lim, min(lim, tau_q[1]))),
-        )
+        # saturate the vector, not each motor, so the fingertip force keeps its direction
+        peak = max(abs(tau_q[0]), abs(tau_q[1]))
+        scale = self.torque_limit_nm / peak if peak > self.torque_limit_nm else 1.0
+        return (float(tau_q[0] * scale), float(tau_q[1] * scale))
 
 
 def pair(v: Sequence[float], what: str) -> tuple[float, float]:

@@ -197,7 +197,16 @@ class PressTask(Task):
 TASKS: dict[str, type[Task]] = {"hold": HoldTask, "press": PressTask}
 
 
+def _register_experiments() -> None:
+    from services.coordinator import task_experiments as tx
+
+    for cls in (tx.PressSweepTask, tx.TrajectoryTask, tx.SmackSnatchTask):
+        TASKS[cls.name] = cls
+
+
 def make_task(spec: Mapping[str, Any]) -> Task:
+    if "press_sweep" not in TASKS:  # registered lazily: task_experiments imports this module
+        _register_experiments()
     kind = spec.get("kind")
     if kind not in TASKS:
         raise ValueError(f"unknown task kind {kind!r} (known: {', '.join(TASKS)})")

@@ -22,6 +22,9 @@ from services.errors import ConfigError
 
 class Judge:
     name = "judge"
+    #: a judge that also needs the encoder readings (motor currents) sets this; physics then
+    #: subscribes to them and calls ``observe_encoder`` (the coordinator never sees truth)
+    needs_encoders = False
 
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
         self.window = max(1, round(float(spec.get("window_s", 0.5)) / dt_s))
@@ -29,6 +32,9 @@ class Judge:
 
     def observe(self, truth: m.GroundTruth) -> None:
         self.samples.append(truth)
+
+    def observe_encoder(self, enc: m.EncoderReading) -> None:
+        pass
 
     def verdict(self, scenario: str, tick: int, t_ns: int) -> m.Verdict:
         passed, reason, metrics = self.evaluate()
@@ -41,7 +47,7 @@ class Judge:
 
 
 class ContactForceJudge(Judge):
-    def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
+    def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
         super().__init__(spec, dt_s)
         self.target_n = float(spec["target_n"])
         self.tol_frac = float(spec.get("tol_frac", 0.05))
@@ -60,7 +66,7 @@ class ContactForceJudge(Judge):
 
 
 class TrackJudge(Judge):
-    def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
+    def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
         super().__init__(spec, dt_s)
         self.targets = [tuple(map(float, t)) for t in spec["targets_m"]]
         self.tol_m = float(spec.get("tol_m", 0.001))
@@ -80,11 +86,24 @@ class TrackJudge(Judge):
 JUDGES: dict[str, type[Judge]] = {"contact_force": ContactForceJudge, "track": TrackJudge}
 
 
-def make_judge(spec: Mapping[str, Any], dt_s: float) -> Judge:
+def _register_experiments() -> None:
+    from services.physics import judge_experiments as jx
+
+    JUDGES["force_displacement"] = jx.ForceDisplacementJudge
+    JUDGES["grasp"] = jx.GraspJudge
+
+
+def make_judge(
+    spec: Mapping[str, Any], dt_s: float, task: Mapping[str, Any] | None = None, params=None
+) -> Judge:
+    """``task`` (the scenario's [task] table: the commanded schedule) and ``params`` (hand
+    parameters) are given to judges that compare truth with what was commanded."""
+    if len(JUDGES) == 2:
+        _register_experiments()
     kind = spec.get("kind")
     if kind not in JUDGES:
         raise ConfigError(f"unknown success kind {kind!r} (known: {', '.join(JUDGES)})")
     try:
-        return JUDGES[kind](spec, dt_s)
+        return JUDGES[kind](spec, dt_s, task=task, params=params)
     except (KeyError, TypeError, ValueError) as e:
         raise ConfigError(f"[success] {kind}: missing or invalid {e}") from None

@@ -84,8 +84,14 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         spec = WorldSpec.from_dict(scenario.world)
     except WorldSpecError as e:
         raise ConfigError(f"scenario {scenario.name}: {e}") from None
-    judge = make_judge(scenario.success, scenario.dt_s)
+    judge = make_judge(scenario.success, scenario.dt_s, task=scenario.task, params=params)
     h = cfg.hand_id
+    # only a judge that needs motor currents (efficiency) listens to the encoders
+    enc_box = (
+        bus.inbox(keys.encoder_all(h), m.EncoderReading, capacity=8192)
+        if judge.needs_encoders
+        else None
+    )
     rotor_pubs = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
     truth_pub = bus.publisher(keys.truth(h))
     verdict_pub = bus.publisher(keys.verdict(h))
@@ -120,6 +126,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             t0 = time.perf_counter()
             torques[:] = [a.torque_nm for a in applied.collect(k)]
             t1 = time.perf_counter()
+            if enc_box is not None:
+                for enc in enc_box.drain():
+                    judge.observe_encoder(enc)
             world.step(torques, k * scenario.dt_s)
             t2 = time.perf_counter()
             publish(k + 1)
@@ -127,6 +136,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             health.poll(k + 1, (k + 1) * dt_ns)
             phase.add(t1 - t0, t2 - t1, time.perf_counter() - t2)
         wall = time.monotonic() - t_start
+        if enc_box is not None:
+            for enc in enc_box.drain():
+                judge.observe_encoder(enc)
         verdict = judge.verdict(scenario.name, n, n * dt_ns)
         verdict_pub.put(verdict)
         health.poll(n, n * dt_ns, state="done", force=True)

@@ -217,6 +217,10 @@ class HandWorld:
             maxForce=WRIST_MAX_FORCE_N,
             **kw,
         )
+        t_next = t_s + self.dt_s
+        for dist in self.spec.disturbances:
+            if dist.active(t_next - 0.5 * self.dt_s):
+                self.apply_external_wrench(dist.object, dist.force_n, dist.torque_nm)
         if self._pending:
             for body, link, force, torque in self._pending:
                 pos = (

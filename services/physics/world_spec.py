@@ -33,6 +33,7 @@ starts with the dotted path of the offending field, e.g.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -121,6 +122,7 @@ class ObjectSpec:
     restitution: float = 0.0
     scale: bool = False
     planar: bool = False
+    on: str = ""  # rest on top of this (earlier) object: position_m z is then ignored
 
     @property
     def is_static(self) -> bool:
@@ -148,6 +150,7 @@ class ObjectSpec:
             "restitution",
             "scale",
             "planar",
+            "on",
         )
         _reject_unknown(t, known, path)
         for key in ("name", "shape", "position_m"):
@@ -186,6 +189,9 @@ class ObjectSpec:
             raise WorldSpecError(f"{path}.restitution must be <= 1 (got {restitution})")
         scale = _bool(t.get("scale", False), f"{path}.scale")
         planar = _bool(t.get("planar", False), f"{path}.planar")
+        on = t.get("on", "")
+        if not isinstance(on, str):
+            raise WorldSpecError(f"{path}.on must be an object name (got {on!r})")
         if planar and mass == 0.0:
             raise WorldSpecError(f"{path}.planar needs mass_kg > 0 (a static object cannot move)")
         return ObjectSpec(
@@ -202,6 +208,48 @@ class ObjectSpec:
             restitution=restitution,
             scale=scale,
             planar=planar,
+            on=on,
+        )
+
+    @property
+    def half_height_m(self) -> float:
+        """Half extent along world Z (cylinders lie along world Y)."""
+        return self.size_m[2] / 2.0 if self.shape == "box" else self.radius_m
+
+    @property
+    def top_z_m(self) -> float:
+        return self.position_m[2] + self.half_height_m
+
+
+@dataclass(frozen=True)
+class DisturbanceSpec:
+    """An external wrench on a dynamic object: world-frame force (at its centre of mass)
+    and torque, constant over [t_s, t_s + duration_s) (``[[world.disturbances]]``)."""
+
+    object: str
+    t_s: float
+    duration_s: float
+    force_n: Vec3 = (0.0, 0.0, 0.0)
+    torque_nm: Vec3 = (0.0, 0.0, 0.0)
+
+    def active(self, t_s: float) -> bool:
+        return self.t_s <= t_s < self.t_s + self.duration_s
+
+    @staticmethod
+    def from_dict(d: object, path: str) -> DisturbanceSpec:
+        t = _table(d, path)
+        _reject_unknown(t, ("object", "t_s", "duration_s", "force_n", "torque_nm"), path)
+        for key in ("object", "t_s", "duration_s"):
+            if key not in t:
+                raise WorldSpecError(f"{path}.{key} is required")
+        f = _numbers(t.get("force_n", [0.0, 0.0, 0.0]), 3, f"{path}.force_n")
+        tq = _numbers(t.get("torque_nm", [0.0, 0.0, 0.0]), 3, f"{path}.torque_nm")
+        return DisturbanceSpec(
+            object=str(t["object"]),
+            t_s=_non_negative(t["t_s"], f"{path}.t_s"),
+            duration_s=_positive(t["duration_s"], f"{path}.duration_s"),
+            force_n=(f[0], f[1], f[2]),
+            torque_nm=(tq[0], tq[1], tq[2]),
         )
 
 
@@ -223,9 +271,13 @@ class WristSpec:
         object.__setattr__(self, "_times", tuple(k[0] for k in self.keyframes))
 
     @staticmethod
-    def from_dict(d: object, path: str) -> WristSpec:
+    def from_dict(d: object, path: str, objects: Sequence[ObjectSpec] = ()) -> WristSpec:
         t = _table(d, path)
-        _reject_unknown(t, ("keyframes",), path)
+        _reject_unknown(t, ("keyframes", "dip"), path)
+        if "dip" in t:
+            if "keyframes" in t:
+                raise WorldSpecError(f"{path}: give keyframes or dip, not both")
+            return WristSpec(keyframes=_dip_keyframes(t["dip"], f"{path}.dip", objects))
         if "keyframes" not in t:
             return WristSpec()
         raw = t["keyframes"]
@@ -268,6 +320,69 @@ class WristSpec:
         return ((x1 - x0) / dt, (y1 - y0) / dt, (z1 - z0) / dt)
 
 
+def _dip_keyframes(
+    d: object, path: str, objects: Sequence[ObjectSpec]
+) -> tuple[tuple[float, float, float, float], ...]:
+    """A fast vertical dip with no pause at the bottom (smack-and-snatch)::
+
+        [world.wrist.dip]
+        start_z_m = 0.30        # wrist height before and after
+        bottom_z_m = 0.12       # or: above = "ball", clearance_m = 0.02, aim_error_m = 0.0
+        speed_m_s = 0.5         # down and up
+        t0_s = 0.2              # start of the descent
+        lift_z_m = 0.30         # height reached on the way up (default start_z_m)
+        x_m = 0.0, y_m = 0.0
+
+    ``above``: the bottom is ``clearance_m`` above the named object's top plus
+    ``aim_error_m`` (the arm sees the object's top, not the table under it).
+    """
+    t = _table(d, path)
+    known = (
+        "start_z_m",
+        "bottom_z_m",
+        "above",
+        "clearance_m",
+        "aim_error_m",
+        "speed_m_s",
+        "t0_s",
+        "lift_z_m",
+        "x_m",
+        "y_m",
+    )
+    _reject_unknown(t, known, path)
+    for key in ("start_z_m", "speed_m_s"):
+        if key not in t:
+            raise WorldSpecError(f"{path}.{key} is required")
+    z0 = _number(t["start_z_m"], f"{path}.start_z_m")
+    if "above" in t:
+        name = t["above"]
+        match = [o for o in objects if o.name == name]
+        if not match:
+            raise WorldSpecError(f"{path}.above: no object named {name!r}")
+        zb = (
+            match[0].top_z_m
+            + _non_negative(t.get("clearance_m", 0.02), f"{path}.clearance_m")
+            + _number(t.get("aim_error_m", 0.0), f"{path}.aim_error_m")
+        )
+    elif "bottom_z_m" in t:
+        zb = _number(t["bottom_z_m"], f"{path}.bottom_z_m")
+    else:
+        raise WorldSpecError(f"{path}: bottom_z_m or above is required")
+    if zb >= z0:
+        raise WorldSpecError(f"{path}: the bottom ({zb:.4f}) must be below start_z_m ({z0})")
+    v = _positive(t["speed_m_s"], f"{path}.speed_m_s")
+    t0 = _non_negative(t.get("t0_s", 0.2), f"{path}.t0_s")
+    z1 = _number(t.get("lift_z_m", z0), f"{path}.lift_z_m")
+    x = _number(t.get("x_m", 0.0), f"{path}.x_m")
+    y = _number(t.get("y_m", 0.0), f"{path}.y_m")
+    t1 = t0 + (z0 - zb) / v
+    t2 = t1 + abs(z1 - zb) / v
+    frames = [(0.0, x, y, z0)]
+    if t0 > 0.0:
+        frames.append((t0, x, y, z0))
+    return (*frames, (t1, x, y, zb), (t2, x, y, z1))
+
+
 @dataclass(frozen=True)
 class WorldSpec:
     """The whole world: gravity, initial finger posture, objects and the wrist motion."""
@@ -276,12 +391,15 @@ class WorldSpec:
     initial_joint_rad: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.5), (0.0, 0.5))
     objects: tuple[ObjectSpec, ...] = ()
     wrist: WristSpec = field(default_factory=WristSpec)
+    disturbances: tuple[DisturbanceSpec, ...] = ()
 
     @staticmethod
     def from_dict(d: Mapping[str, Any] | None = None, path: str = "world") -> WorldSpec:
         """Validate and build; raises WorldSpecError naming the field (``path`` prefix)."""
         t = _table({} if d is None else d, path)
-        _reject_unknown(t, ("gravity_m_s2", "initial_joint_rad", "objects", "wrist"), path)
+        _reject_unknown(
+            t, ("gravity_m_s2", "initial_joint_rad", "objects", "wrist", "disturbances"), path
+        )
         gravity = _non_negative(t.get("gravity_m_s2", 9.81), f"{path}.gravity_m_s2")
 
         ij = t.get("initial_joint_rad", [[0.0, 0.5], [0.0, 0.5]])
@@ -293,6 +411,15 @@ class WorldSpec:
 
         raw_objects = t.get("objects", [])
         opath = f"{path}.objects"
+        if isinstance(raw_objects, Mapping):
+            # a table of tables keyed by name (lets --set world.objects.ball.radius_m=...)
+            named = []
+            for key, value in raw_objects.items():
+                od = dict(_table(value, f"{opath}.{key}"))
+                if od.setdefault("name", key) != key:
+                    raise WorldSpecError(f"{opath}.{key}.name must be {key!r} (its key)")
+                named.append(od)
+            raw_objects = named
         if isinstance(raw_objects, str | bytes) or not isinstance(raw_objects, Sequence):
             raise WorldSpecError(f"{opath} must be an array of tables")
         objects = []
@@ -302,14 +429,32 @@ class WorldSpec:
             if o.name in seen:
                 raise WorldSpecError(f"{opath}[{i}].name {o.name!r} is not unique")
             seen.add(o.name)
+            if o.on:
+                base = [b for b in objects if b.name == o.on]
+                if not base:
+                    raise WorldSpecError(f"{opath}[{i}].on: no earlier object named {o.on!r}")
+                z = base[0].top_z_m + o.half_height_m
+                o = dataclasses.replace(o, position_m=(o.position_m[0], o.position_m[1], z))
             objects.append(o)
 
-        wrist = WristSpec.from_dict(t.get("wrist", {}), f"{path}.wrist")
+        wrist = WristSpec.from_dict(t.get("wrist", {}), f"{path}.wrist", objects)
+        raw_dist = t.get("disturbances", [])
+        dpath = f"{path}.disturbances"
+        if isinstance(raw_dist, str | bytes) or not isinstance(raw_dist, Sequence):
+            raise WorldSpecError(f"{dpath} must be an array of tables")
+        disturbances = []
+        for i, dd in enumerate(raw_dist):
+            dist = DisturbanceSpec.from_dict(dd, f"{dpath}[{i}]")
+            match = [o for o in objects if o.name == dist.object]
+            if not match or match[0].is_static:
+                raise WorldSpecError(f"{dpath}[{i}].object {dist.object!r} is not a dynamic object")
+            disturbances.append(dist)
         return WorldSpec(
             gravity_m_s2=gravity,
             initial_joint_rad=((q0[0], q0[1]), (q1[0], q1[1])),
             objects=tuple(objects),
             wrist=wrist,
+            disturbances=tuple(disturbances),
         )
 
     def object(self, name: str) -> ObjectSpec:

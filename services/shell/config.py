@@ -101,6 +101,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("timeout_s", _positive(float), 10.0, "longest wait for any one message"),
     Option("startup_timeout_s", _positive(float), 30.0, "longest wait for every participant"),
     Option("health_hz", _positive(float), 4.0, "health messages per second"),
+    Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
+    Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
+    Option("watchdog_s", _positive(float), 0.05, "realtime: foc's command watchdog"),
+    Option("stale_s", _positive(float), 0.05, "realtime: encoder age the coordinator accepts"),
     Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
 )
 _BY_NAME = {o.name: o for o in OPTIONS}
@@ -127,6 +131,10 @@ class ServiceConfig:
     timeout_s: float
     startup_timeout_s: float
     health_hz: float
+    rt_priority: int
+    cpus: str
+    watchdog_s: float
+    stale_s: float
     log_level: str
     sources: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 

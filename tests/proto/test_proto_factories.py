@@ -47,7 +47,13 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "bus_current_a": 0.75,
         "status": m.STATUS_CMD_CLAMPED | m.STATUS_VOLTAGE_SAT,
     },
-    m.TorqueCommand: {"tick": 9, "t_ns": 9_000_000, "finger": 1, "torque_nm": [0.05, -0.05]},
+    m.TorqueCommand: {
+        "tick": 9,
+        "t_ns": 9_000_000,
+        "finger": 1,
+        "torque_nm": [0.05, -0.05],
+        "arm": False,
+    },
     m.AppliedTorque: {"tick": 10, "t_ns": 10_000_000, "finger": 0, "torque_nm": [0.01, 0.02]},
     m.GroundTruth: {
         "tick": 11,

@@ -5,29 +5,13 @@ from __future__ import annotations
 import math
 
 import pytest
+from conftest import run_scenario
 
 from proto import keys
 from recorder.reader import open_recording
 from recorder.tools import digest
-from services.launcher import RunOptions, run
 
 pytestmark = pytest.mark.stack
-
-
-def run_scenario(name, hand_id, tmp_path, *sets, tag="run"):
-    res = run(
-        RunOptions(
-            scenario=name,
-            hand_id=hand_id,
-            sets=sets,
-            record_path=str(tmp_path / f"{tag}.mcap"),
-            log_dir=str(tmp_path / f"logs-{tag}"),
-            quiet=True,
-        ),
-        out=lambda s: None,
-    )
-    assert res.failed == "", f"run failed: {res.failed} (logs {res.log_dir})"
-    return res
 
 
 def truth(path, hand_id):

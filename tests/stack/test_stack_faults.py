@@ -13,9 +13,8 @@ import zenoh
 from conftest import (
     client,
     client_when_up,
-    cmdline,
-    processes_with_env,
     qddhand,
+    service_pid,
     start_run,
     wait_for,
 )
@@ -25,13 +24,6 @@ from proto import messages as m
 from recorder.reader import open_recording
 
 pytestmark = pytest.mark.stack
-
-
-def service_pid(hand_id: str, needle: str) -> int | None:
-    for pid in processes_with_env("QDD_HAND_ID", hand_id):
-        if needle in cmdline(pid):
-            return pid
-    return None
 
 
 def alive(session: zenoh.Session, hand_id: str, name: str) -> bool:

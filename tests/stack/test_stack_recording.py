@@ -10,10 +10,8 @@ import time
 import jsonschema
 import pytest
 import zenoh
-from conftest import client_when_up, qddhand, wait_for
+from conftest import client_when_up, qddhand, run_scenario, service_pid, wait_for
 from mcap.reader import make_reader
-from test_stack_closed_loop import run_scenario
-from test_stack_faults import service_pid
 
 from proto import keys
 from proto import messages as m

@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.launcher import free_port
+from services.launcher import RunOptions, free_port, run
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[1]
 
 
 def processes_with_env(var: str, value: str) -> list[int]:
@@ -57,7 +57,10 @@ def hand_id() -> str:
     """A hand id of its own, and afterwards: no process with it may remain."""
     hid = "t" + uuid.uuid4().hex[:10]
     yield hid
-    left = processes_with_env("QDD_HAND_ID", hid)
+    # services stop by themselves within a moment of losing their launcher; give them 3 s
+    deadline = time.monotonic() + 3.0
+    while (left := processes_with_env("QDD_HAND_ID", hid)) and time.monotonic() < deadline:
+        time.sleep(0.05)
     for pid in left:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
@@ -118,3 +121,32 @@ def client_when_up(port: int, timeout_s: float = 20) -> zenoh.Session:
             return None
 
     return wait_for(attempt, timeout_s, f"a router on port {port}")
+
+
+def service_pid(hand_id: str, needle: str) -> int | None:
+    """The PID of the test's process whose command line contains ``needle``."""
+    for pid in processes_with_env("QDD_HAND_ID", hand_id):
+        if needle in cmdline(pid):
+            return pid
+    return None
+
+
+def run_scenario(
+    name: str, hand_id: str, tmp_path: Path, *sets: str, tag: str = "run", record: bool = True
+):
+    """Run a scenario on a local stack in-process (the launcher); recorded under tmp_path."""
+    res = run(
+        RunOptions(
+            scenario=name,
+            hand_id=hand_id,
+            sets=sets,
+            record=record,
+            record_path=str(tmp_path / f"{tag}.mcap") if record else "",
+            log_dir=str(tmp_path / f"logs-{tag}"),
+            quiet=True,
+        ),
+        out=lambda s: None,
+    )
+    assert res.failed == "", f"run failed: {res.failed} (logs {res.log_dir})"
+    assert res.verdict is not None
+    return res

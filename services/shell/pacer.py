@@ -1,0 +1,59 @@
+"""Realtime pacing: a loop at a fixed period on the monotonic clock (sleep, then spin).
+
+``Pacer.wait()`` sleeps until shortly before the next deadline and spins the rest, so the
+wake-up jitter is the spin's, not the scheduler's. A loop that overran its deadline is a
+*miss*: the schedule skips ahead instead of bursting to catch up (each loop uses the newest
+input it has). Optional SCHED_FIFO priority and CPU affinity, with one log line and a quiet
+fallback when the process is not allowed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+from services.shell.health import LoopStats
+from services.shell.log import ServiceLog
+
+SPIN_S = 150e-6
+
+
+class Pacer:
+    def __init__(self, period_s: float, stats: LoopStats, spin_s: float = SPIN_S) -> None:
+        self.period_s = period_s
+        self.stats = stats
+        self.spin_s = min(spin_s, period_s / 4)
+        self.next_s = time.monotonic() + period_s
+
+    def wait(self) -> float:
+        """Block until the next deadline; returns the monotonic time it woke (s)."""
+        target = self.next_s
+        now = time.monotonic()
+        if now > target:  # this iteration overran its deadline
+            self.stats.misses += 1
+            self.next_s = now + self.period_s
+            self.stats.mark(now)
+            return now
+        if target - now > self.spin_s:
+            time.sleep(target - now - self.spin_s)
+        while (now := time.monotonic()) < target:
+            pass
+        self.next_s = target + self.period_s
+        self.stats.mark(now)
+        return now
+
+
+def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
+    """SCHED_FIFO at ``priority`` (0: leave the scheduler alone) and CPU affinity."""
+    if cpus:
+        try:
+            os.sched_setaffinity(0, {int(c) for c in cpus.split(",")})
+            log.info("cpu affinity set", cpus=cpus)
+        except (OSError, ValueError) as e:
+            log.info("cpu affinity not applied", cpus=cpus, reason=str(e))
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            log.info("SCHED_FIFO priority set", priority=priority)
+        except (OSError, PermissionError) as e:
+            log.info("SCHED_FIFO not permitted, normal priority", reason=str(e))
