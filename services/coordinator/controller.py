@@ -79,6 +79,12 @@ class Coordinator:
         )
         return StepOutput(commands, state, events)
 
+    def halt(self, tick: int, reason: str) -> None:
+        """Safety stop: zero torque on every finger from the next step; an event says why."""
+        self.stopped = True
+        t_ns = round(tick * self.dt_s * 1e9)
+        self.pending.append(self._event(tick, t_ns, "fault", f"task stopped: {reason}"))
+
     def request(self, tick: int, req: m.ControlRequest) -> m.ControlReply:
         """Apply a live control request at the next step; reply accepted or why not."""
         t_ns = round(tick * self.dt_s * 1e9)

@@ -7,6 +7,7 @@ k+1), the coordinator state and any events. Subscribes to encoder readings only.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from proto import keys
@@ -15,15 +16,28 @@ from proto.errors import ProtoError
 from services.coordinator.controller import Coordinator
 from services.errors import ConfigError
 from services.scenario import load_scenario
-from services.shell.bus import Bus
+from services.shell.bus import Bus, Inbox, Publisher, Queryable
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
+from services.shell.pacer import Pacer, apply_realtime_policy
 from services.shell.params import hand_params
 
 N_FINGERS = 2
 FOCS = [f"foc{f}" for f in range(N_FINGERS)]
+
+
+@dataclasses.dataclass
+class CoordinatorIo:
+    encoders: Inbox
+    control: Queryable
+    commands: list[Publisher]
+    state: Publisher
+    events: Publisher
+    stats: LoopStats
+    health: HealthReporter
+    period_s: float
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
@@ -34,39 +48,102 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         coordinator = Coordinator(params, scenario.task, scenario.dt_s)
     except ValueError as e:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
-    every = scenario.impedance_every
-    encoders = TickCollector(
-        bus.inbox(keys.encoder_all(h), m.EncoderReading, sources=FOCS, capacity=4096),
-        range(N_FINGERS),
-        horizon=4 * every,
-        count_stale=False,
+    period = scenario.dt_s * scenario.impedance_every
+    stats = LoopStats(deadline_s=period * 1.5 if cfg.clock == "realtime" else None)
+    io = CoordinatorIo(
+        encoders=bus.inbox(keys.encoder_all(h), m.EncoderReading, sources=FOCS, capacity=4096),
+        control=bus.queryable(keys.control(h)),
+        commands=[bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)],
+        state=bus.publisher(keys.state(h)),
+        events=bus.publisher(keys.event(h, "coordinator")),
+        stats=stats,
+        health=HealthReporter(bus, stats),
+        period_s=period,
     )
-    cmd_pubs = [bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)]
-    state_pub = bus.publisher(keys.state(h))
-    event_pub = bus.publisher(keys.event(h, "coordinator"))
-    control = bus.queryable(keys.control(h))
-    stats = LoopStats()
-    health = HealthReporter(bus, stats)
     bus.declare_token()
-    log.info("running", task=coordinator.task.name, ticks=scenario.n_ticks, every=every)
+    log.info("running", task=coordinator.task.name, clock=cfg.clock, period_s=period)
+    if cfg.clock == "realtime":
+        realtime(cfg, bus, log, coordinator, io)
+    else:
+        lockstep(bus, log, coordinator, io, scenario)
+    n = scenario.n_ticks
+    io.health.poll(n, n * scenario.dt_ns, state="done", force=True)
+
+
+def answer_queries(
+    bus: Bus, coordinator: Coordinator, io: CoordinatorIo, tick: int, t_ns: int
+) -> None:
+    """Reply to pending control queries (applied at this step)."""
+    key = io.control.key
+    for query in io.control.drain():
+        try:
+            req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
+            reply = coordinator.request(tick, req)
+        except ProtoError as e:
+            bus.reject(key, e)
+            reply = m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
+        query.reply(key, reply.encode())
+        query.drop()
+
+
+def publish(log: ServiceLog, io: CoordinatorIo, out) -> None:
+    for f, c in enumerate(out.commands):
+        io.commands[f].put(c)
+    io.state.put(out.state)
+    for e in out.events:
+        io.events.put(e)
+        log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
+
+
+def lockstep(
+    bus: Bus, log: ServiceLog, coordinator: Coordinator, io: CoordinatorIo, scenario
+) -> None:
+    """At every impedance tick k wait encoder(k) of every finger; command(k) acts from k+1."""
+    every = scenario.impedance_every
+    encoders = TickCollector(io.encoders, range(N_FINGERS), horizon=4 * every, count_stale=False)
     for k in range(0, scenario.n_ticks, every):
         encs = encoders.collect(k)
-        for query in control.drain():
-            try:
-                req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
-                reply = coordinator.request(k, req)
-            except ProtoError as e:
-                bus.reject(keys.control(h), e)
-                reply = m.ControlReply(tick=k, t_ns=encs[0].t_ns, accepted=False, reason=str(e))
-            query.reply(keys.control(h), reply.encode())
-            query.drop()
-        out = coordinator.step(k, encs)
-        for f, c in enumerate(out.commands):
-            cmd_pubs[f].put(c)
-        state_pub.put(out.state)
-        for e in out.events:
-            event_pub.put(e)
-            log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
-        stats.mark(time.monotonic())
-        health.poll(k, encs[0].t_ns)
-    health.poll(scenario.n_ticks, scenario.n_ticks * scenario.dt_ns, state="done", force=True)
+        answer_queries(bus, coordinator, io, k, encs[0].t_ns)
+        publish(log, io, coordinator.step(k, encs))
+        io.stats.mark(time.monotonic())
+        io.health.poll(k, encs[0].t_ns)
+
+
+def realtime(
+    cfg: ServiceConfig, bus: Bus, log: ServiceLog, coordinator: Coordinator, io: CoordinatorIo
+) -> None:
+    """Paced at the impedance period with the newest encoder reading of every finger. A
+    finger whose readings are older than ``stale_s`` or whose foc vanished stops the task:
+    zero torque on every finger and an event saying why; ``set_task`` restarts it."""
+    pacer = Pacer(io.period_s, io.stats)
+    apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
+    bus.watch(["physics"])
+    latest: list = [None] * N_FINGERS
+    t0 = time.monotonic()
+    seen_physics = False
+    while True:
+        now = pacer.wait()
+        bus.check_stop([])
+        seen_physics |= "physics" in bus.alive
+        if seen_physics and "physics" in bus.lost:
+            log.info("physics ended the session")
+            return
+        for e in io.encoders.drain():
+            if e.finger < N_FINGERS:
+                latest[e.finger] = e
+        tick = round((now - t0) / coordinator.dt_s)
+        t_ns = time.monotonic_ns()
+        answer_queries(bus, coordinator, io, tick, t_ns)
+        if None in latest:
+            continue
+        why = [
+            f"foc{f} vanished"
+            if f"foc{f}" in bus.lost
+            else f"foc{f} readings {age * 1e3:.0f} ms old"
+            for f, age in enumerate((t_ns - e.t_ns) * 1e-9 for e in latest)
+            if f"foc{f}" in bus.lost or age > cfg.stale_s
+        ]
+        if why and not coordinator.stopped:
+            coordinator.halt(tick, "; ".join(why))
+        publish(log, io, coordinator.step(tick, latest))
+        io.health.poll(tick, t_ns, state="fault" if why else "running")

@@ -7,18 +7,34 @@ encoder(k) (DESIGN.md section 3; the order only shortens physics' critical path)
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from proto import keys
 from proto import messages as m
 from services.foc.board import FocBoard
-from services.scenario import load_scenario
-from services.shell.bus import Bus
+from services.scenario import Scenario, load_scenario
+from services.shell.bus import Bus, Inbox, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
+from services.shell.pacer import Pacer, apply_realtime_policy
 from services.shell.params import hand_params
+
+
+@dataclasses.dataclass
+class BoardIo:
+    """The board's streams: what it reads and what it publishes."""
+
+    rotors: Inbox
+    commands: Inbox
+    encoder: Publisher
+    applied: Publisher
+    events: Publisher
+    stats: LoopStats
+    health: HealthReporter
+    dt_s: float
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
@@ -26,17 +42,31 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     f, h = cfg.finger, cfg.hand_id
     board = FocBoard(params, f)
-    rotor = TickCollector(bus.inbox(keys.rotor(h, f), m.RotorState, sources=["physics"]), (f,))
-    command = TickCollector(
-        bus.inbox(keys.command(h, f), m.TorqueCommand, sources=["coordinator"]), (f,)
+    stats = LoopStats(deadline_s=scenario.dt_s * 1.5 if cfg.clock == "realtime" else None)
+    io = BoardIo(
+        rotors=bus.inbox(keys.rotor(h, f), m.RotorState, sources=["physics"]),
+        commands=bus.inbox(keys.command(h, f), m.TorqueCommand, sources=["coordinator"]),
+        encoder=bus.publisher(keys.encoder(h, f)),
+        applied=bus.publisher(keys.applied(h, f)),
+        events=bus.publisher(keys.event(h, bus.name)),
+        stats=stats,
+        health=HealthReporter(bus, stats),
+        dt_s=scenario.dt_s,
     )
-    enc_pub = bus.publisher(keys.encoder(h, f))
-    app_pub = bus.publisher(keys.applied(h, f))
-    stats = LoopStats()
-    health = HealthReporter(bus, stats)
     bus.declare_token()
+    log.info("running", finger=f, ticks=scenario.n_ticks, clock=cfg.clock)
+    if cfg.clock == "realtime":
+        realtime(cfg, bus, log, board, io)
+    else:
+        lockstep(board, io, scenario)
+    io.health.poll(scenario.n_ticks, scenario.n_ticks * scenario.dt_ns, state="done", force=True)
+
+
+def lockstep(board: FocBoard, io: BoardIo, scenario: Scenario) -> None:
+    f = board.finger
+    rotor = TickCollector(io.rotors, (f,))
+    command = TickCollector(io.commands, (f,))
     dt, every = scenario.dt_s, scenario.impedance_every
-    log.info("running", finger=f, ticks=scenario.n_ticks)
     for k in range(scenario.n_ticks):
         (r,) = rotor.collect(k)
         board.read_encoders(r.angle_rad, dt)
@@ -47,8 +77,68 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         torques = board.run_tick(r.angle_rad, r.velocity_rad_s, dt)
         # physics waits for applied(k) every tick, the coordinator for encoder(k) only every
         # `every` ticks and with a whole physics round trip to answer: applied goes first
-        app_pub.put(m.AppliedTorque(tick=k, t_ns=r.t_ns, finger=f, torque_nm=torques))
-        enc_pub.put(reading)
-        stats.mark(time.monotonic())
-        health.poll(k, r.t_ns)
-    health.poll(scenario.n_ticks, scenario.n_ticks * scenario.dt_ns, state="done", force=True)
+        io.applied.put(m.AppliedTorque(tick=k, t_ns=r.t_ns, finger=f, torque_nm=torques))
+        io.encoder.put(reading)
+        io.stats.mark(time.monotonic())
+        io.health.poll(k, r.t_ns)
+
+
+def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io: BoardIo) -> None:
+    """Paced at dt on the wall clock with the newest rotor state and command. The command
+    watchdog (``watchdog_s``) drops both motors to zero torque and latches a fault until a
+    command with ``arm`` set; a trip and a re-arm are events. Ends when physics does."""
+    f = board.finger
+    dt = io.dt_s
+    pacer = Pacer(dt, io.stats)
+    apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
+    rotor = None
+    last_cmd: float | None = None
+    tripped = False
+    k = 0
+    seen_physics = False
+
+    def event(kind: str, detail: str) -> None:
+        t_ns = time.monotonic_ns()
+        io.events.put(
+            m.Event(tick=k, t_ns=t_ns, source=bus.name, kind=kind, finger=f, detail=detail)
+        )
+        log.warning(detail, kind=kind)
+
+    while True:
+        now = pacer.wait()
+        bus.check_stop([])
+        seen_physics |= "physics" in bus.alive
+        if seen_physics and "physics" in bus.lost:
+            log.info("physics ended the session")
+            return
+        fresh = io.rotors.drain()
+        if fresh:
+            rotor = fresh[-1]
+        for c in io.commands.drain():
+            if c.finger != f:
+                board.refuse()
+                bus.reject(io.commands.key, ValueError(f"command for finger {c.finger}"))
+            elif tripped and not c.arm:
+                continue  # latched: only an explicit re-arm clears the fault
+            else:
+                if tripped:
+                    tripped = False
+                    event("rearmed", f"foc{f}: watchdog re-armed by the coordinator")
+                board.command(c.torque_nm)
+                last_cmd = now
+        if not tripped and last_cmd is not None and now - last_cmd > cfg.watchdog_s:
+            tripped = True
+            board.command((0.0, 0.0))
+            event("watchdog", f"foc{f}: no command for {cfg.watchdog_s * 1e3:.0f} ms, zero torque")
+        if rotor is None:
+            continue
+        if tripped:
+            board.status |= m.STATUS_WATCHDOG
+        board.read_encoders(rotor.angle_rad, dt)
+        t_ns = time.monotonic_ns()
+        reading = board.reading(k, t_ns)
+        torques = board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, dt)
+        io.applied.put(m.AppliedTorque(tick=k, t_ns=t_ns, finger=f, torque_nm=torques))
+        io.encoder.put(reading)
+        io.health.poll(k, t_ns, state="fault" if tripped else "running")
+        k += 1

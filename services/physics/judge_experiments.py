@@ -9,15 +9,27 @@
 - ``grasp``: an object stays in the grasp: its position relative to the wrist moves at most
   ``max_drift_m`` from where it was at ``t_ref_s`` (until the end), it ends at least
   ``min_lift_m`` above its start height, optional ``max_contact_force_n`` (a fragile
-  object's breaking threshold, peak over the run), ``min_rotation_deg`` /
+  object's breaking threshold, peak over the run; with ``contact_window_s`` the peak of
+  the contact force averaged over sliding windows of that length, see below),
+  ``min_rotation_deg`` /
   ``min_translation_m`` (in-hand manipulation: range of its rotation about world Y and of
   its hand-frame position after t_ref_s), ``settle_s``/``settle_tol_m`` (relative position
   steady at the end), ``peak_window_s = [a, b]`` (peak displacement during a disturbance).
+
+Contact force of a fragile object: PyBullet's contacts are rigid (LCP), so at an impact
+the solver returns the impulse needed to stop the relative velocity within one step; the
+per-step "force" is that impulse / dt and reaches hundreds of N for one 1 ms step even at
+walking-pace impacts (measured: smack_snatch with a 0.6 m/s dip). A real egg shell and a
+real fingertip pad are compliant: an impact lasts several ms and the crush criterion is a
+quasi-static force. ``contact_window_s`` (e.g. 0.005) judges the peak of the sliding
+mean over that window, i.e. the impulse delivered in any window divided by its length; the
+raw one-step peak is still reported as ``peak_contact_force_n``.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
@@ -151,6 +163,11 @@ class GraspJudge(Judge):
         self.settle_s = spec.get("settle_s")
         self.settle_tol = float(spec.get("settle_tol_m", 0.002))
         self.peak_window = spec.get("peak_window_s")
+        cw = float(spec.get("contact_window_s", 0.0))
+        self.contact_n = max(1, round(cw / dt_s)) if cw > 0 else 0
+        self.contact_buf: deque[float] = deque(maxlen=max(1, self.contact_n))
+        self.contact_sum = 0.0
+        self.peak_contact_window = 0.0
         self.z0: float | None = None
         self.ref: tuple[float, float] | None = None
         self.rel: list[tuple[float, float, float]] = []  # (t, x, z) hand frame after t_ref
@@ -167,6 +184,13 @@ class GraspJudge(Judge):
         if self.z0 is None:
             self.z0 = o.position_m[2]
         self.peak_contact = max(self.peak_contact, o.contact_force_n)
+        if self.contact_n:
+            if len(self.contact_buf) == self.contact_n:
+                self.contact_sum -= self.contact_buf[0]
+            self.contact_buf.append(o.contact_force_n)
+            self.contact_sum += o.contact_force_n
+            mean = self.contact_sum / self.contact_n
+            self.peak_contact_window = max(self.peak_contact_window, mean)
         self.last = (o.position_m, w)
         if t >= self.t_ref:
             rx, rz = o.position_m[0] - w[0], o.position_m[2] - w[2]
@@ -199,10 +223,15 @@ class GraspJudge(Judge):
         if self.min_lift is not None:
             check("not lifted", metrics["lift_mm"] >= float(self.min_lift) * 1e3)
             why.append(f"lifted {metrics['lift_mm']:.1f} mm (min {float(self.min_lift) * 1e3:.0f})")
+        peak, what = self.peak_contact, "peak contact force"
+        if self.contact_n:
+            metrics["peak_contact_force_window_n"] = peak = self.peak_contact_window
+            what = f"peak {self.contact_n * self.dt_s * 1e3:.0f} ms mean contact force"
         if self.max_contact is not None:
-            check("force over the breaking threshold", self.peak_contact <= float(self.max_contact))
+            check("force over the breaking threshold", peak <= float(self.max_contact))
             why.append(
-                f"peak contact force {self.peak_contact:.2f} N (limit {float(self.max_contact)})"
+                f"{what} {peak:.2f} N (limit {float(self.max_contact)}; "
+                f"one-step peak {self.peak_contact:.0f} N)"
             )
         if self.min_rot is not None:
             yaw = np.unwrap(np.radians(self.yaw))
@@ -225,8 +254,14 @@ class GraspJudge(Judge):
             before = [d for (t, _, _), d in zip(self.rel, drift, strict=True) if t < a]
             base = before[-1] if before else 0.0
             metrics["pulse_peak_displacement_mm"] = (max(inside) - base) * 1e3 if inside else 0.0
+            yaw = np.degrees(np.unwrap(np.radians(self.yaw)))
+            rot_in = [
+                abs(y - yaw[0]) for (t, _, _), y in zip(self.rel, yaw, strict=True) if a <= t < b
+            ]
+            metrics["pulse_peak_rotation_deg"] = float(max(rot_in)) if rot_in else 0.0
             why.append(
                 f"peak displacement during the pulse {metrics['pulse_peak_displacement_mm']:.1f} mm"
+                f", rotation {metrics['pulse_peak_rotation_deg']:.1f} deg"
             )
         if self.settle_s is not None:
             n = max(1, round(float(self.settle_s) / self.dt_s))

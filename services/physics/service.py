@@ -1,26 +1,29 @@
 """physics service: the PyBullet stand-in for the hand; owns the clock in lockstep mode.
 
 Lockstep (DESIGN.md section 3): publish rotor(0); for each tick k wait applied torque(k) of
-every finger, step the world, publish rotor(k+1) and truth(k+1). At the end the scenario's
-success criterion is judged on the ground truth and published as a Verdict.
+every finger, step the world, publish rotor(k+1) and truth(k+1). Realtime: paced by the
+wall clock, newest torques (held for at most ``watchdog_s``, then zero). At the end the
+scenario's success criterion is judged on the ground truth and published as a Verdict.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 from proto import keys
 from proto import messages as m
 from services.errors import ConfigError
-from services.physics.judge import make_judge
+from services.physics.judge import Judge, make_judge
 from services.physics.world import HandWorld, WorldTruth
 from services.physics.world_spec import WorldSpec, WorldSpecError
-from services.scenario import load_scenario
-from services.shell.bus import Bus
+from services.scenario import Scenario, load_scenario
+from services.shell.bus import Bus, Inbox
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
+from services.shell.pacer import Pacer, apply_realtime_policy
 from services.shell.params import hand_params
 
 N_FINGERS = 2
@@ -77,6 +80,39 @@ def participants(cfg: ServiceConfig) -> list[str]:
     )
 
 
+@dataclasses.dataclass
+class Run:
+    """Everything one physics run holds; the clock loops below drive it."""
+
+    cfg: ServiceConfig
+    bus: Bus
+    log: ServiceLog
+    scenario: Scenario
+    world: HandWorld
+    judge: Judge
+    rotor_pubs: list
+    truth_pub: object
+    applied: Inbox
+    encoders: Inbox | None
+    stats: LoopStats
+    health: HealthReporter
+
+    def publish(self, k: int, t_ns: int) -> None:
+        """rotor(k) of every finger (first: foc waits for it), then truth(k)."""
+        for f, (angle, vel) in enumerate(self.world.rotor_state()):
+            self.rotor_pubs[f].put(
+                m.RotorState(tick=k, t_ns=t_ns, finger=f, angle_rad=angle, velocity_rad_s=vel)
+            )
+        truth = truth_message(k, t_ns, self.world.truth())
+        self.truth_pub.put(truth)
+        self.judge.observe(truth)
+
+    def observe_encoders(self) -> None:
+        if self.encoders is not None:
+            for enc in self.encoders.drain():
+                self.judge.observe_encoder(enc)
+
+
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     params = hand_params(cfg)
     scenario = load_scenario(cfg.scenario, cfg.overrides())
@@ -95,57 +131,95 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     rotor_pubs = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
     truth_pub = bus.publisher(keys.truth(h))
     verdict_pub = bus.publisher(keys.verdict(h))
-    applied = TickCollector(
-        bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS), range(N_FINGERS)
-    )
-    stats = LoopStats()
+    applied = bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS)
+    stats = LoopStats(deadline_s=scenario.dt_s * 1.5 if cfg.clock == "realtime" else None)
     health = HealthReporter(bus, stats)
     bus.declare_token()
-    dt_ns = scenario.dt_ns
     with HandWorld(params, spec, scenario.dt_s) as world:
         log.info("waiting for participants", participants=",".join(participants(cfg)))
         bus.wait_alive(participants(cfg), cfg.startup_timeout_s, publishers=rotor_pubs)
-        n = scenario.n_ticks
-        log.info("running", scenario=scenario.name, ticks=n, dt_s=scenario.dt_s)
-
-        def publish(k: int) -> None:
-            t_ns = k * dt_ns
-            for f, (angle, vel) in enumerate(world.rotor_state()):
-                rotor_pubs[f].put(
-                    m.RotorState(tick=k, t_ns=t_ns, finger=f, angle_rad=angle, velocity_rad_s=vel)
-                )
-            truth = truth_message(k, t_ns, world.truth())
-            truth_pub.put(truth)
-            judge.observe(truth)
-
-        publish(0)
+        run = Run(
+            cfg,
+            bus,
+            log,
+            scenario,
+            world,
+            judge,
+            rotor_pubs,
+            truth_pub,
+            applied,
+            enc_box,
+            stats,
+            health,
+        )
+        log.info("running", scenario=scenario.name, ticks=scenario.n_ticks, clock=cfg.clock)
         t_start = time.monotonic()
-        phase = PhaseTimes()
-        torques: list = [None] * N_FINGERS
-        for k in range(n):
-            t0 = time.perf_counter()
-            torques[:] = [a.torque_nm for a in applied.collect(k)]
-            t1 = time.perf_counter()
-            if enc_box is not None:
-                for enc in enc_box.drain():
-                    judge.observe_encoder(enc)
-            world.step(torques, k * scenario.dt_s)
-            t2 = time.perf_counter()
-            publish(k + 1)
-            stats.mark(time.monotonic())
-            health.poll(k + 1, (k + 1) * dt_ns)
-            phase.add(t1 - t0, t2 - t1, time.perf_counter() - t2)
+        extra = run_realtime(run) if cfg.clock == "realtime" else run_lockstep(run)
         wall = time.monotonic() - t_start
-        if enc_box is not None:
-            for enc in enc_box.drain():
-                judge.observe_encoder(enc)
-        verdict = judge.verdict(scenario.name, n, n * dt_ns)
+        n = scenario.n_ticks
+        run.observe_encoders()
+        verdict = judge.verdict(scenario.name, n, n * scenario.dt_ns)
         verdict_pub.put(verdict)
-        health.poll(n, n * dt_ns, state="done", force=True)
+        health.poll(n, n * scenario.dt_ns, state="done", force=True)
         log.info(
             "done",
             passed=verdict.passed,
             reason=f'"{verdict.reason}"',
             real_time_factor=f"{scenario.duration_s / wall:.2f}",
-            **phase.summary(n),
+            **extra,
         )
+
+
+def run_lockstep(r: Run) -> dict[str, str]:
+    """Physics is the clock: wait applied(k) of every finger, step, publish k+1."""
+    dt_ns, n = r.scenario.dt_ns, r.scenario.n_ticks
+    applied = TickCollector(r.applied, range(N_FINGERS))
+    r.publish(0, 0)
+    phase = PhaseTimes()
+    for k in range(n):
+        t0 = time.perf_counter()
+        torques = [a.torque_nm for a in applied.collect(k)]
+        t1 = time.perf_counter()
+        r.observe_encoders()
+        r.world.step(torques, k * r.scenario.dt_s)
+        t2 = time.perf_counter()
+        r.publish(k + 1, (k + 1) * dt_ns)
+        r.stats.mark(time.monotonic())
+        r.health.poll(k + 1, (k + 1) * dt_ns)
+        phase.add(t1 - t0, t2 - t1, time.perf_counter() - t2)
+    return phase.summary(n)
+
+
+def run_realtime(r: Run) -> dict[str, str]:
+    """Paced by the wall clock at dt: newest applied torque per finger (zero-order hold),
+    held for at most ``watchdog_s`` and then zero; t_ns is this host's monotonic clock."""
+    dt, n = r.scenario.dt_s, r.scenario.n_ticks
+    hold_s = r.cfg.watchdog_s
+    held: list = [((0.0, 0.0), -1e9)] * N_FINGERS
+    pacer = Pacer(dt, r.stats)
+    apply_realtime_policy(r.log, r.cfg.rt_priority, r.cfg.cpus)
+    r.publish(0, time.monotonic_ns())
+    zeroed = 0
+    for k in range(n):
+        now = pacer.wait()
+        r.bus.check_stop([])
+        for a in r.applied.drain():
+            if a.finger < N_FINGERS:
+                held[a.finger] = (a.torque_nm, now)
+        torques = []
+        for torque, since in held:
+            fresh = now - since <= hold_s
+            zeroed += not fresh
+            torques.append(torque if fresh else (0.0, 0.0))
+        r.observe_encoders()
+        r.world.step(torques, k * dt)
+        r.publish(k + 1, time.monotonic_ns())
+        r.health.poll(k + 1, time.monotonic_ns())
+    p50, p99, pmax = r.stats.percentiles_us()
+    return {
+        "period_p50_us": f"{p50:.0f}",
+        "period_p99_us": f"{p99:.0f}",
+        "period_max_us": f"{pmax:.0f}",
+        "deadline_misses": str(r.stats.misses),
+        "zero_torque_finger_ticks": str(zeroed),
+    }

@@ -211,6 +211,7 @@ class Bus:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(name)
+            self.lost.discard(name)  # back (e.g. restarted by compose)
         else:
             self.alive.discard(name)
             if name in self.watched:
