@@ -132,7 +132,13 @@ def service_pid(hand_id: str, needle: str) -> int | None:
 
 
 def run_scenario(
-    name: str, hand_id: str, tmp_path: Path, *sets: str, tag: str = "run", record: bool = True
+    name: str,
+    hand_id: str,
+    tmp_path: Path,
+    *sets: str,
+    tag: str = "run",
+    record: bool = True,
+    clock: str = "lockstep",
 ):
     """Run a scenario on a local stack in-process (the launcher); recorded under tmp_path."""
     res = run(
@@ -140,6 +146,7 @@ def run_scenario(
             scenario=name,
             hand_id=hand_id,
             sets=sets,
+            clock=clock,
             record=record,
             record_path=str(tmp_path / f"{tag}.mcap") if record else "",
             log_dir=str(tmp_path / f"logs-{tag}"),

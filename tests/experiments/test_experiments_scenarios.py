@@ -190,3 +190,54 @@ def test_coordinator_subscribes_to_encoder_readings_only(scenario):
     assert bus.inboxes == [(keys.encoder_all("hx"), "EncoderReading")]
     assert bus.queryables == [keys.control("hx")]  # operator requests, never ground truth
     assert keys.truth("hx") not in bus.publishers + [k for k, _ in bus.inboxes]
+
+
+@pytest.mark.stack
+def test_in_hand_rolling_rotates_and_translates_the_ball(hand_id, tmp_path):
+    res = run_scenario("inhand_roll", hand_id, tmp_path)
+    m = res.verdict.metrics
+    assert res.code == 0, res.verdict.reason
+    assert m["rotation_deg"] >= 60
+    assert m["translation_mm"] >= 15
+    assert m["final_drift_mm"] < 5  # back where it started in the hand, not dropped
+
+
+@pytest.mark.stack
+def test_force_closure_grasp_survives_an_external_wrench(hand_id, tmp_path):
+    res = run_scenario("pliers_wrench", hand_id, tmp_path)
+    m = res.verdict.metrics
+    assert res.code == 0, res.verdict.reason
+    assert 0.3 < m["pulse_peak_displacement_mm"] < 10  # it gives way, compliantly
+    assert m["settle_spread_mm"] < 1.0
+
+
+def test_windowed_contact_force_ignores_one_step_impulses():
+    from proto import messages as msg
+    from services.physics.judge import make_judge
+
+    spec = {"kind": "grasp", "object": "egg", "t_ref_s": 0.0, "max_contact_force_n": 25.0}
+    raw = make_judge(spec, 1e-3)
+    win = make_judge({**spec, "contact_window_s": 0.005}, 1e-3)
+    for k in range(100):
+        f = 300.0 if k == 50 else 10.0  # one 1 ms spike: a 0.29 N s impulse
+        o = msg.ObjectState(
+            name="egg", position_m=(0, 0, 0.1), orientation_xyzw=(0, 0, 0, 1), contact_force_n=f
+        )
+        t = msg.GroundTruth(
+            tick=k,
+            t_ns=k * 1_000_000,
+            wrist_position_m=(0, 0, 0.25),
+            fingertip_m=((0, 0), (0, 0)),
+            joint_angle_rad=((0, 0), (0, 0)),
+            scale_force_n=0.0,
+            finger_contact_force_n=(0, 0),
+            objects=(o,),
+        )
+        raw.observe(t)
+        win.observe(t)
+    ok_raw, _, _ = raw.evaluate()
+    ok_win, why, m = win.evaluate()
+    assert not ok_raw
+    assert m["peak_contact_force_window_n"] == pytest.approx(10.0 + 290.0 / 5)
+    assert m["peak_contact_force_n"] == 300.0
+    assert not ok_win and "5 ms mean" in why  # 68 N averaged over 5 ms is still too much

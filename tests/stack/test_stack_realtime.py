@@ -1,0 +1,83 @@
+"""Realtime clock mode and the safety chain (DESIGN.md sections 3 and 8)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import pytest
+from conftest import client_when_up, run_scenario, service_pid, start_run, wait_for
+
+from proto import keys
+from proto import messages as m
+from recorder.reader import open_recording
+
+pytestmark = [pytest.mark.stack, pytest.mark.serial]
+
+
+def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
+    rt = run_scenario("press", hand_id, tmp_path, "duration_s=2.0", clock="realtime")
+    assert rt.code == 0, rt.verdict.reason
+    assert rt.verdict.metrics["force_mean_n"] == pytest.approx(1.0, rel=0.05)
+    r = open_recording(rt.record_path)
+    assert r.session["clock"] == "realtime"
+    for service in ("physics", "foc0", "foc1", "coordinator"):
+        health = [h for _, _, h in r.decoded([keys.health(hand_id, service)])]
+        assert health and max(h.period_p50_us for h in health) > 0, service
+
+
+def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tmp_path):
+    rec = tmp_path / "stall.mcap"
+    p = start_run(
+        hand_id,
+        port,
+        tmp_path,
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=8",
+        "--record-path",
+        str(rec),
+    )
+    try:
+        time.sleep(2.0)  # the press is under way
+        pid = service_pid(hand_id, "service coordinator")
+        os.kill(pid, signal.SIGSTOP)
+        t_stop = time.monotonic_ns()
+        time.sleep(1.0)
+        os.kill(pid, signal.SIGCONT)
+        time.sleep(0.5)
+        with client_when_up(port) as s:  # the operator restarts the task: boards re-armed
+            req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="hold", finger=-1, params={})
+            replies = [
+                m.ControlReply.decode(r.ok.payload.to_bytes())
+                for r in s.get(keys.control(hand_id), payload=req.encode(), timeout=5)
+            ]
+        assert replies and replies[0].accepted
+        p.communicate(timeout=60)
+    finally:
+        p.kill()
+        p.wait()
+    r = open_recording(rec)
+    events = [
+        (e.source, e.kind, t)
+        for _, t, e in r.decoded([keys.event(hand_id, n) for n in ("foc0", "foc1")])
+    ]
+    trips = [t for src, kind, t in events if kind == "watchdog"]
+    rearms = [t for src, kind, t in events if kind == "rearmed"]
+    assert len(rearms) == 2, events
+    # (at the very end the coordinator leaves before the boards do: they trip again, rightly)
+    trips = [t for t in trips if t < min(rearms)]
+    assert len(trips) == 2, events
+    for t in trips:  # tripped within ~the watchdog period (50 ms) plus a loop or two
+        assert 0 < t - t_stop < 200e6, (t - t_stop) / 1e6
+    # while tripped, both motors of both fingers apply zero torque
+    for f in range(2):
+        tripped = [
+            a
+            for _, t, a in r.decoded([keys.applied(hand_id, f)])
+            if max(trips) + 5e6 < t < min(rearms)
+        ]
+        assert tripped and all(abs(x) < 1e-3 for a in tripped for x in a.torque_nm)
+    wait_for(lambda: p.returncode is not None, 5, "the launcher to exit")
