@@ -13,6 +13,7 @@ import zenoh
 from conftest import (
     client,
     client_when_up,
+    processes_with_env,
     qddhand,
     service_pid,
     start_run,
@@ -166,13 +167,21 @@ def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, servic
     assert took < 1.0, f"{service} took {took:.2f} s"
 
 
-def test_launcher_interrupt_stops_everything(hand_id, port, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_launcher_interrupt_stops_everything(hand_id, port, tmp_path, sig):
     p = start_run(hand_id, port, tmp_path, "--set", "duration_s=60", "--no-record")
     try:
-        p.send_signal(signal.SIGINT)
+        p.send_signal(sig)
         out, _ = p.communicate(timeout=10)
     finally:
         p.kill()
         p.wait()
     assert p.returncode == 2
     assert "interrupted" in out
+
+
+def test_services_stop_by_themselves_when_the_launcher_is_killed(hand_id, port, tmp_path):
+    p = start_run(hand_id, port, tmp_path, "--set", "duration_s=60", "--no-record")
+    p.kill()  # SIGKILL: the launcher can clean nothing up
+    p.wait()
+    wait_for(lambda: not processes_with_env("QDD_HAND_ID", hand_id), 5, "the services to stop")
