@@ -38,10 +38,15 @@ class Coordinator:
             tick=tick, t_ns=t_ns, source="coordinator", kind=kind, finger=finger, detail=detail
         )
 
-    def step(self, tick: int, encoders: Sequence[m.EncoderReading]) -> StepOutput:
-        """One impedance step at ``tick`` from every finger's encoder reading of that tick."""
+    def step(
+        self, tick: int, encoders: Sequence[m.EncoderReading], t_ns: int | None = None
+    ) -> StepOutput:
+        """One impedance step at ``tick`` from every finger's encoder reading of that tick.
+
+        ``t_ns`` stamps the outputs (default: the tick's control time; realtime passes the
+        sender's monotonic clock). The control law only uses ``tick``."""
         t_s = tick * self.dt_s
-        t_ns = round(t_s * 1e9)
+        t_ns = round(t_s * 1e9) if t_ns is None else t_ns
         est = [self.core.estimate(f, encoders[f]) for f in range(N_FINGERS)]
         events, self.pending = self.pending, []
         arm = not self.started  # a (re)started task re-arms the boards' watchdogs

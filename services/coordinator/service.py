@@ -145,5 +145,5 @@ def realtime(
         ]
         if why and not coordinator.stopped:
             coordinator.halt(tick, "; ".join(why))
-        publish(log, io, coordinator.step(tick, latest))
+        publish(log, io, coordinator.step(tick, latest, t_ns))
         io.health.poll(tick, t_ns, state="fault" if why else "running")

@@ -1,0 +1,117 @@
+"""Benchmark: realtime-mode loop jitter and deadline misses vs a bare paced Python loop.
+
+In one run on this machine:
+  1. baseline: a bare Python loop paced exactly like the services (services.shell.pacer:
+     sleep, then spin to the deadline) at 1 kHz for ``--duration`` s, alone;
+  2. the full stack in realtime mode (1 kHz FOC and physics, 200 Hz impedance) with the
+     recorder for ``--duration`` s; each loop's periods are taken from the publish
+     timestamps it put in its messages (monotonic ns): physics rotor(k), foc applied(k),
+     coordinator command(k).
+Jitter = |period - nominal|; a miss = a period over 1.5 x nominal. Prints p50/p99/max per
+loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
+
+    ./dev bench realtime_jitter [--duration 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from proto import keys  # noqa: E402
+from recorder.reader import open_recording  # noqa: E402
+from services.launcher import RunOptions, run  # noqa: E402
+from services.shell.health import LoopStats  # noqa: E402
+from services.shell.pacer import Pacer  # noqa: E402
+
+
+def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
+    periods = [(b - a) * 1e-9 for a, b in itertools.pairwise(stamps_ns)]
+    jit = sorted(abs(p - nominal_s) * 1e6 for p in periods)
+    n = len(jit)
+    return {
+        "p50": jit[n // 2],
+        "p99": jit[min(n - 1, int(0.99 * n))],
+        "max": jit[-1],
+        "miss": sum(p > 1.5 * nominal_s for p in periods) / n,
+        "n": n,
+    }
+
+
+def bare_loop(duration_s: float, period_s: float) -> dict[str, float]:
+    pacer = Pacer(period_s, LoopStats())
+    stamps = []
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        pacer.wait()
+        stamps.append(time.monotonic_ns())
+    return stats(stamps, period_s)
+
+
+def stack(duration_s: float, tmp: Path) -> dict[str, dict[str, float]]:
+    res = run(
+        RunOptions(
+            scenario="press",
+            hand_id="rtbench",
+            clock="realtime",
+            sets=(f"duration_s={duration_s}",),
+            record_path=str(tmp / "rt.mcap"),
+            log_dir=str(tmp / "logs"),
+            quiet=True,
+            timeout_s=30.0,
+        ),
+        out=lambda s: None,
+    )
+    if res.failed:
+        raise SystemExit(f"realtime run failed: {res.failed}; logs in {res.log_dir}")
+    rec = open_recording(res.record_path)
+    h = "rtbench"
+    loops = {
+        "physics (1 kHz)": (keys.rotor(h, 0), 1e-3),
+        "foc0 (1 kHz)": (keys.applied(h, 0), 1e-3),
+        "foc1 (1 kHz)": (keys.applied(h, 1), 1e-3),
+        "coordinator (200 Hz)": (keys.command(h, 0), 5e-3),
+    }
+    out = {}
+    for name, (key, nominal) in loops.items():
+        stamps = [msg.t_ns for _, _, msg in rec.decoded([key])]
+        out[name] = stats(stamps, nominal)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds per measurement")
+    a = ap.parse_args()
+    print(f"baseline: bare paced loop at 1 kHz for {a.duration:g} s ...", flush=True)
+    base = bare_loop(a.duration, 1e-3)
+    print(f"stack: realtime press for {a.duration:g} s with the recorder ...", flush=True)
+    with tempfile.TemporaryDirectory() as d:
+        loops = stack(a.duration, Path(d))
+    print()
+    print(
+        f"{'loop':24s} {'p50 us':>8s} {'p99 us':>8s} {'max us':>9s} {'miss %':>7s} {'p99/bare':>9s}"
+    )
+    rows = [("bare paced loop", base), *loops.items()]
+    for name, s in rows:
+        ratio = s["p99"] / base["p99"] if base["p99"] else float("inf")
+        print(
+            f"{name:24s} {s['p50']:8.0f} {s['p99']:8.0f} {s['max']:9.0f} "
+            f"{100 * s['miss']:7.2f} {ratio:9.1f}"
+        )
+    worst = max(loops.values(), key=lambda s: s["p99"])
+    ok = worst["p99"] <= 2 * base["p99"] and max(s["miss"] for s in loops.values()) < 0.001
+    print(f"target p99 jitter <= 2x bare and misses < 0.1%: {'met' if ok else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()
