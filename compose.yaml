@@ -2,6 +2,15 @@
 # `qddhand run` runs the same services as local processes (it reads this file).
 # Select the scenario / clock / hand with environment variables, e.g.
 #   QDD_SCENARIO=hold QDD_CLOCK=lockstep docker compose up
+#
+# `docker compose up` runs one scenario end to end and returns when the run is over:
+# physics, foc0, foc1, coordinator and recorder exit 0 at the end of a lockstep run; the
+# router has `attach: false`, so `up` does not wait for it (it keeps running, detached,
+# until `docker compose down`). Add `--abort-on-container-failure` to stop everything as
+# soon as one service fails (exit code: that service's). The verdict is in the recording
+# (./recordings, or QDD_RECORDINGS): `qddhand info FILE`.
+# Recordings are written as ${QDD_UID}:${QDD_GID}; pass your own ids so the files are yours:
+#   mkdir -p recordings && QDD_UID=$(id -u) QDD_GID=$(id -g) docker compose up
 name: qddhand
 
 x-env: &env
@@ -16,54 +25,89 @@ x-env: &env
   QDD_RECORD_PATH: ${QDD_RECORD_PATH:-}
   QDD_LOG_LEVEL: ${QDD_LOG_LEVEL:-info}
 
+# Healthchecks run `qddhand health NAME` inside the container: it opens its own Zenoh
+# session (QDD_CONNECT, QDD_HAND_ID from the environment above) and passes only when NAME's
+# liveliness token is there and NAME published a health message (its loop runs).
+x-health: &health
+  interval: 5s
+  timeout: 5s
+  retries: 3
+  start_period: 30s
+
 x-service: &service
   image: ${QDD_IMAGE:-qddhand:latest}
-  network_mode: host
-  init: true
+  network_mode: host # loopback Zenoh, no bridge network (see DESIGN.md section 7)
+  init: true # tini as PID 1 forwards SIGTERM; every service stops cleanly within 1 s
   environment: *env
   stop_grace_period: 3s
+  # A lockstep run cannot resume with one participant restarted: a failed service stays
+  # failed (the others end on its lost liveliness), and the run is started again as a whole.
+  restart: "no"
 
 services:
   router:
     <<: *service
+    # Built once here; every other service uses the same image. BASE_IMAGE: any image with
+    # Python 3.11 and its venv module; .wheelhouse/ (wheels) makes the build offline.
+    build:
+      context: .
+      network: host
+      args:
+        BASE_IMAGE: ${QDD_BASE_IMAGE:-python:3.11-slim-bookworm}
     command: ["qddhand", "service", "router"]
     healthcheck:
-      test: ["CMD", "qddhand", "health", "router"]
-      interval: 2s
-      timeout: 5s
-      retries: 10
-      start_period: 2s
+      test: ["CMD", "qddhand", "health", "router", "--timeout", "2"]
+      interval: 1s
+      timeout: 4s
+      retries: 20
+      start_period: 1s
     restart: unless-stopped
+    attach: false
 
   recorder:
     <<: *service
     command: ["qddhand", "service", "recorder"]
     user: "${QDD_UID:-1000}:${QDD_GID:-1000}"
     volumes:
-      - ./recordings:/recordings
+      - ${QDD_RECORDINGS:-./recordings}:/recordings
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "recorder"]
     depends_on:
       router: { condition: service_healthy }
 
   physics:
     <<: *service
     command: ["qddhand", "service", "physics"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "physics"]
     depends_on:
       router: { condition: service_healthy }
 
   foc0:
     <<: *service
     command: ["qddhand", "service", "foc", "--finger", "0"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "foc0"]
     depends_on:
       router: { condition: service_healthy }
 
   foc1:
     <<: *service
     command: ["qddhand", "service", "foc", "--finger", "1"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "foc1"]
     depends_on:
       router: { condition: service_healthy }
 
   coordinator:
     <<: *service
     command: ["qddhand", "service", "coordinator"]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "coordinator"]
     depends_on:
       router: { condition: service_healthy }

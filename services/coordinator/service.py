@@ -100,7 +100,13 @@ def lockstep(
 ) -> None:
     """At every impedance tick k wait encoder(k) of every finger; command(k) acts from k+1."""
     every = scenario.impedance_every
-    encoders = TickCollector(io.encoders, range(N_FINGERS), horizon=4 * every, count_stale=False)
+    encoders = TickCollector(
+        io.encoders,
+        range(N_FINGERS),
+        horizon=4 * every,
+        count_stale=False,
+        source_of=dict(enumerate(FOCS)),
+    )
     for k in range(0, scenario.n_ticks, every):
         encs = encoders.collect(k)
         answer_queries(bus, coordinator, io, k, encs[0].t_ns)

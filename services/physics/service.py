@@ -173,7 +173,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
 def run_lockstep(r: Run) -> dict[str, str]:
     """Physics is the clock: wait applied(k) of every finger, step, publish k+1."""
     dt_ns, n = r.scenario.dt_ns, r.scenario.n_ticks
-    applied = TickCollector(r.applied, range(N_FINGERS))
+    applied = TickCollector(r.applied, range(N_FINGERS), source_of=dict(enumerate(FOCS)))
     r.publish(0, 0)
     phase = PhaseTimes()
     for k in range(n):

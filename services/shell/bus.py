@@ -84,6 +84,9 @@ class Inbox:
     ) -> None:
         self.bus = bus
         self.sources = frozenset(sources)
+        # who the current wait still needs (a lockstep wait narrows it): a participant that
+        # finished and left after sending what we need is not lost to us
+        self.waiting_for: frozenset[str] | None = None
         self.key = key
         self.msg_type = msg_type
         self._decode = msg_type.decode
@@ -114,6 +117,10 @@ class Inbox:
                 return decode(s.payload.to_bytes())
             except ProtoError as e:
                 self.bus.reject(self.key, e)
+
+    def needed(self) -> frozenset[str]:
+        """The sources whose loss fails the current wait."""
+        return self.sources if self.waiting_for is None else self.waiting_for
 
     def drain(self) -> list:
         """Every valid message already received (non-blocking)."""
@@ -245,7 +252,7 @@ class Bus:
             raise ParticipantLost(f"participant {', '.join(gone)} vanished (liveliness lost)")
 
     def check_wake(self, box: Inbox) -> None:
-        self.check_stop(box.sources)
+        self.check_stop(box.needed())
         if box.timed_out:
             box.timed_out = False
             raise WaitTimeout(f"no message on {box.key} for {box.timeout_s:g} s")
@@ -281,7 +288,7 @@ class Bus:
                 late = now - since > box.timeout_s
                 if late:
                     box.timed_out = True
-                if late or self.stop.is_set() or box.sources & self.lost:
+                if late or self.stop.is_set() or box.needed() & self.lost:
                     self._wake(box)
 
     def _wake(self, box: Inbox) -> None:

@@ -8,7 +8,7 @@ reader samples a subset of ticks (the coordinator reads every 5th encoder readin
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from services.shell.bus import Inbox
@@ -16,9 +16,17 @@ from services.shell.bus import Inbox
 
 class TickCollector:
     def __init__(
-        self, inbox: Inbox, fingers: Sequence[int], horizon: int = 50, count_stale: bool = True
+        self,
+        inbox: Inbox,
+        fingers: Sequence[int],
+        horizon: int = 50,
+        count_stale: bool = True,
+        source_of: Mapping[int, str] | None = None,
     ) -> None:
+        """``source_of`` maps a finger to the service that sends its messages, so a wait
+        fails only when the sender of a still-missing message vanishes."""
         self.inbox = inbox
+        self.source_of = source_of
         self.index = {f: i for i, f in enumerate(fingers)}
         self.n = len(fingers)
         self.horizon = horizon
@@ -31,6 +39,10 @@ class TickCollector:
         get, index, bus = self.inbox.get, self.index, self.inbox.bus
         missing = slot.count(None)
         while missing:
+            if self.source_of is not None:
+                self.inbox.waiting_for = frozenset(
+                    self.source_of[f] for f, i in index.items() if slot[i] is None
+                )
             msg = get()
             i = index.get(msg.finger)
             t = msg.tick
@@ -54,4 +66,5 @@ class TickCollector:
                     )
             elif t > tick or self.count_stale:
                 bus.reject(self.inbox.key, ValueError(f"tick {t} out of order (expected {tick})"))
+        self.inbox.waiting_for = None
         return slot

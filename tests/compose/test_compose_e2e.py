@@ -6,6 +6,9 @@ checks the recording and its verdict, stops a running stack with `docker compose
 and cleans up (see its header). It takes about a minute with warm caches, several minutes
 cold.
 
+Marked ``serial``: ``./dev test`` runs it alone after the parallel phase, so the lockstep
+run in Docker does not share the two cores with the rest of the suite.
+
 Under CI=true it always runs and must pass (the script never skips there). Elsewhere it runs
 only with QDD_DOCKER_E2E=1; the script's own skip (exit 77: no root and no usable Docker)
 becomes a pytest skip.
@@ -26,6 +29,7 @@ TIMEOUT_S = 900
 EXIT_SKIP = 77
 
 
+@pytest.mark.serial  # alone, after the parallel tests (./dev test, phase 2)
 @pytest.mark.timeout(TIMEOUT_S + 60)
 def test_docker_compose_end_to_end(tmp_path: Path) -> None:
     if not CI and os.environ.get("QDD_DOCKER_E2E") != "1":

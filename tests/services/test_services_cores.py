@@ -102,6 +102,7 @@ class FakeInbox:
         self.msgs = list(msgs)
         self.key = "hand/h0/finger/*/applied"
         self.rejected = []
+        self.waiting_for = None
         self.bus = SimpleNamespace(reject=lambda key, err: self.rejected.append(str(err)))
 
     def get(self):
@@ -128,3 +129,15 @@ def test_collector_orders_buffers_and_rejects():
     assert [a.finger for a in c.collect(0)] == [0, 1]
     assert [(a.tick, a.finger) for a in c.collect(1)] == [(1, 0), (1, 1)]
     assert len(inbox.rejected) == 3
+
+
+def test_collector_needs_only_the_senders_of_missing_messages():
+    """A finished participant that left after sending its message does not fail the wait."""
+    inbox = FakeInbox([_applied(0, 0), _applied(0, 1)])
+    seen = []
+    get = inbox.get
+    inbox.get = lambda: (seen.append(inbox.waiting_for), get())[1]
+    c = TickCollector(inbox, range(2), source_of={0: "foc0", 1: "foc1"})
+    c.collect(0)
+    assert seen == [frozenset({"foc0", "foc1"}), frozenset({"foc1"})]
+    assert inbox.waiting_for is None
