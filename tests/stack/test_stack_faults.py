@@ -22,7 +22,7 @@ from conftest import (
 
 from proto import keys
 from proto import messages as m
-from recorder.reader import open_recording
+from recorder.reader import is_complete, open_recording
 
 pytestmark = pytest.mark.stack
 
@@ -165,6 +165,9 @@ def test_sigterm_exits_cleanly_within_one_second(hand_id, port, tmp_path, servic
     assert target.returncode == 0, out
     assert "stopping" in out and "SIGTERM" in out
     assert took < 1.0, f"{service} took {took:.2f} s"
+    if service == "recorder":  # the file was finished: summary and index written
+        assert is_complete(tmp_path / "r.mcap")
+        assert open_recording(tmp_path / "r.mcap").session["hand_id"] == hand_id
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
