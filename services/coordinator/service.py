@@ -123,15 +123,12 @@ def realtime(
     zero torque on every finger and an event saying why; ``set_task`` restarts it."""
     pacer = Pacer(io.period_s, io.stats)
     apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
-    bus.watch(["physics"])
     latest: list = [None] * N_FINGERS
     t0 = time.monotonic()
-    seen_physics = False
     while True:
         now = pacer.wait()
         bus.check_stop([])
-        seen_physics |= "physics" in bus.alive
-        if seen_physics and "physics" in bus.lost:
+        if bus.ended_by("physics"):
             log.info("physics ended the session")
             return
         for e in io.encoders.drain():

@@ -95,7 +95,6 @@ def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io:
     last_cmd: float | None = None
     tripped = False
     k = 0
-    seen_physics = False
 
     def event(kind: str, detail: str) -> None:
         t_ns = time.monotonic_ns()
@@ -107,8 +106,7 @@ def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io:
     while True:
         now = pacer.wait()
         bus.check_stop([])
-        seen_physics |= "physics" in bus.alive
-        if seen_physics and "physics" in bus.lost:
+        if bus.ended_by("physics"):
             log.info("physics ended the session")
             return
         fresh = io.rotors.drain()

@@ -166,6 +166,7 @@ class Bus:
         self.alive: set[str] = set()
         self.watched: set[str] = set()
         self.lost: set[str] = set()
+        self._seen: set[str] = set()
         self._closed = False
         self._parent = int(os.environ.get("QDD_PARENT_PID") or 0)
         self._wake_r, self._wake_w = os.pipe()
@@ -243,6 +244,13 @@ class Bus:
             time.sleep(0.01)
 
     # -- stop, loss, timeouts -----------------------------------------------------------
+    def ended_by(self, name: str) -> bool:
+        """Realtime loops: whether ``name`` (watched) was alive and has now gone."""
+        self.watch([name])
+        if name in self.alive:
+            self._seen.add(name)
+        return name in self._seen and name in self.lost
+
     def check_stop(self, sources: Iterable[str] | None = None) -> None:
         """Raise Stopping on a stop request, ParticipantLost if one of ``sources`` is gone."""
         if self.stop.is_set():
