@@ -50,6 +50,7 @@ def payload(finger: int, i: int) -> bytes:
         i_q_a=(0.5, -0.5),
         i_d_a=(0.0, 0.0),
         bus_current_a=0.3,
+        winding_temp_c=(25.0, 25.0),
         status=0,
     ).encode()
 

@@ -94,6 +94,14 @@ class MotorParams:
     quiescent_current_a: float = 0.045
     current_bandwidth_hz: float = 500.0  # Hz, current loop; chosen: well above 200 Hz outer loop
     foc_substeps: int = 10  # electrical sub-steps per 1 ms tick; chosen: 10 kHz like an MCU loop
+    # Winding thermal model (hand_model.thermal); chosen for a 5010 motor inside the hand's
+    # base: 8 K/W to ambient and 30 J/K (about 60 g of copper and iron), time constant 4 min,
+    # so the current limit is sustainable about 2 min from cold before derating starts.
+    thermal_resistance_k_per_w: float = 8.0
+    thermal_capacitance_j_per_k: float = 30.0
+    ambient_c: float = 25.0  # degC
+    derate_start_c: float = 80.0  # degC: full current limit below
+    max_winding_c: float = 120.0  # degC: zero current at and above (enamel class-B margin)
 
     def __post_init__(self) -> None:
         _positive(self, "kv_rpm_per_v")
@@ -107,6 +115,18 @@ class MotorParams:
             "current_bandwidth_hz",
         ):
             _positive(self, name)
+        for name in ("thermal_resistance_k_per_w", "thermal_capacitance_j_per_k"):
+            _positive(self, name)
+        _number(self, "ambient_c")
+        if (
+            not _number(self, "ambient_c")
+            < _number(self, "derate_start_c")
+            < _number(self, "max_winding_c")
+        ):
+            raise ParamError(
+                "thermal limits must satisfy ambient_c < derate_start_c < max_winding_c "
+                f"(got {self.ambient_c}, {self.derate_start_c}, {self.max_winding_c})"
+            )
         if _number(self, "quiescent_current_a") < 0.0:
             raise ParamError(f"quiescent_current_a must be >= 0 (got {self.quiescent_current_a})")
         _integer(self, "foc_substeps", 1)

@@ -21,6 +21,7 @@ STATUS_CMD_CLAMPED = 1  # the last command exceeded the current limit and was cl
 STATUS_CMD_REJECTED = 2  # a malformed command was refused since the last reading
 STATUS_WATCHDOG = 4  # command watchdog tripped: torque forced to zero until re-armed
 STATUS_VOLTAGE_SAT = 8  # the current loop hit the bus voltage limit during the tick
+STATUS_DERATED = 16  # the thermal model derates the current limit (winding too hot)
 
 
 @message("rotor", version=1)
@@ -46,6 +47,7 @@ class EncoderReading:
     i_q_a: tuple[float, float] = field(vec(2, PHYS), "measured q-axis current")
     i_d_a: tuple[float, float] = field(vec(2, PHYS), "measured d-axis current")
     bus_current_a: float = field(Float(PHYS), "board's mean DC bus current over the last tick")
+    winding_temp_c: tuple[float, float] = field(vec(2, PHYS), "thermal-model winding estimate")
     status: int = field(Int(0, 2**31), "STATUS_* bits")
 
 

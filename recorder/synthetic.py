@@ -30,7 +30,16 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
             yield (
                 keys.encoder(h, f),
                 m.EncoderReading(
-                    k, t, f, (k, -k), (1.0, -1.0), (0.1, 0.2), (0.0, 0.0), 0.5, m.STATUS_OK
+                    k,
+                    t,
+                    f,
+                    (k, -k),
+                    (1.0, -1.0),
+                    (0.1, 0.2),
+                    (0.0, 0.0),
+                    0.5,
+                    (25.0, 25.0),
+                    m.STATUS_OK,
                 ),
             )
             yield keys.applied(h, f), m.AppliedTorque(k, t, f, (0.01, -0.01))

@@ -3,7 +3,8 @@
 Per 1 ms tick: quantise both rotor angles at the encoder's CPR (single-turn reading plus a
 turn counter, as the firmware does), estimate velocity from counts, then run both motors'
 FOC current loops and electrical models in sub-steps across the tick. Torque commands are
-clamped to the current limit; the last valid command is kept when one is refused.
+clamped to the current limit — derated by each motor's winding thermal model when it runs
+hot; the last valid command is kept when one is refused.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from collections.abc import Sequence
 from hand_model.encoder import TurnCounter, angle_from_counts, counts_from_angle, single_turn
 from hand_model.foc import LowPassFilter, MotorDrive
 from hand_model.params import HandParams
+from hand_model.thermal import WindingThermalModel
 from proto import messages as m
 
 #: Velocity-estimate low-pass time constant, s (SimpleFOC's LPF_velocity.Tf idea).
@@ -32,6 +34,7 @@ class FocBoard:
         self.drives = (MotorDrive(params.motor), MotorDrive(params.motor))
         self.turns = (TurnCounter(self.cpr), TurnCounter(self.cpr))
         self.vel_lpf = (LowPassFilter(VELOCITY_TF_S), LowPassFilter(VELOCITY_TF_S))
+        self.thermal = (WindingThermalModel(params.motor), WindingThermalModel(params.motor))
         self.reset()
 
     def reset(self) -> None:
@@ -39,6 +42,8 @@ class FocBoard:
             d.reset()
         for f in self.vel_lpf:
             f.reset()
+        for t in self.thermal:
+            t.reset()
         self.counts: list[int] | None = None
         self.velocity = [0.0, 0.0]
         self.torque_cmd = (0.0, 0.0)
@@ -65,14 +70,20 @@ class FocBoard:
         return (self.counts[0], self.counts[1])
 
     def command(self, torque_nm: Sequence[float]) -> None:
-        """Accept a (validated, finite) torque command, clamped to the current limit."""
-        lim = self.torque_limit_nm
-        t0, t1 = (max(-lim, min(lim, float(t))) for t in torque_nm)
-        if (t0, t1) != tuple(torque_nm):
-            self.status |= m.STATUS_CMD_CLAMPED
-        self.torque_cmd = (t0, t1)
-        self.drives[0].set_torque(t0)
-        self.drives[1].set_torque(t1)
+        """Accept a (validated, finite) torque command; applied within the (derated) limit."""
+        self.torque_cmd = (float(torque_nm[0]), float(torque_nm[1]))
+        self._apply()
+
+    def _apply(self) -> None:
+        for i, (d, t) in enumerate(zip(self.drives, self.thermal, strict=True)):
+            lim = self.torque_limit_nm * t.derate()
+            cmd = self.torque_cmd[i]
+            if abs(cmd) > lim:
+                cmd = math.copysign(lim, cmd)
+                self.status |= m.STATUS_CMD_CLAMPED
+                if lim < self.torque_limit_nm:
+                    self.status |= m.STATUS_DERATED
+            d.set_torque(cmd)
 
     def refuse(self) -> None:
         """Note a refused command; the last valid one stays in force."""
@@ -90,7 +101,10 @@ class FocBoard:
             d.step_tick(
                 rotor_angle_rad[i], rotor_velocity_rad_s[i], measured, tick_s, self.substeps
             )
+            self.thermal[i].step(d.i_d_a, d.i_q_a, tick_s)
             out.append(d.torque_nm)
+        if self.thermal[0].derate() < 1.0 or self.thermal[1].derate() < 1.0:
+            self._apply()  # the limit moves with the temperature
         return (out[0], out[1])
 
     def reading(self, tick: int, t_ns: int) -> m.EncoderReading:
@@ -106,6 +120,7 @@ class FocBoard:
             i_q_a=(d0.i_q_a, d1.i_q_a),
             i_d_a=(d0.i_d_a, d1.i_d_a),
             bus_current_a=d0.bus_current_a + d1.bus_current_a,
+            winding_temp_c=(self.thermal[0].temperature_c, self.thermal[1].temperature_c),
             status=self.status,
         )
         self.status = m.STATUS_OK

@@ -46,6 +46,7 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "i_d_a": [0.01, -0.02],
         "bus_current_a": 0.75,
         "status": m.STATUS_CMD_CLAMPED | m.STATUS_VOLTAGE_SAT,
+        "winding_temp_c": [25.0, 31.5],
     },
     m.TorqueCommand: {
         "tick": 9,

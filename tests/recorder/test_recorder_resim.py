@@ -115,9 +115,20 @@ def _made_up(path, sets, attach=True, hand_params=True, drop_tick=None):
         t = round(k * sc.dt_s * 1e9)
         encs = [
             m.EncoderReading(
-                k, t, 0, (5361 - k, 5361 + 2 * k), (0.0, 0.0), (0.0,) * 2, (0.0,) * 2, 0.0, 0
+                k,
+                t,
+                0,
+                (5361 - k, 5361 + 2 * k),
+                (0.0, 0.0),
+                (0.0,) * 2,
+                (0.0,) * 2,
+                0.0,
+                (25.0, 25.0),
+                0,
             ),
-            m.EncoderReading(k, t, 1, (0, 4020), (0.0, 0.0), (0.0,) * 2, (0.0,) * 2, 0.0, 0),
+            m.EncoderReading(
+                k, t, 1, (0, 4020), (0.0, 0.0), (0.0,) * 2, (0.0,) * 2, 0.0, (25.0, 25.0), 0
+            ),
         ]
         for e in encs:
             if k != drop_tick:

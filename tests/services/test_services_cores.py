@@ -35,7 +35,8 @@ def test_commands_are_clamped_and_flagged_and_never_exceed_the_limit():
     board = FocBoard(P, 1)
     board.read_encoders((0.0, 0.0), DT)
     board.command((10.0, -1e6))
-    assert board.torque_cmd == (LIMIT, -LIMIT)
+    kt = P.motor.kt_nm_per_a
+    assert [d.i_q_ref_a * kt for d in board.drives] == pytest.approx([LIMIT, -LIMIT])
     torques = [board.run_tick((0.0, 0.0), (0.0, 0.0), DT) for _ in range(20)]
     assert all(abs(t) <= LIMIT * (1 + 1e-9) for pair in torques for t in pair)
     assert torques[-1] == pytest.approx((LIMIT, -LIMIT), rel=0.01)  # at stall K_t i_q = cmd
@@ -141,3 +142,25 @@ def test_collector_needs_only_the_senders_of_missing_messages():
     c.collect(0)
     assert seen == [frozenset({"foc0", "foc1"}), frozenset({"foc1"})]
     assert inbox.waiting_for is None
+
+
+def test_a_hot_winding_derates_the_current_limit():
+    """Sustained limit current heats the windings; past derate_start_c the limit falls."""
+    from dataclasses import replace
+
+    # a motor that cannot shed the limit current's heat (20 K/W), 0.4 s time constant
+    motor = replace(P.motor, thermal_resistance_k_per_w=20.0, thermal_capacitance_j_per_k=0.02)
+    board = FocBoard(replace(P, motor=motor), 0)
+    board.read_encoders((0.0, 0.0), DT)
+    board.command((LIMIT, 0.0))
+    temps, derated = [], False
+    for k in range(3000):
+        board.run_tick((0.0, 0.0), (0.0, 0.0), DT)
+        r = board.reading(k, k)
+        temps.append(r.winding_temp_c[0])
+        derated |= bool(r.status & m.STATUS_DERATED)
+    assert temps[0] < temps[-1] and r.winding_temp_c[1] == pytest.approx(motor.ambient_c, abs=0.1)
+    assert derated
+    # equilibrium between derate_start_c and max_winding_c, current well below the limit
+    assert motor.derate_start_c < temps[-1] < motor.max_winding_c
+    assert abs(board.drives[0].i_q_a) < 0.9 * P.motor.current_limit_a
