@@ -111,6 +111,12 @@ def cmd_health(a: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
+def cmd_status(a: argparse.Namespace) -> int:
+    from services.status import status
+
+    return status(cfgmod.resolve("probe", a), a.once, a.interval)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="qddhand",
@@ -179,6 +185,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
     cfgmod.add_arguments(s, names=("hand_id", "connect"))
     s.set_defaults(fn=cmd_health)
+
+    s = sub.add_parser(
+        "status",
+        help="live table of a running stack's services (loop rate, jitter, misses, faults)",
+        description="Follow one hand's health messages, liveliness tokens and fault events and "
+        "show a table per service: state, alive, loop rate, period p50/p99/max, deadline misses, "
+        "rejected messages, queue drops, age of the last health message, last fault. Refreshes "
+        "until Ctrl-C; --once prints one table (exit 1 if nothing answers).",
+    )
+    s.add_argument("--once", action="store_true", help="print one table and exit")
+    s.add_argument("--interval", type=float, default=0.5, help="refresh period, s (default 0.5)")
+    cfgmod.add_arguments(s, names=("hand_id", "connect"))
+    s.set_defaults(fn=cmd_status)
 
     from recorder.cli import add_commands
     from services.batch import add_command as add_batch

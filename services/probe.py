@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import threading
 
-import zenoh
-
 from proto import keys
-from services.shell.bus import zenoh_config
+from services.shell.bus import open_session
 from services.shell.config import ServiceConfig
 
 
 def check_health(cfg: ServiceConfig, name: str, timeout_s: float) -> tuple[bool, str]:
     """(ok, one line): the liveliness token of ``name`` exists and it published health."""
     got = threading.Event()
-    with zenoh.open(zenoh_config(cfg)) as session:
+    with open_session(cfg) as session:
         session.declare_subscriber(keys.health(cfg.hand_id, name), lambda s: got.set())
         replies = session.liveliness().get(keys.alive(cfg.hand_id, name), timeout=timeout_s)
         alive = any(r.ok is not None for r in replies)

@@ -196,6 +196,7 @@ class SmackSnatchTask(Task):
         "stop_after_m",
         "close_timeout_s",
         "squeeze_s",
+        "lock_y",
     }
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
@@ -221,6 +222,7 @@ class SmackSnatchTask(Task):
         self.stop_after_m = float(spec.get("stop_after_m", 0.005))
         self.close_timeout = float(spec.get("close_timeout_s", 0.15))
         self.squeeze_s = float(spec.get("squeeze_s", 0.1))
+        self.lock_y = bool(spec.get("lock_y", False))
         self.t_trigger: float | None = None
         self.t_squeeze: float | None = None
 
@@ -245,7 +247,7 @@ class SmackSnatchTask(Task):
                 for f in range(N_FINGERS)
             ]
         if self.press is None:
-            return self._legacy(t_s)
+            return self._ramp(t_s, est)
         y = [float(e.x_m[1]) for e in est]
         dt = t_s - self.t_trigger
         if self.t_squeeze is None:
@@ -287,17 +289,33 @@ class SmackSnatchTask(Task):
             )
         return out
 
-    def _legacy(self, t_s: float) -> list[FingerGoal]:
+    def _ramp(self, t_s: float, est: Sequence[FingerEstimate]) -> list[FingerGoal]:
+        """Without ``press_m``: a ramp of ``close_s`` to (grasp_x, y_trigger + grasp_dy) with
+        the close gains, then ``hold``: the grasp gains, y_d locked where the fingertip is
+        (``lock_y``, default true) or kept at the ramp's end."""
         u = smoothstep((t_s - self.t_trigger) / self.close_s) if self.close_s > 0 else 1.0
-        if u >= 1.0:
+        if u >= 1.0 and self.phase != "hold":
             self.phase = "hold"
+            self.y_hold = [
+                float(est[f].x_m[1]) if self.lock_y else self.grasp[f][1] for f in range(N_FINGERS)
+            ]
         out = []
         for f in range(N_FINGERS):
+            if self.phase == "hold":
+                out.append(
+                    FingerGoal(
+                        "cartesian",
+                        (self.grasp[f][0], self.y_hold[f]),
+                        self.k_grasp[f],
+                        self.b_grasp[f],
+                    )
+                )
+                continue
             a, c = np.asarray(self.from_pose[f]), np.asarray(self.grasp[f])
             v = a + u * (c - a)
             out.append(
                 FingerGoal(
-                    "cartesian", (float(v[0]), float(v[1])), self.k_grasp[f], self.b_grasp[f]
+                    "cartesian", (float(v[0]), float(v[1])), self.k_close[f], self.b_close[f]
                 )
             )
         return out

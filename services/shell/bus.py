@@ -55,6 +55,17 @@ def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
     return conf
 
 
+def open_session(cfg: ServiceConfig) -> zenoh.Session:
+    """A client session for a tool (status, health); a clear error when nothing answers."""
+    try:
+        return zenoh.open(zenoh_config(cfg))
+    except zenoh.ZError as e:
+        raise ConfigError(
+            f"cannot reach a Zenoh router at {','.join(cfg.connect)} (is the stack running?): "
+            + str(e).split(" at /", 1)[0]
+        ) from None
+
+
 class Publisher:
     """A declared publisher that encodes messages and counts them (reported in health)."""
 

@@ -7,7 +7,7 @@ import signal
 import time
 
 import pytest
-from conftest import client_when_up, run_scenario, service_pid, start_run, wait_for
+from conftest import client_when_up, qddhand, run_scenario, service_pid, start_run, wait_for
 
 from proto import keys
 from proto import messages as m
@@ -81,3 +81,33 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
         ]
         assert tripped and all(abs(x) < 1e-3 for a in tripped for x in a.torque_nm)
     wait_for(lambda: p.returncode is not None, 5, "the launcher to exit")
+
+
+def test_status_shows_every_service_of_a_running_stack(hand_id, port, tmp_path):
+    p = start_run(
+        hand_id, port, tmp_path, "--clock", "realtime", "--set", "duration_s=30", "--no-record"
+    )
+    try:
+        status = qddhand(
+            "status", "--once", "--hand-id", hand_id, "--connect", f"tcp/127.0.0.1:{port}"
+        )
+        out, _ = status.communicate(timeout=30)
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=20)
+    assert status.returncode == 0, out
+    lines = out.splitlines()
+    assert lines[0].startswith("SERVICE")
+    rows = {ln.split()[0]: ln.split() for ln in lines[1:]}
+    for service in ("router", "physics", "foc0", "foc1", "coordinator"):
+        assert service in rows, out
+        assert rows[service][2] == "yes"  # alive
+    assert rows["physics"][1] == "running"
+    assert float(rows["foc0"][3]) > 100  # loop Hz
+
+
+def test_status_without_a_stack_says_so(port):
+    p = qddhand("status", "--once", "--connect", f"tcp/127.0.0.1:{port}")
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 2
+    assert out.startswith("error:") and "Traceback" not in out
