@@ -209,10 +209,13 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         while not interrupted:
             codes = {n: stack.procs[n].poll() for n in finals}
             bad = [n for n, c in codes.items() if c not in (None, 0)]
-            if bad:
+            if bad and not failed:
                 failed = bad[0]
-                break
-            if all(c == 0 for c in codes.values()):
+                if opts.clock != "realtime" or failed == "physics":
+                    break  # lockstep cannot go on without a participant
+                # realtime: the safety chain takes over; the others run to the end
+                say(f"  service {failed} exited with code {codes[failed]}; the others go on")
+            if all(c is not None for c in codes.values()):
                 break
             time.sleep(0.05)
         if not failed and not interrupted:

@@ -84,10 +84,10 @@ class Coordinator:
         )
         return StepOutput(commands, state, events)
 
-    def halt(self, tick: int, reason: str) -> None:
+    def halt(self, tick: int, reason: str, t_ns: int | None = None) -> None:
         """Safety stop: zero torque on every finger from the next step; an event says why."""
         self.stopped = True
-        t_ns = round(tick * self.dt_s * 1e9)
+        t_ns = round(tick * self.dt_s * 1e9) if t_ns is None else t_ns
         self.pending.append(self._event(tick, t_ns, "fault", f"task stopped: {reason}"))
 
     def request(self, tick: int, req: m.ControlRequest) -> m.ControlReply:

@@ -147,6 +147,6 @@ def realtime(
             if f"foc{f}" in bus.lost or age > cfg.stale_s
         ]
         if why and not coordinator.stopped:
-            coordinator.halt(tick, "; ".join(why))
+            coordinator.halt(tick, "; ".join(why), t_ns)
         publish(log, io, coordinator.step(tick, latest, t_ns))
         io.health.poll(tick, t_ns, state="fault" if why else "running")

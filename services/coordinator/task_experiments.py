@@ -173,8 +173,9 @@ class SmackSnatchTask(Task):
     both fingertips have stopped closing (|x'| < ``stop_speed_m_s`` after ``close_min_s``
     and after moving ``stop_after_m``: they met the object) or after ``close_timeout_s``.
 
+    EXPERIMENTAL, not used by the shipped scenarios (lost grasps in a speed x size grid):
     ``squeeze`` phase (only with ``press_m``): ``k_n_m``/``b_ns_m``; x_d = ``grasp_x_m``; y_d
-    ratchets: max(y_d, y - press_m) + 0, so the still descending hand can push the tips up
+    ratchets: max(y_d, y - press_m), so the still descending hand can push the tips up
     (they keep the light push) but once it rises the tips keep their height in the hand
     (under the object) and lift it; after ``squeeze_s`` y_d also gets ``grasp_dy_m``
     (phase ``hold``).

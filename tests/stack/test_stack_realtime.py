@@ -111,3 +111,51 @@ def test_status_without_a_stack_says_so(port):
     out, _ = p.communicate(timeout=30)
     assert p.returncode == 2
     assert out.startswith("error:") and "Traceback" not in out
+
+
+@pytest.mark.parametrize("victim", ["foc --finger 0", "coordinator"])
+def test_sigkilled_service_brings_the_others_to_the_safe_state_within_100ms(
+    hand_id, port, tmp_path, victim
+):
+    """Holding a pose in realtime, SIGKILL one service: zero torque within 100 ms, as an
+    event in the recording (times are the senders' monotonic clocks on this host)."""
+    rec = tmp_path / "kill.mcap"
+    p = start_run(
+        hand_id,
+        port,
+        tmp_path,
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=6",
+        "--record-path",
+        str(rec),
+    )
+    try:
+        time.sleep(2.0)
+        os.kill(service_pid(hand_id, f"service {victim}"), signal.SIGKILL)
+        p.communicate(timeout=60)  # the run goes on to its end (or stops on the failure)
+    finally:
+        p.kill()
+        p.wait()
+    r = open_recording(rec)
+    if victim == "coordinator":
+        last_cmd = max(c.t_ns for _, _, c in r.decoded([keys.command(hand_id, 0)]))
+        trips = [
+            e.t_ns
+            for _, _, e in r.decoded([keys.event(hand_id, n) for n in ("foc0", "foc1")])
+            if e.kind == "watchdog" and e.t_ns > last_cmd
+        ]
+        assert len(trips) == 2
+        assert max(trips) - last_cmd < 100e6, (max(trips) - last_cmd) / 1e6
+    else:
+        last_enc = max(e.t_ns for _, _, e in r.decoded([keys.encoder(hand_id, 0)]))
+        faults = [
+            e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")]) if e.kind == "fault"
+        ]
+        assert faults and "foc0" in faults[0].detail
+        assert faults[0].t_ns - last_enc < 100e6, (faults[0].t_ns - last_enc) / 1e6
+        zero = [c for _, _, c in r.decoded([keys.command(hand_id, 1)]) if c.t_ns > faults[0].t_ns]
+        assert zero and all(c.torque_nm == (0.0, 0.0) for c in zero)
+        late = [a for _, _, a in r.decoded([keys.applied(hand_id, 1)]) if a.t_ns > last_enc + 100e6]
+        assert late and all(abs(x) < 1e-3 for a in late for x in a.torque_nm)
