@@ -157,28 +157,14 @@ class TrajectoryTask(Task):
 
 class SmackSnatchTask(Task):
     """Zero stiffness while the hand comes down; close on a contact detected from the
-    encoders only, squeeze, then ride up with the hand.
+    encoders only.
 
-    ``free`` phase: ``free_k_n_m`` (default 0) and ``free_b_ns_m`` damping (default 0.5 N s/m,
-    keeps the stiffness-free fingers from swinging) around the start pose; the trigger fires
-    when either fingertip's estimated y exceeds its free-hanging y (its pose at the start) by
-    ``trigger_m`` (the table pushed it up).
-
-    ``close`` phase: x_d goes from the trigger pose to ``grasp_x_m`` (per finger; inside the
-    object: the grip force is k_x times the difference) by a smooth ramp of ``close_s`` (0: a
-    step) with ``close_k_n_m``/``close_b_ns_m`` (default ``k_n_m``/``b_ns_m``); y_d is the
-    estimated fingertip y minus ``press_m`` (a light constant push k_y * press_m toward the
-    table, so the tips slide along it, under the object's equator, whatever the hand does)
-    unless ``press_m`` is not given: then y_d = y at the trigger + ``grasp_dy_m``. It ends when
-    both fingertips have stopped closing (|x'| < ``stop_speed_m_s`` after ``close_min_s``
-    and after moving ``stop_after_m``: they met the object) or after ``close_timeout_s``.
-
-    EXPERIMENTAL, not used by the shipped scenarios (lost grasps in a speed x size grid):
-    ``squeeze`` phase (only with ``press_m``): ``k_n_m``/``b_ns_m``; x_d = ``grasp_x_m``; y_d
-    ratchets: max(y_d, y - press_m), so the still descending hand can push the tips up
-    (they keep the light push) but once it rises the tips keep their height in the hand
-    (under the object) and lift it; after ``squeeze_s`` y_d also gets ``grasp_dy_m``
-    (phase ``hold``).
+    ``free_b_ns_m`` damping (default 0.5 N s/m) keeps the stiffness-free fingers from
+    swinging; the trigger fires when either fingertip's estimated y exceeds its
+    free-hanging y (its pose at the start) by ``trigger_m``. Then ``k_n_m``/``b_ns_m`` come on
+    and x_d goes to ``grasp_x_m`` (per finger; inside the object: the grip force is k_x times
+    the difference), y_d to the fingertip's y at the trigger plus ``grasp_dy_m``, reached by a
+    smooth ramp of ``close_s``. ``free_k_n_m`` (default 0) keeps a little stiffness if wanted.
     """
 
     name = "smack_snatch"
@@ -189,15 +175,6 @@ class SmackSnatchTask(Task):
         "close_s",
         "free_k_n_m",
         "free_b_ns_m",
-        "close_k_n_m",
-        "close_b_ns_m",
-        "press_m",
-        "stop_speed_m_s",
-        "close_min_s",
-        "stop_after_m",
-        "close_timeout_s",
-        "squeeze_s",
-        "lock_y",
     }
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
@@ -212,20 +189,9 @@ class SmackSnatchTask(Task):
         self.grasp_dy = float(spec.get("grasp_dy_m", 0.0))
         self.close_s = float(spec.get("close_s", 0.05))
         self.k_grasp, self.b_grasp = list(self.k), list(self.b)
-        self.k_close = per_finger(spec.get("close_k_n_m", self.k_grasp), "close_k_n_m")
-        self.b_close = per_finger(spec.get("close_b_ns_m", self.b_grasp), "close_b_ns_m")
         self.free_k = per_finger(spec.get("free_k_n_m", (0.0, 0.0)), "free_k_n_m")
         self.free_b = per_finger(spec.get("free_b_ns_m", (0.5, 0.5)), "free_b_ns_m")
-        press = spec.get("press_m")
-        self.press = None if press is None else float(press)
-        self.stop_speed = float(spec.get("stop_speed_m_s", 0.05))
-        self.close_min_s = float(spec.get("close_min_s", 0.01))
-        self.stop_after_m = float(spec.get("stop_after_m", 0.005))
-        self.close_timeout = float(spec.get("close_timeout_s", 0.15))
-        self.squeeze_s = float(spec.get("squeeze_s", 0.1))
-        self.lock_y = bool(spec.get("lock_y", False))
         self.t_trigger: float | None = None
-        self.t_squeeze: float | None = None
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
         super().begin(t_s, est)
@@ -247,76 +213,16 @@ class SmackSnatchTask(Task):
                 FingerGoal("cartesian", self.start[f], self.free_k[f], self.free_b[f])
                 for f in range(N_FINGERS)
             ]
-        if self.press is None:
-            return self._ramp(t_s, est)
-        y = [float(e.x_m[1]) for e in est]
-        dt = t_s - self.t_trigger
-        if self.t_squeeze is None:
-            stopped = all(
-                abs(float(e.xdot_m_s[0])) < self.stop_speed
-                and abs(float(e.x_m[0]) - self.from_pose[f][0]) > self.stop_after_m
-                for f, e in enumerate(est)
-            )
-            if (dt >= self.close_min_s and stopped) or dt >= self.close_timeout:
-                self.t_squeeze = t_s
-                self.phase = "squeeze"
-                self.y_hold = [y[f] - self.press for f in range(N_FINGERS)]
-        if self.t_squeeze is None:
-            u = smoothstep(dt / self.close_s) if self.close_s > 0 else 1.0
-            out = []
-            for f in range(N_FINGERS):
-                x0 = self.from_pose[f][0]
-                xd = x0 + u * (self.grasp_x[f] - x0)
-                out.append(
-                    FingerGoal(
-                        "cartesian", (xd, y[f] - self.press), self.k_close[f], self.b_close[f]
-                    )
-                )
-            return out
-        out = []
-        extra = 0.0
-        if t_s - self.t_squeeze >= self.squeeze_s:
-            self.phase = "hold"
-            extra = self.grasp_dy
-        for f in range(N_FINGERS):
-            self.y_hold[f] = max(self.y_hold[f], y[f] - self.press)
-            out.append(
-                FingerGoal(
-                    "cartesian",
-                    (self.grasp_x[f], self.y_hold[f] + extra),
-                    self.k_grasp[f],
-                    self.b_grasp[f],
-                )
-            )
-        return out
-
-    def _ramp(self, t_s: float, est: Sequence[FingerEstimate]) -> list[FingerGoal]:
-        """Without ``press_m``: a ramp of ``close_s`` to (grasp_x, y_trigger + grasp_dy) with
-        the close gains, then ``hold``: the grasp gains, y_d locked where the fingertip is
-        (``lock_y``, default true) or kept at the ramp's end."""
         u = smoothstep((t_s - self.t_trigger) / self.close_s) if self.close_s > 0 else 1.0
-        if u >= 1.0 and self.phase != "hold":
+        if u >= 1.0:
             self.phase = "hold"
-            self.y_hold = [
-                float(est[f].x_m[1]) if self.lock_y else self.grasp[f][1] for f in range(N_FINGERS)
-            ]
         out = []
         for f in range(N_FINGERS):
-            if self.phase == "hold":
-                out.append(
-                    FingerGoal(
-                        "cartesian",
-                        (self.grasp[f][0], self.y_hold[f]),
-                        self.k_grasp[f],
-                        self.b_grasp[f],
-                    )
-                )
-                continue
             a, c = np.asarray(self.from_pose[f]), np.asarray(self.grasp[f])
             v = a + u * (c - a)
             out.append(
                 FingerGoal(
-                    "cartesian", (float(v[0]), float(v[1])), self.k_close[f], self.b_close[f]
+                    "cartesian", (float(v[0]), float(v[1])), self.k_grasp[f], self.b_grasp[f]
                 )
             )
         return out
