@@ -90,9 +90,9 @@ class Coordinator:
         t_ns = round(tick * self.dt_s * 1e9) if t_ns is None else t_ns
         self.pending.append(self._event(tick, t_ns, "fault", f"task stopped: {reason}"))
 
-    def request(self, tick: int, req: m.ControlRequest) -> m.ControlReply:
+    def request(self, tick: int, req: m.ControlRequest, t_ns: int | None = None) -> m.ControlReply:
         """Apply a live control request at the next step; reply accepted or why not."""
-        t_ns = round(tick * self.dt_s * 1e9)
+        t_ns = round(tick * self.dt_s * 1e9) if t_ns is None else t_ns
         try:
             if req.op == "set_gains":
                 self.task.set_gains(req.finger, req.params)

@@ -78,7 +78,7 @@ def answer_queries(
     for query in io.control.drain():
         try:
             req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
-            reply = coordinator.request(tick, req)
+            reply = coordinator.request(tick, req, t_ns)
         except ProtoError as e:
             bus.reject(key, e)
             reply = m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))

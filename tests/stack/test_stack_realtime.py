@@ -159,3 +159,59 @@ def test_sigkilled_service_brings_the_others_to_the_safe_state_within_100ms(
         assert zero and all(c.torque_nm == (0.0, 0.0) for c in zero)
         late = [a for _, _, a in r.decoded([keys.applied(hand_id, 1)]) if a.t_ns > last_enc + 100e6]
         assert late and all(abs(x) < 1e-3 for a in late for x in a.torque_nm)
+
+
+def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
+    """As compose's restart policy would: the new foc0 rejoins, the coordinator sees it, and
+    after the operator's set_task the finger is torque-controlled again."""
+    rec = tmp_path / "rejoin.mcap"
+    p = start_run(
+        hand_id,
+        port,
+        tmp_path,
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=10",
+        "--record-path",
+        str(rec),
+    )
+    env = {
+        "QDD_HAND_ID": hand_id,
+        "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
+        "QDD_CLOCK": "realtime",
+        "QDD_SCENARIO": "press",
+    }
+    try:
+        time.sleep(2.0)
+        os.kill(service_pid(hand_id, "service foc --finger 0"), signal.SIGKILL)
+        time.sleep(0.5)
+        again = qddhand("service", "foc", "--finger", "0", env=env)
+        with client_when_up(port) as s:
+            wait_for(
+                lambda: any(r.ok for r in s.liveliness().get(keys.alive(hand_id, "foc0"))),
+                20,
+                "foc0 back",
+            )
+            time.sleep(0.5)
+            req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="hold", finger=-1, params={})
+            reply = [
+                m.ControlReply.decode(r.ok.payload.to_bytes())
+                for r in s.get(keys.control(hand_id), payload=req.encode(), timeout=5)
+            ]
+        assert reply and reply[0].accepted, reply
+        p.communicate(timeout=60)
+        again.wait(timeout=20)
+    finally:
+        for q in (p,):
+            q.kill()
+            q.wait()
+    r = open_recording(rec)
+    events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
+    kinds = [e.kind for e in events]
+    assert "fault" in kinds and kinds.index("fault") < kinds.index("control")
+    resumed = next(e.t_ns for e in events if e.kind == "control")
+    states = [s for _, _, s in r.decoded([keys.state(hand_id)]) if s.t_ns > resumed + 100e6]
+    assert states and all(s.phase != "stopped" and s.task == "hold" for s in states)
+    torques = [a for _, _, a in r.decoded([keys.applied(hand_id, 0)]) if a.t_ns > resumed + 100e6]
+    assert torques and max(abs(x) for a in torques for x in a.torque_nm) > 1e-3  # controlled
