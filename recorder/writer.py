@@ -18,7 +18,6 @@ from importlib import metadata as pkg_metadata
 from pathlib import Path
 from typing import Any
 
-import msgpack
 from mcap.writer import CompressionType, Writer
 
 from proto import keys
@@ -28,7 +27,6 @@ from recorder.errors import RecordingError
 
 CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
 PACKAGES = ("qddhand", "eclipse-zenoh", "mcap", "pybullet", "numpy", "msgpack")
-_unpackb = msgpack.unpackb
 
 
 class McapOut:
@@ -205,22 +203,26 @@ class SessionWriter:
             st.max_latency = rx - publish_time_ns
 
     def record(self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None) -> str:
-        """Record a received payload after a cheap check (msgpack map, int ``t_ns``, schema
-        version, size); returns "" when written, else why it was skipped (and counts it)."""
-        m = _check(self._type(key), payload)
-        if isinstance(m, str):
+        """Record a received payload if it validates against its message declaration (so a
+        recording holds only valid messages); returns "" when written, else why it was
+        skipped (and counts it)."""
+        cls = self._type(key)
+        if cls is None:
             self._stats(key).rejected += 1
-            return m
-        t_ns = m["t_ns"]
-        tick = m.get("tick")
+            return "key outside the wire contract"
+        try:
+            msg = cls.decode(payload)
+        except ProtoError as e:
+            self._stats(key).rejected += 1
+            return str(e)
+        t_ns = msg.t_ns
         if t_ns > self.last_t_ns:
             self.last_t_ns = t_ns
-            if type(tick) is int:
-                self.last_tick = tick
+            self.last_tick = msg.tick
         sender = publish_ns is not None
         if not sender:
-            wall = m.get("wall_ns")
-            sender = type(wall) is int
+            wall = getattr(msg, "wall_ns", None)
+            sender = wall is not None
             publish_ns = wall if sender else receive_ns
         self.write(key, payload, t_ns, publish_ns, receive_ns=receive_ns, sender_time=sender)
         return ""
@@ -250,26 +252,6 @@ class SessionWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.finish(None)
-
-
-def _check(cls: type | None, payload: bytes) -> dict | str:
-    """The unpacked map if ``payload`` passes the hot-path check, else the reason (str)."""
-    if cls is None:
-        return "key outside the wire contract"
-    if len(payload) > cls.MAX_BYTES:
-        return f"payload of {len(payload)} bytes exceeds {cls.MAX_BYTES}"
-    try:
-        m = _unpackb(payload, raw=False)
-    except Exception as e:  # msgpack raises several unrelated types
-        return f"not msgpack ({type(e).__name__})"
-    if type(m) is not dict:
-        return "payload is not a msgpack map"
-    t = m.get("t_ns")
-    if type(t) is not int or t < 0:
-        return "no valid t_ns"
-    if m.get("v") != cls.VERSION:
-        return f"schema version {m.get('v')!r}, expected {cls.VERSION}"
-    return m
 
 
 def environment() -> dict[str, Any]:

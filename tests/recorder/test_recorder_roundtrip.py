@@ -76,13 +76,15 @@ def test_invalid_payloads_are_skipped_and_counted(tmp_path):
         now = time.time_ns()
         assert w.record(key, good, now, None) == ""
         assert "msgpack" in w.record(key, b"\xc1", now, None)
-        assert "t_ns" in w.record(key, msgpack.packb({"t_ns": -1, "v": 1}), now, None)
+        assert "missing field" in w.record(key, msgpack.packb({"t_ns": -1, "v": 1}), now, None)
+        bad_len = msgpack.packb({**msgpack.unpackb(good), "angle_rad": [0.0]})  # 1 item
+        assert "angle_rad" in w.record(key, bad_len, now, None)  # fully validated
         assert "version" in w.record(key, good.replace(b"\xa1v\x01", b"\xa1v\x07"), now, None)
         assert "contract" in w.record("hand/h0/nothing", good, now, None)
         assert w.record(key, good, now, now - 5) == ""  # sender timestamp -> latency 5 ns
     rec = open_recording(p)
     assert rec.counts == {key: 2}
     st = rec.metadata["receive_stats"]
-    assert st[key]["rejected"] == 3 and st[key]["max_latency_ns"] == 5
+    assert st[key]["rejected"] == 4 and st[key]["max_latency_ns"] == 5
     assert st["hand/h0/nothing"]["rejected"] == 1
     assert rec.outcome is None

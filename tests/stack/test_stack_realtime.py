@@ -215,3 +215,101 @@ def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
     assert states and all(s.phase != "stopped" and s.task == "hold" for s in states)
     torques = [a for _, _, a in r.decoded([keys.applied(hand_id, 0)]) if a.t_ns > resumed + 100e6]
     assert torques and max(abs(x) for a in torques for x in a.torque_nm) > 1e-3  # controlled
+
+
+@pytest.mark.parametrize("victim", ["foc --finger 1", "physics", "recorder"])
+def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path, victim):
+    """SIGSTOP for 2 s, then SIGCONT: nothing crashes, the safety chain ends in a defined
+    state (a stalled foc stops the task; physics and the recorder just catch up)."""
+    rec = tmp_path / "stop.mcap"
+    p = start_run(
+        hand_id,
+        port,
+        tmp_path,
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=7",
+        "--record-path",
+        str(rec),
+    )
+    try:
+        time.sleep(1.5)
+        pid = service_pid(hand_id, f"service {victim}")
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(pid, signal.SIGCONT)
+        out, _ = p.communicate(timeout=90)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode in (0, 1), out  # a verdict, no crash (the task may have been stopped)
+    r = open_recording(rec)
+    faults = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")]) if e.kind == "fault"]
+    if victim.startswith("foc"):
+        assert faults and "foc1" in faults[0].detail  # stale readings stopped the task
+        last = [s for _, _, s in r.decoded([keys.state(hand_id)])][-1]
+        assert last.phase == "stopped"  # and it stays stopped until an operator set_task
+    else:
+        assert not faults
+    limit = 0.1151
+    for f in range(2):
+        assert all(
+            abs(x) <= limit
+            for _, _, a in r.decoded([keys.applied(hand_id, f)])
+            for x in a.torque_nm
+        )
+
+
+def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
+    """Garbage at high rate on every subscribed key during a press: all of it refused and
+    counted, no service dies, no motor exceeds its limit, the press still gives 1 N."""
+    from test_stack_faults import GARBAGE
+
+    rec = tmp_path / "hostile.mcap"
+    p = start_run(
+        hand_id,
+        port,
+        tmp_path,
+        "--clock",
+        "realtime",
+        "--set",
+        "duration_s=4",
+        "--record-path",
+        str(rec),
+    )
+    keys_in = [
+        k(hand_id, f)
+        for f in range(2)
+        for k in (keys.rotor, keys.command, keys.applied, keys.encoder)
+    ]
+    sent = 0
+    try:
+        with client_when_up(port) as s:
+            pubs = [s.declare_publisher(k) for k in keys_in]
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end:
+                for i, pub in enumerate(pubs):
+                    pub.put(GARBAGE[(sent + i) % len(GARBAGE)])
+                sent += len(pubs)
+                time.sleep(0.002)
+        out, _ = p.communicate(timeout=60)
+    finally:
+        p.kill()
+        p.wait()
+    assert p.returncode == 0, out
+    assert sent > 1000
+    r = open_recording(rec)
+    assert r.outcome["passed"]
+    last = {}
+    for _, _, h in r.decoded(
+        [keys.health(hand_id, n) for n in ("physics", "foc0", "foc1", "coordinator")]
+    ):
+        last[h.service] = h
+    assert all(h.rejected > 0 for h in last.values()), {n: h.rejected for n, h in last.items()}
+    for f in range(2):
+        assert all(
+            abs(x) <= 0.1151
+            for _, _, a in r.decoded([keys.applied(hand_id, f)])
+            for x in a.torque_nm
+        )
