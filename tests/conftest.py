@@ -104,6 +104,22 @@ def start_run(hand_id: str, port: int, log_dir: Path, *args: str) -> subprocess.
     return p
 
 
+@contextlib.contextmanager
+def realtime_run(hand_id: str, port: int, log_dir: Path, duration_s: float, record: str = ""):
+    """A realtime ``qddhand run press`` in the background, killed at the end whatever
+    happens; yields (process, recording path or None)."""
+    rec = log_dir / record if record else None
+    out = ["--record-path", str(rec)] if rec else ["--no-record"]
+    p = start_run(
+        hand_id, port, log_dir, "--clock", "realtime", "--set", f"duration_s={duration_s}", *out
+    )
+    try:
+        yield p, rec
+    finally:
+        p.kill()
+        p.wait()
+
+
 def client(port: int) -> zenoh.Session:
     """A test's own Zenoh client session to the stack's router."""
     conf = zenoh.Config.from_json5(

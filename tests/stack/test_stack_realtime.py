@@ -7,7 +7,15 @@ import signal
 import time
 
 import pytest
-from conftest import client_when_up, qddhand, run_scenario, service_pid, start_run, wait_for
+from conftest import (
+    client_when_up,
+    qddhand,
+    realtime_run,
+    run_scenario,
+    service_pid,
+    start_run,
+    wait_for,
+)
 
 from proto import keys
 from proto import messages as m
@@ -28,19 +36,7 @@ def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
 
 
 def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tmp_path):
-    rec = tmp_path / "stall.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--set",
-        "duration_s=8",
-        "--record-path",
-        str(rec),
-    )
-    try:
+    with realtime_run(hand_id, port, tmp_path, 8, "stall.mcap") as (p, rec):
         time.sleep(2.0)  # the press is under way
         pid = service_pid(hand_id, "service coordinator")
         os.kill(pid, signal.SIGSTOP)
@@ -56,9 +52,6 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
             ]
         assert replies and replies[0].accepted
         p.communicate(timeout=60)
-    finally:
-        p.kill()
-        p.wait()
     r = open_recording(rec)
     events = [
         (e.source, e.kind, t)
@@ -119,25 +112,10 @@ def test_sigkilled_service_brings_the_others_to_the_safe_state_within_100ms(
 ):
     """Holding a pose in realtime, SIGKILL one service: zero torque within 100 ms, as an
     event in the recording (times are the senders' monotonic clocks on this host)."""
-    rec = tmp_path / "kill.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--set",
-        "duration_s=6",
-        "--record-path",
-        str(rec),
-    )
-    try:
+    with realtime_run(hand_id, port, tmp_path, 6, "kill.mcap") as (p, rec):
         time.sleep(2.0)
         os.kill(service_pid(hand_id, f"service {victim}"), signal.SIGKILL)
         p.communicate(timeout=60)  # the run goes on to its end (or stops on the failure)
-    finally:
-        p.kill()
-        p.wait()
     r = open_recording(rec)
     if victim == "coordinator":
         last_cmd = max(c.t_ns for _, _, c in r.decoded([keys.command(hand_id, 0)]))
@@ -164,25 +142,13 @@ def test_sigkilled_service_brings_the_others_to_the_safe_state_within_100ms(
 def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
     """As compose's restart policy would: the new foc0 rejoins, the coordinator sees it, and
     after the operator's set_task the finger is torque-controlled again."""
-    rec = tmp_path / "rejoin.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--set",
-        "duration_s=10",
-        "--record-path",
-        str(rec),
-    )
     env = {
         "QDD_HAND_ID": hand_id,
         "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
         "QDD_CLOCK": "realtime",
         "QDD_SCENARIO": "press",
     }
-    try:
+    with realtime_run(hand_id, port, tmp_path, 10, "rejoin.mcap") as (p, rec):
         time.sleep(2.0)
         os.kill(service_pid(hand_id, "service foc --finger 0"), signal.SIGKILL)
         time.sleep(0.5)
@@ -202,10 +168,6 @@ def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
         assert reply and reply[0].accepted, reply
         p.communicate(timeout=60)
         again.wait(timeout=20)
-    finally:
-        for q in (p,):
-            q.kill()
-            q.wait()
     r = open_recording(rec)
     events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
     kinds = [e.kind for e in events]
@@ -221,28 +183,13 @@ def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
 def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path, victim):
     """SIGSTOP for 2 s, then SIGCONT: nothing crashes, the safety chain ends in a defined
     state (a stalled foc stops the task; physics and the recorder just catch up)."""
-    rec = tmp_path / "stop.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--set",
-        "duration_s=7",
-        "--record-path",
-        str(rec),
-    )
-    try:
+    with realtime_run(hand_id, port, tmp_path, 7, "stop.mcap") as (p, rec):
         time.sleep(1.5)
         pid = service_pid(hand_id, f"service {victim}")
         os.kill(pid, signal.SIGSTOP)
         time.sleep(2.0)
         os.kill(pid, signal.SIGCONT)
         out, _ = p.communicate(timeout=90)
-    finally:
-        p.kill()
-        p.wait()
     assert p.returncode in (0, 1), out  # a verdict, no crash (the task may have been stopped)
     r = open_recording(rec)
     faults = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")]) if e.kind == "fault"]
@@ -266,25 +213,13 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     counted, no service dies, no motor exceeds its limit, the press still gives 1 N."""
     from test_stack_faults import GARBAGE
 
-    rec = tmp_path / "hostile.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--set",
-        "duration_s=4",
-        "--record-path",
-        str(rec),
-    )
     keys_in = [
         k(hand_id, f)
         for f in range(2)
         for k in (keys.rotor, keys.command, keys.applied, keys.encoder)
     ]
     sent = 0
-    try:
+    with realtime_run(hand_id, port, tmp_path, 4, "hostile.mcap") as (p, rec):
         with client_when_up(port) as s:
             pubs = [s.declare_publisher(k) for k in keys_in]
             end = time.monotonic() + 2.0
@@ -294,9 +229,6 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
                 sent += len(pubs)
                 time.sleep(0.002)
         out, _ = p.communicate(timeout=60)
-    finally:
-        p.kill()
-        p.wait()
     assert p.returncode == 0, out
     assert sent > 1000
     r = open_recording(rec)
