@@ -173,3 +173,42 @@ def run_scenario(
     assert res.failed == "", f"run failed: {res.failed} (logs {res.log_dir})"
     assert res.verdict is not None
     return res
+
+
+def run_cli(argv):
+    """Run one of the recording subcommands (recorder.cli) in-process; its exit code."""
+    import argparse
+
+    from recorder.cli import add_commands
+
+    p = argparse.ArgumentParser(prog="qddhand")
+    add_commands(p.add_subparsers(dest="command", required=True))
+    a = p.parse_args([str(x) for x in argv])
+    return a.fn(a)
+
+
+@pytest.fixture(scope="session")
+def press_recording(tmp_path_factory) -> Path:
+    """A real recording of the press scenario, made once per test worker."""
+    d = tmp_path_factory.mktemp("press")
+    path = d / "press.mcap"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services",
+            "run",
+            "press",
+            "--record-path",
+            str(path),
+            "--log-dir",
+            str(d / "logs"),
+        ],
+        check=False,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    return path

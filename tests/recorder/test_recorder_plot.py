@@ -1,17 +1,14 @@
 """Report figures: a real press recording (one `qddhand run` of this module) and synthetic ones."""
 
-import argparse
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 from matplotlib.image import imread
 
 from proto import keys
 from recorder import synthetic
-from recorder.cli import add_commands
 from recorder.errors import RecordingError
 from recorder.plot import PANELS, plot
 from recorder.writer import SessionWriter
@@ -20,30 +17,9 @@ ROOT = Path(__file__).resolve().parents[2]
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def run_cli(argv):
-    p = argparse.ArgumentParser(prog="qddhand")
-    add_commands(p.add_subparsers(dest="command", required=True))
-    a = p.parse_args([str(x) for x in argv])
-    return a.fn(a)
-
-
 @pytest.fixture(scope="module")
-def press(tmp_path_factory):
-    d = tmp_path_factory.mktemp("press")
-    path = d / "press.mcap"
-    r = subprocess.run(
-        [
-            *(sys.executable, "-m", "services", "run", "press"),
-            *("--record-path", str(path), "--log-dir", str(d / "logs")),
-        ],
-        check=False,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    return path
+def press(press_recording):
+    return press_recording
 
 
 @pytest.fixture(scope="module")

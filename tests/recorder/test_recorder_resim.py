@@ -1,19 +1,16 @@
 """Re-simulation: a real press recording (one `qddhand run` of this module), and hand-made
 recordings whose commands come from the coordinator itself (no physics)."""
 
-import argparse
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from hand_model.params import load_params
 from proto import keys
 from proto import messages as m
 from recorder import synthetic
-from recorder.cli import add_commands
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.resim import resim
@@ -24,30 +21,9 @@ from services.scenario import load_scenario, scenario_dir
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def run_cli(argv):
-    p = argparse.ArgumentParser(prog="qddhand")
-    add_commands(p.add_subparsers(dest="command", required=True))
-    a = p.parse_args([str(x) for x in argv])
-    return a.fn(a)
-
-
 @pytest.fixture(scope="module")
-def press(tmp_path_factory):
-    d = tmp_path_factory.mktemp("press")
-    path = d / "press.mcap"
-    r = subprocess.run(
-        [
-            *(sys.executable, "-m", "services", "run", "press"),
-            *("--record-path", str(path), "--log-dir", str(d / "logs")),
-        ],
-        check=False,
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    return path
+def press(press_recording):
+    return press_recording
 
 
 def test_real_recording_resims_exactly(press, capsys):
