@@ -15,23 +15,14 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from test_compose_topology import ENV as TOPOLOGY_ENV
 
 from services.topology import load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "docker-e2e"
 CI = os.environ.get("CI", "").lower() in ("true", "1", "yes")
-ENV = {
-    "QDD_SCENARIO": "hold",
-    "QDD_CLOCK": "realtime",
-    "QDD_HAND_ID": "h7",
-    "QDD_PORT": "9123",
-    "QDD_SEED": "5",
-    "QDD_SET": "task.k_n_m=[200,200]",
-    "QDD_UID": "1234",
-    "QDD_GID": "2345",
-    "QDD_IMAGE": "qddhand:test",
-}
+ENV = {**TOPOLOGY_ENV, "QDD_IMAGE": "qddhand:test"}
 
 
 def _works(cmd: list[str]) -> bool:

@@ -67,18 +67,7 @@ GARBAGE = [
 
 def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, port, tmp_path):
     rec = tmp_path / "hostile.mcap"
-    p = qddhand(
-        "run",
-        "press",
-        "--hand-id",
-        hand_id,
-        "--port",
-        str(port),
-        "--record-path",
-        str(rec),
-        "--log-dir",
-        str(tmp_path),
-    )
+    p = start_run(hand_id, port, tmp_path, "--record-path", str(rec))
     subscribed = [keys.rotor(hand_id, f) for f in range(2)]
     subscribed += [keys.command(hand_id, f) for f in range(2)]
     subscribed += [keys.applied(hand_id, f) for f in range(2)]
