@@ -198,9 +198,10 @@ TASKS: dict[str, type[Task]] = {"hold": HoldTask, "press": PressTask}
 
 
 def _register_experiments() -> None:
+    from services.coordinator import task_coin
     from services.coordinator import task_experiments as tx
 
-    for cls in (tx.PressSweepTask, tx.TrajectoryTask, tx.SmackSnatchTask):
+    for cls in (tx.PressSweepTask, tx.TrajectoryTask, tx.SmackSnatchTask, task_coin.CoinPickTask):
         TASKS[cls.name] = cls
 
 

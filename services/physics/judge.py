@@ -87,10 +87,12 @@ JUDGES: dict[str, type[Judge]] = {"contact_force": ContactForceJudge, "track": T
 
 
 def _register_experiments() -> None:
+    from services.physics import judge_coin
     from services.physics import judge_experiments as jx
 
     JUDGES["force_displacement"] = jx.ForceDisplacementJudge
     JUDGES["grasp"] = jx.GraspJudge
+    JUDGES["coin_pick"] = judge_coin.CoinPickJudge
 
 
 def make_judge(

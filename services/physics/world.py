@@ -131,7 +131,7 @@ class HandWorld:
             enableFileCaching=0,
             **kw,
         )
-        p.setGravity(0.0, 0.0, -spec.gravity_m_s2, **kw)
+        p.setGravity(*(spec.gravity_m_s2 * g for g in spec.gravity_dir), **kw)
 
         w0 = spec.wrist.position_at(0.0)
         refl = self._diff.reflected_rotor_inertia_kgm2(params.motor.rotor_inertia_kgm2)

@@ -3,6 +3,8 @@
 The dict is the ``[world]`` table of a scenario TOML file (parsed elsewhere)::
 
     gravity_m_s2 = 9.81
+    gravity_dir = [0.0, 0.0, -1.0]  # world frame, normalised; e.g. [-1, 0, 0]: the arm
+                                    # holds the hand turned palm-vertical (coin pick)
     initial_joint_rad = [[0.0, 0.5], [0.0, 0.5]]   # per finger (theta1, theta2)
     [[objects]]                                     # zero or more
     name = "scale"              # unique, [a-z0-9_]+
@@ -388,6 +390,7 @@ class WorldSpec:
     """The whole world: gravity, initial finger posture, objects and the wrist motion."""
 
     gravity_m_s2: float = 9.81
+    gravity_dir: Vec3 = (0.0, 0.0, -1.0)  # unit vector, world frame
     initial_joint_rad: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.5), (0.0, 0.5))
     objects: tuple[ObjectSpec, ...] = ()
     wrist: WristSpec = field(default_factory=WristSpec)
@@ -398,9 +401,22 @@ class WorldSpec:
         """Validate and build; raises WorldSpecError naming the field (``path`` prefix)."""
         t = _table({} if d is None else d, path)
         _reject_unknown(
-            t, ("gravity_m_s2", "initial_joint_rad", "objects", "wrist", "disturbances"), path
+            t,
+            (
+                "gravity_m_s2",
+                "gravity_dir",
+                "initial_joint_rad",
+                "objects",
+                "wrist",
+                "disturbances",
+            ),
+            path,
         )
         gravity = _non_negative(t.get("gravity_m_s2", 9.81), f"{path}.gravity_m_s2")
+        g_dir = _numbers(t.get("gravity_dir", (0.0, 0.0, -1.0)), 3, f"{path}.gravity_dir")
+        g_norm = math.hypot(*g_dir)
+        if g_norm == 0.0:
+            raise WorldSpecError(f"{path}.gravity_dir must not be the zero vector")
 
         ij = t.get("initial_joint_rad", [[0.0, 0.5], [0.0, 0.5]])
         ipath = f"{path}.initial_joint_rad"
@@ -451,6 +467,7 @@ class WorldSpec:
             disturbances.append(dist)
         return WorldSpec(
             gravity_m_s2=gravity,
+            gravity_dir=(g_dir[0] / g_norm, g_dir[1] / g_norm, g_dir[2] / g_norm),
             initial_joint_rad=((q0[0], q0[1]), (q1[0], q1[1])),
             objects=tuple(objects),
             wrist=wrist,
