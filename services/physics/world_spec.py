@@ -23,6 +23,7 @@ The dict is the ``[world]`` table of a scenario TOML file (parsed elsewhere)::
                                 # about Y); needs mass_kg > 0
     [wrist]                     # palm centre, world frame, piecewise linear, held after the
     keyframes = [[0.0, 0.0, 0.0, 0.25], [1.0, 0.0, 0.0, 0.20]]   # [t_s, x_m, y_m, z_m]
+    [wrist.shake]               # optional sinusoidal shake on top (wrist_motion.py)
 
 World frame: Z up, gravity along -Z; the finger plane is world X-Z (hand X = world X, hand
 Y = world Z, offset by the wrist position). Required per object: ``name``, ``shape``, its
@@ -40,7 +41,10 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from services.physics.wrist_motion import ShakeSpec
 
 SHAPES = ("box", "sphere", "cylinder")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
@@ -262,9 +266,11 @@ DEFAULT_WRIST_M: Vec3 = (0.0, 0.0, 0.25)
 class WristSpec:
     """Palm-centre trajectory in the world frame: piecewise linear between keyframes
     (t_s, x, y, z) with strictly increasing times, held constant before the first and after
-    the last keyframe."""
+    the last keyframe; plus an optional shake (``[world.wrist.shake]``, see
+    :mod:`services.physics.wrist_motion`) added on top."""
 
     keyframes: tuple[tuple[float, float, float, float], ...] = ((0.0, *DEFAULT_WRIST_M),)
+    shake: ShakeSpec | None = None
     _times: tuple[float, ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -275,7 +281,13 @@ class WristSpec:
     @staticmethod
     def from_dict(d: object, path: str, objects: Sequence[ObjectSpec] = ()) -> WristSpec:
         t = _table(d, path)
-        _reject_unknown(t, ("keyframes", "dip"), path)
+        _reject_unknown(t, ("keyframes", "dip", "shake"), path)
+        if "shake" in t:
+            from services.physics.wrist_motion import ShakeSpec
+
+            shake = ShakeSpec.from_dict(t["shake"], f"{path}.shake")
+            path_only = {k: v for k, v in t.items() if k != "shake"}
+            return dataclasses.replace(WristSpec.from_dict(path_only, path, objects), shake=shake)
         if "dip" in t:
             if "keyframes" in t:
                 raise WorldSpecError(f"{path}: give keyframes or dip, not both")
@@ -299,6 +311,19 @@ class WristSpec:
 
     def position_at(self, t_s: float) -> Vec3:
         """Wrist position at time t_s (world frame, m)."""
+        return self._add_shake(self._keyframe_position_at(t_s), t_s, "offset_at")
+
+    def velocity_at(self, t_s: float) -> Vec3:
+        """Wrist velocity at time t_s (m/s)."""
+        return self._add_shake(self._keyframe_velocity_at(t_s), t_s, "velocity_at")
+
+    def _add_shake(self, v: Vec3, t_s: float, what: str) -> Vec3:
+        if self.shake is None:
+            return v
+        d = getattr(self.shake, what)(t_s)
+        return (v[0] + d[0], v[1] + d[1], v[2] + d[2])
+
+    def _keyframe_position_at(self, t_s: float) -> Vec3:
         k = self.keyframes
         i = bisect.bisect_right(self._times, t_s)
         if i == 0:
@@ -310,8 +335,8 @@ class WristSpec:
         a = (t_s - t0) / (t1 - t0)
         return (x0 + a * (x1 - x0), y0 + a * (y1 - y0), z0 + a * (z1 - z0))
 
-    def velocity_at(self, t_s: float) -> Vec3:
-        """Wrist velocity at time t_s (m/s): the slope of the segment containing t_s."""
+    def _keyframe_velocity_at(self, t_s: float) -> Vec3:
+        """The slope of the keyframe segment containing t_s."""
         k = self.keyframes
         i = bisect.bisect_right(self._times, t_s)
         if i == 0 or i == len(k):
