@@ -13,9 +13,12 @@ from collections.abc import Callable, Sequence
 
 from recorder.errors import RecordingError
 from services.errors import ServiceError
+from services.security.profile import AUTHS, PROFILES
 from services.shell import config as cfgmod
 
 SERVICES = ("router", "physics", "foc", "coordinator", "recorder")
+# the service options a client tool takes (which stack, and how to authenticate to it)
+TOOL_OPTIONS = ("hand_id", "connect", "profile", "certs", "auth", "identity")
 
 
 def _service_body(name: str) -> Callable:
@@ -60,6 +63,9 @@ def cmd_run(a: argparse.Namespace) -> int:
         record_path=a.record_path or "",
         log_dir=a.log_dir or "",
         timeout_s=a.timeout_s,
+        profile=a.profile,
+        certs=a.certs,
+        auth=a.auth,
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = launcher.run(opts)
@@ -145,6 +151,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--record-path", help="MCAP path (default recordings/DATE_SCENARIO_HAND.mcap)")
     s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
     s.add_argument("--timeout-s", type=float, default=10.0, help="longest wait for one message")
+    s.add_argument(
+        "--profile",
+        choices=PROFILES,
+        default="open",
+        help="open (default: plain TCP, no authentication, for local simulation) or secure "
+        "(TLS, every session authenticated, the router enforces a default-deny ACL)",
+    )
+    s.add_argument(
+        "--certs",
+        default="certs",
+        help="secure: credentials directory made by `qddhand certs init` (default certs)",
+    )
+    s.add_argument(
+        "--auth",
+        choices=AUTHS,
+        default="mtls",
+        help="secure: mtls (a certificate per service, default) or userpass (passwords)",
+    )
     s.set_defaults(fn=cmd_run)
 
     s = sub.add_parser(
@@ -183,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("name", help="service instance name, e.g. router, physics, foc0")
     s.add_argument("--timeout", type=float, default=3.0, help="seconds to wait (default 3)")
-    cfgmod.add_arguments(s, names=("hand_id", "connect"))
+    cfgmod.add_arguments(s, names=TOOL_OPTIONS)
     s.set_defaults(fn=cmd_health)
 
     s = sub.add_parser(
@@ -196,12 +220,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--once", action="store_true", help="print one table and exit")
     s.add_argument("--interval", type=float, default=0.5, help="refresh period, s (default 0.5)")
-    cfgmod.add_arguments(s, names=("hand_id", "connect"))
+    cfgmod.add_arguments(s, names=TOOL_OPTIONS)
     s.set_defaults(fn=cmd_status)
 
     from recorder.cli import add_commands
     from services.batch import add_command as add_batch
+    from services.control import add_command as add_control
+    from services.security.commands import add_command as add_certs
 
+    add_control(sub, TOOL_OPTIONS)
+    add_certs(sub)
     add_batch(sub)
     add_commands(sub)  # info, digest, export, recover, replay, resim, plot
     return p

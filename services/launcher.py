@@ -28,6 +28,8 @@ from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
 from services.errors import ServiceError
+from services.shell.bus import open_session, zenoh_config
+from services.shell.config import ServiceConfig, resolve
 from services.topology import ServiceSpec, load_topology
 
 EXIT_PASS, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -52,6 +54,9 @@ class RunOptions:
     log_dir: str = ""
     timeout_s: float = 10.0
     quiet: bool = False
+    profile: str = "open"  # or secure: TLS, authentication and the router's ACL
+    certs: str = "certs"
+    auth: str = "mtls"
 
 
 @dataclasses.dataclass
@@ -131,14 +136,12 @@ def _wait_port(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
 
 
 class Operator:
-    """The launcher's own Zenoh session: follows the verdict and events of one hand."""
+    """The launcher's own Zenoh session (the operator identity): follows the verdict and
+    events of one hand."""
 
-    def __init__(self, port: int, hand_id: str, on_event: Callable[[m.Event], None]) -> None:
-        conf = zenoh.Config.from_json5(
-            '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
-        )
-        conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-        self.session = zenoh.open(conf)
+    def __init__(self, cfg: ServiceConfig, on_event: Callable[[m.Event], None]) -> None:
+        hand_id = cfg.hand_id
+        self.session = open_session(cfg)
         self.verdict: m.Verdict | None = None
         self.events: list[m.Event] = []
         self.done = threading.Event()
@@ -180,7 +183,13 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         "QDD_RECORD": "true" if opts.record else "false",
         "QDD_RECORD_PATH": str(Path(record_path).resolve()) if record_path else "",
         "QDD_TIMEOUT_S": str(opts.timeout_s),
+        "QDD_PROFILE": opts.profile,
+        "QDD_CERTS": str(Path(opts.certs).resolve()),
+        "QDD_AUTH": opts.auth,
     }
+    op_cfg = resolve("operator", env={**env, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
+    for router in (True, False):  # the credentials are checked before anything starts
+        zenoh_config(op_cfg, router)
     topo = load_topology(env)
     if not opts.record:
         topo.pop("recorder", None)
@@ -198,13 +207,12 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     try:
         router = stack.start(topo["router"])
         _wait_port(port, router, 10.0)
-        operator = Operator(
-            port, opts.hand_id, lambda e: say(f"  [{e.source}] {e.kind}: {e.detail}")
-        )
+        operator = Operator(op_cfg, lambda e: say(f"  [{e.source}] {e.kind}: {e.detail}"))
         for name, spec in topo.items():
             if name != "router":
                 stack.start(spec)
-        say(f"stack up on tcp/127.0.0.1:{port} (hand {opts.hand_id}), logs in {log_dir}/")
+        link = "tls" if opts.profile == "secure" else "tcp"
+        say(f"stack up on {link}/127.0.0.1:{port} (hand {opts.hand_id}), logs in {log_dir}/")
         finals = [n for n in topo if n != "router"]
         while not interrupted:
             codes = {n: stack.procs[n].poll() for n in finals}

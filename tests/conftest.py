@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -85,12 +86,14 @@ def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
     )
 
 
-def start_run(hand_id: str, port: int, log_dir: Path, *args: str) -> subprocess.Popen:
-    """``qddhand run press`` on its own hand id and port, in the background; returns once
+def start_run(
+    hand_id: str, port: int, log_dir: Path, *args: str, scenario: str = "press"
+) -> subprocess.Popen:
+    """``qddhand run SCENARIO`` on its own hand id and port, in the background; returns once
     physics runs its loop."""
     p = qddhand(
         "run",
-        "press",
+        scenario,
         "--hand-id",
         hand_id,
         "--port",
@@ -105,13 +108,29 @@ def start_run(hand_id: str, port: int, log_dir: Path, *args: str) -> subprocess.
 
 
 @contextlib.contextmanager
-def realtime_run(hand_id: str, port: int, log_dir: Path, duration_s: float, record: str = ""):
-    """A realtime ``qddhand run press`` in the background, killed at the end whatever
+def realtime_run(
+    hand_id: str,
+    port: int,
+    log_dir: Path,
+    duration_s: float,
+    record: str = "",
+    *,
+    scenario: str = "press",
+):
+    """A realtime ``qddhand run SCENARIO`` in the background, killed at the end whatever
     happens; yields (process, recording path or None)."""
     rec = log_dir / record if record else None
     out = ["--record-path", str(rec)] if rec else ["--no-record"]
     p = start_run(
-        hand_id, port, log_dir, "--clock", "realtime", "--set", f"duration_s={duration_s}", *out
+        hand_id,
+        port,
+        log_dir,
+        "--clock",
+        "realtime",
+        "--set",
+        f"duration_s={duration_s}",
+        *out,
+        scenario=scenario,
     )
     try:
         yield p, rec
@@ -155,8 +174,10 @@ def run_scenario(
     tag: str = "run",
     record: bool = True,
     clock: str = "lockstep",
+    **opts,
 ):
-    """Run a scenario on a local stack in-process (the launcher); recorded under tmp_path."""
+    """Run a scenario on a local stack in-process (the launcher); recorded under tmp_path.
+    ``opts``: more RunOptions (e.g. profile, certs)."""
     res = run(
         RunOptions(
             scenario=name,
@@ -167,6 +188,7 @@ def run_scenario(
             record_path=str(tmp_path / f"{tag}.mcap") if record else "",
             log_dir=str(tmp_path / f"logs-{tag}"),
             quiet=True,
+            **opts,
         ),
         out=lambda s: None,
     )
@@ -212,3 +234,64 @@ def press_recording(tmp_path_factory) -> Path:
     )
     assert r.returncode == 0, r.stdout + r.stderr
     return path
+
+
+@contextlib.contextmanager
+def standalone_router(log_path: Path, *args: str, env: dict | None = None):
+    """``qddhand service router ARGS`` on a free loopback port, stopped at the end whatever
+    happens; yields its port once it listens."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "services", "service", "router", "--connect", endpoint, *args],
+            cwd=REPO,
+            env={**os.environ, **(env or {})},
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    try:
+
+        def listening() -> bool:
+            assert proc.poll() is None, f"router exited with {proc.returncode}"
+            with socket.socket() as s:
+                s.settimeout(0.2)
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        wait_for(listening, 15, "the router to listen")
+        wait_for(lambda: "listening" in log_path.read_text(errors="replace"), 15, "router up")
+        yield port
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
+@pytest.fixture(scope="session")
+def credentials(tmp_path_factory):
+    """Secured-profile credentials of every identity, plus ``guest``: signed by the project
+    CA but in no ACL subject."""
+    from services.security import acl
+    from services.security.certs import init_certs
+
+    d = tmp_path_factory.mktemp("certs")
+    init_certs(d, (*acl.IDENTITIES, "guest"))
+    return d
+
+
+@pytest.fixture(scope="session")
+def foreign(tmp_path_factory):
+    """Credentials with the same identity names, signed by another CA."""
+    from services.security import acl
+    from services.security.certs import init_certs
+
+    d = tmp_path_factory.mktemp("foreign")
+    init_certs(d, acl.IDENTITIES)
+    return d

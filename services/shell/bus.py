@@ -25,7 +25,8 @@ import zenoh
 
 from proto import keys
 from proto.errors import ProtoError
-from services.errors import ConfigError, ParticipantLost, Stopping, WaitTimeout
+from services.errors import ConfigError, ParticipantLost, ServiceError, Stopping, WaitTimeout
+from services.security import profile
 from services.shell.config import ServiceConfig
 from services.shell.log import ServiceLog
 
@@ -43,6 +44,11 @@ def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
     else:
         name = "router.json5" if router else "client.json5"
         conf = zenoh.Config.from_json5(resources.files("services.zenoh").joinpath(name).read_text())
+    if not router:
+        conf.insert_json5("connect/timeout_ms", str(round(cfg.connect_timeout_s * 1000)))
+    if cfg.profile == "secure":
+        profile.insert(conf, profile.settings(cfg, router))
+        return conf
     eps = json.dumps(list(cfg.connect))
     if router:
         conf.insert_json5("listen/endpoints", eps)
@@ -55,13 +61,21 @@ def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
     return conf
 
 
-def open_session(cfg: ServiceConfig) -> zenoh.Session:
-    """A client session for a tool (status, health); a clear error when nothing answers."""
+def open_session(cfg: ServiceConfig, router: bool = False) -> zenoh.Session:
+    """The session of a service or tool; a one-line error when it cannot be opened."""
+    conf = zenoh_config(cfg, router)
+    if router and cfg.profile == "secure":
+        zenoh.init_log_from_env_or(profile.ROUTER_LOG)  # ACL decisions in the router's log
     try:
-        return zenoh.open(zenoh_config(cfg))
+        return zenoh.open(conf)
     except zenoh.ZError as e:
+        if router:
+            raise ConfigError(f"cannot open the router on {','.join(cfg.connect)}: {e}") from None
+        hint, eps = "is the stack running?", cfg.connect
+        if cfg.profile == "secure":
+            hint, eps = profile.refused_hint(cfg), profile.tls_endpoints(cfg.connect)
         raise ConfigError(
-            f"cannot reach a Zenoh router at {','.join(cfg.connect)} (is the stack running?): "
+            f"cannot reach a Zenoh router at {','.join(eps)} ({hint}): "
             + str(e).split(" at /", 1)[0]
         ) from None
 
@@ -184,12 +198,10 @@ class Bus:
         os.set_blocking(self._wake_w, False)
         self._install_signals()
         try:
-            self.session = zenoh.open(zenoh_config(cfg, router))
-        except zenoh.ZError as e:
+            self.session = open_session(cfg, router)
+        except ServiceError:
             self._uninstall()
-            raise ConfigError(
-                f"cannot open a Zenoh session to {','.join(cfg.connect)}: {e}"
-            ) from None
+            raise
         self._alarm = threading.Thread(target=self._alarm_loop, name="alarm", daemon=True)
         self._alarm.start()
 

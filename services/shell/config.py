@@ -90,6 +90,10 @@ OPTIONS: tuple[Option, ...] = (
     Option("connect", _endpoints, ("tcp/127.0.0.1:7447",), "Zenoh endpoint(s), comma-separated"),
     Option("mode", _choice(*MODES), "client", "Zenoh session mode (client: via the router)"),
     Option("zenoh_config", str, "", "extra Zenoh JSON5 config file (default: the packaged one)"),
+    Option("profile", _choice("open", "secure"), "open", "open, or secure: TLS, auth and ACL"),
+    Option("certs", str, "certs", "secure: credentials directory (`qddhand certs init DIR`)"),
+    Option("auth", _choice("mtls", "userpass"), "mtls", "secure: client certificates or passwords"),
+    Option("identity", str, "", "secure: identity to authenticate as (default: the service's)"),
     Option("clock", _choice(*CLOCKS), "lockstep", "lockstep (physics is the clock) or realtime"),
     Option("scenario", str, "press", "scenario name (see `qddhand scenarios`) or a TOML path"),
     Option("seed", int, 0, "random seed of the scenario's randomised ranges"),
@@ -99,6 +103,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("record_dir", str, "recordings", "directory for the recorder's MCAP files"),
     Option("record_path", str, "", "exact MCAP output path (overrides record_dir)"),
     Option("timeout_s", _positive(float), 10.0, "longest wait for any one message"),
+    Option("connect_timeout_s", _positive(float), 10.0, "longest wait for the router to answer"),
     Option("startup_timeout_s", _positive(float), 30.0, "longest wait for every participant"),
     Option("health_hz", _positive(float), 4.0, "health messages per second"),
     Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
@@ -121,6 +126,10 @@ class ServiceConfig:
     connect: tuple[str, ...]
     mode: str
     zenoh_config: str
+    profile: str
+    certs: str
+    auth: str
+    identity: str
     clock: str
     scenario: str
     seed: int
@@ -130,6 +139,7 @@ class ServiceConfig:
     record_dir: str
     record_path: str
     timeout_s: float
+    connect_timeout_s: float
     startup_timeout_s: float
     health_hz: float
     rt_priority: int

@@ -1,10 +1,7 @@
 """Replay onto a real Zenoh router: byte-identical payloads, rehomed keys, order, timing,
 loop, topic filter, Ctrl-C. The router is a subprocess of this module (killed at the end)."""
 
-import contextlib
-import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,63 +10,22 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from conftest import standalone_router
 
 from proto import keys
 from recorder import synthetic
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.replay import replay
+from services.launcher import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def router(tmp_path_factory):
-    port = _free_port()
-    log = open(tmp_path_factory.mktemp("router") / "router.log", "wb")  # noqa: SIM115
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "services",
-            "service",
-            "router",
-            "--connect",
-            f"tcp/127.0.0.1:{port}",
-        ],
-        cwd=ROOT,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        start_new_session=True,
-    )
-    try:
-        deadline = time.monotonic() + 15
-        while True:
-            assert proc.poll() is None, f"router exited with {proc.returncode}"
-            with socket.socket() as s:
-                s.settimeout(0.2)
-                if s.connect_ex(("127.0.0.1", port)) == 0:
-                    break
-            assert time.monotonic() < deadline, "router did not listen within 15 s"
-            time.sleep(0.05)
+    with standalone_router(tmp_path_factory.mktemp("router") / "router.log") as port:
         yield f"tcp/127.0.0.1:{port}"
-    finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=5)
-        log.close()
 
 
 class Listener:
@@ -203,7 +159,7 @@ def test_progress_line(router, small, tmp_path):
 
 
 def test_no_router_is_a_clear_error(small):
-    port = _free_port()
+    port = free_port()
     with pytest.raises(RecordingError, match=r"cannot open a Zenoh session.*router"):
         replay(small, connect=f"tcp/127.0.0.1:{port}", connect_timeout_s=0.5, progress=False)
 

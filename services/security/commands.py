@@ -1,0 +1,83 @@
+"""``qddhand certs``: make and check the secured profile's credentials."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from services.security import acl
+from services.security.certs import init_certs, loose_files
+
+
+def cmd_init(a: argparse.Namespace) -> int:
+    hosts = ("localhost", "127.0.0.1", *(a.router_host or ()))
+    made = init_certs(a.dir, acl.IDENTITIES, hosts, force=a.force)
+    d = Path(a.dir)
+    if made:
+        print(f"{d}/: CA and credentials for {', '.join(made)}")
+    else:
+        print(f"{d}/: every identity already has credentials (--force to make new ones)")
+    print(f"router certificate valid for {', '.join(hosts)}")
+    print(
+        "keys, passwords and users.txt are readable by you only; keep ca.key offline in a "
+        "real deployment and never commit or bake this directory into an image"
+    )
+    return 0
+
+
+def cmd_check(a: argparse.Namespace) -> int:
+    d = Path(a.dir)
+    missing = [
+        f"{i}{ext}"
+        for i in acl.IDENTITIES
+        for ext in (".crt", ".key", ".password")
+        if not (d / f"{i}{ext}").is_file()
+    ]
+    missing += [n for n in ("ca.crt", "users.txt") if not (d / n).is_file()]
+    loose = loose_files(d) if d.is_dir() else []
+    for name in missing:
+        print(f"missing: {d / name}")
+    for name in loose:
+        print(f"readable by others: {d / name}")
+    if missing or loose:
+        print(f"fix with `qddhand certs init {d}`" + (" --force" if loose else ""))
+        return 1
+    print(f"{d}/: complete for {', '.join(acl.IDENTITIES)}")
+    return 0
+
+
+def add_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "certs",
+        help="create or check the credentials of the secured profile",
+        description="Credentials of the secured profile (`qddhand run NAME --profile secure`): "
+        "a project CA, and for each identity (every service of compose.yaml and the operator, "
+        "i.e. the CLI) an EC certificate and key for mutual TLS and a password for the "
+        "user/password alternative.",
+    )
+    cs = p.add_subparsers(dest="certs_command", required=True, metavar="ACTION")
+    s = cs.add_parser(
+        "init",
+        help="create the CA and every identity's credentials in DIR",
+        description="Create DIR (mode 0700) with ca.crt/ca.key, NAME.crt/NAME.key/NAME.password "
+        "for every identity and the router's users.txt. Secret files are mode 0600. An "
+        "existing CA is reused and only missing identities are added, unless --force.",
+    )
+    s.add_argument("dir", nargs="?", default="certs", help="directory (default certs)")
+    s.add_argument(
+        "--router-host",
+        action="append",
+        metavar="NAME_OR_IP",
+        help="another host name or IP the router is reached at (repeatable; localhost and "
+        "127.0.0.1 are always included)",
+    )
+    s.add_argument("--force", action="store_true", help="replace the CA and every credential")
+    s.set_defaults(fn=cmd_init)
+    s = cs.add_parser(
+        "check",
+        help="check that DIR holds every identity's credentials, privately",
+        description="Exit 0 when DIR has every file the secured profile needs and no secret "
+        "is readable by other users; else list what is wrong and exit 1.",
+    )
+    s.add_argument("dir", nargs="?", default="certs", help="directory (default certs)")
+    s.set_defaults(fn=cmd_check)
