@@ -7,6 +7,8 @@ import math
 import pytest
 from conftest import run_scenario
 
+from proto import messages as msg
+from services.physics.judge import make_judge
 from services.physics.world_spec import WorldSpec, WorldSpecError
 
 
@@ -40,3 +42,44 @@ def test_gravity_direction_is_normalised_and_not_zero():
     assert math.isclose(math.hypot(*WorldSpec.from_dict({}).gravity_dir), 1.0)
     with pytest.raises(WorldSpecError, match=r"world\.gravity_dir must not be the zero"):
         WorldSpec.from_dict({"gravity_dir": [0, 0, 0]})
+
+
+def _truth(k, coin_m, wrist_m, tips_m, force_n):
+    coin = msg.ObjectState(
+        name="coin", position_m=coin_m, orientation_xyzw=(0, 0, 0, 1), contact_force_n=force_n
+    )
+    return msg.GroundTruth(
+        tick=k,
+        t_ns=k * 1_000_000,
+        wrist_position_m=wrist_m,
+        fingertip_m=tips_m,
+        joint_angle_rad=((0, 0), (0, 0)),
+        scale_force_n=0.0,
+        finger_contact_force_n=(force_n, force_n),
+        objects=(coin,),
+    )
+
+
+@pytest.mark.parametrize("dropped", [False, True])
+def test_coin_judge_measures_slide_and_lift_on_ground_truth(dropped):
+    spec = {"kind": "coin_pick", "object": "coin", "up": [1, 0, 0], "min_lift_m": 0.02}
+    judge = make_judge({**spec, "min_slide_m": 0.015}, 1e-3)
+    wrist, tips = (0.0, 0.0, 0.25), ((-0.013, -0.085), (0.013, -0.085))
+    for k in range(500):  # 25 mm along the table at 50 mm/s, pressed with 1.2 N
+        judge.observe(_truth(k, (0.005, 0.0, 0.165 + 5e-5 * k), wrist, tips, 1.2))
+    wrist, tips = (0.03, 0.0, 0.27), ((0.002, -0.06), (0.018, -0.06))
+    coin = (-0.05, 0.0, 0.2) if dropped else (0.04, 0.0, 0.21)
+    for k in range(500, 800):
+        judge.observe(_truth(k, coin, wrist, tips, 0.0 if dropped else 1.5))
+    ok, why, m = judge.evaluate()
+    assert m["slide_mm"] == pytest.approx(24.95)
+    assert m["sliding_s"] == pytest.approx(0.5, abs=0.002)
+    assert m["slide_normal_force_n"] == pytest.approx(1.2)
+    if dropped:
+        assert not ok
+        assert "not lifted" in why and "not gripped" in why and "not between" in why
+    else:
+        assert ok, why
+        assert m["lift_mm"] == pytest.approx(35.0)
+        assert m["tip_segment_u"] == pytest.approx(0.5)
+        assert m["tip_segment_offset_mm"] == pytest.approx(0.0, abs=1e-6)
