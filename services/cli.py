@@ -226,11 +226,13 @@ def build_parser() -> argparse.ArgumentParser:
     from recorder.cli import add_commands
     from services.batch import add_command as add_batch
     from services.control import add_command as add_control
+    from services.experiments.force_plot import add_command as add_force_plot
     from services.security.commands import add_command as add_certs
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)
     add_batch(sub)
+    add_force_plot(sub)
     add_commands(sub)  # info, digest, export, recover, replay, resim, plot
     return p
 

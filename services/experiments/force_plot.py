@@ -1,7 +1,8 @@
 """The paper's force / efficiency figure (Fig. Plot1-b) from a force_displacement verdict.
 
-``python -m services.experiments.force_plot [SCENARIO ...] [--out PNG]`` runs each press
-sweep scenario on a local stack (default: press_sweep_k050, press_sweep, press_sweep_k200)
+``qddhand force-plot [SCENARIO ...] [--out PNG]`` (or ``python -m
+services.experiments.force_plot``) runs each press sweep scenario on a local stack (default:
+press_sweep_k050, press_sweep, press_sweep_k200)
 and plots fingertip force (left axis) and efficiency = force / supply current (right axis)
 against displacement (actual minus desired fingertip position orthogonal to the scale).
 The points are the judge's per-stage means (verdict metrics ``stage<i>_*``).
@@ -28,7 +29,7 @@ def stages(metrics: Mapping[str, float]) -> list[dict[str, float]]:
     return out
 
 
-def plot(runs: Sequence[tuple[str, Mapping[str, float]]], path: str | Path) -> Path:
+def plot(runs: Sequence[tuple[str, Mapping[str, float]]], path: str | Path, dpi: int = 130) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,12 +70,12 @@ def plot(runs: Sequence[tuple[str, Mapping[str, float]]], path: str | Path) -> P
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
 
 
-def run_and_plot(scenarios: Sequence[str], out: str | Path) -> tuple[Path, list]:
+def run_and_plot(scenarios: Sequence[str], out: str | Path, dpi: int = 130) -> tuple[Path, list]:
     from services.launcher import RunOptions, run
 
     runs, verdicts = [], []
@@ -88,15 +89,34 @@ def run_and_plot(scenarios: Sequence[str], out: str | Path) -> tuple[Path, list]
         k = res.verdict.metrics.get("slope_n_cm", 0.0)
         runs.append((f"{name}", res.verdict.metrics))
         verdicts.append((name, res.verdict, k))
-    return plot(runs, out), verdicts
+    return plot(runs, out, dpi), verdicts
+
+
+def _arguments(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("scenarios", nargs="*", default=list(DEFAULT), help="press sweep scenarios")
+    ap.add_argument("--out", default="figures/force_efficiency.png", help="PNG path")
+    ap.add_argument("--dpi", type=int, default=130, help="resolution (default 130)")
+
+
+def add_command(sub) -> None:
+    """``qddhand force-plot``."""
+    s = sub.add_parser(
+        "force-plot",
+        help="run the press sweeps and plot force and efficiency vs displacement (paper figure)",
+        description=__doc__.split("\n\n", 1)[0],
+    )
+    _arguments(s)
+    s.set_defaults(fn=_run)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0])
-    ap.add_argument("scenarios", nargs="*", default=list(DEFAULT))
-    ap.add_argument("--out", default="figures/force_efficiency.png")
-    a = ap.parse_args(argv)
-    path, verdicts = run_and_plot(a.scenarios, a.out)
+    _arguments(ap)
+    return _run(ap.parse_args(argv))
+
+
+def _run(a: argparse.Namespace) -> int:
+    path, verdicts = run_and_plot(a.scenarios, a.out, a.dpi)
     ok = True
     for name, v, _ in verdicts:
         ok &= v.passed
