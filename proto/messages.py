@@ -125,9 +125,13 @@ class Event:
     detail: str = field(Str(1024), "human-readable detail")
 
 
-@message("health", version=1)
+@message("health", version=2)
 class Health:
-    """Any service, a few times a second: how its loop is doing."""
+    """Any service, a few times a second: how its loop is doing.
+
+    Input ages (realtime; zeros in lockstep, where every input is the tick's own) are the
+    time an input is used minus its t_ns: foc's command, the coordinator's encoder
+    readings, physics' applied torques."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)
@@ -140,6 +144,10 @@ class Health:
     deadline_misses: int = field(Int(0), "loops that overran their deadline (total)")
     rejected: int = field(Int(0), "malformed or invalid messages refused (total)")
     queue_drops: int = field(Int(0), "receive-queue drops (total)")
+    input_age_p50_us: float = field(Float(PHYS), "age of the inputs used, median over a window")
+    input_age_p99_us: float = field(Float(PHYS))
+    input_age_max_us: float = field(Float(PHYS))
+    rejected_stale: int = field(Int(0), "well-formed, refused: stale or future t_ns (in rejected)")
     sent: dict = field(StrMap(Int(0)), "messages published per stream (total)")
     wall_ns: int = field(T_NS, "wall clock at publication")
 
@@ -160,7 +168,8 @@ class Verdict:
 class ControlRequest:
     """operator -> coordinator (query payload): change the task or impedance live.
 
-    ``op``: ``set_task`` (task = name, params = task parameters), ``set_gains`` (finger,
+    ``op``: ``set_task`` (task = name, params = task parameters; an empty name restarts the
+    scenario's own task, params overriding its numbers), ``set_gains`` (finger,
     params with k_x/k_y/b_x/b_y or k1/k2/b1/b2) or ``stop`` (zero torque on every finger).
     """
 

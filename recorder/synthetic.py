@@ -71,7 +71,23 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
             yield (
                 keys.health(h, "physics"),
                 m.Health(
-                    k, t, "physics", "running", 1000.0, 1.0, 2.0, 3.0, 0, 0, 0, {}, time.time_ns()
+                    k,
+                    t,
+                    "physics",
+                    "running",
+                    1000.0,
+                    1.0,
+                    2.0,
+                    3.0,
+                    0,
+                    0,
+                    0,
+                    4.0,
+                    5.0,
+                    6.0,
+                    0,
+                    {},
+                    time.time_ns(),
                 ),
             )
     t = ticks * DT_NS

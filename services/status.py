@@ -33,6 +33,9 @@ COLUMNS = (
     ("MISSES", 7),
     ("REJECTED", 8),
     ("DROPS", 6),
+    ("IN P99 ms", 9),
+    ("IN MAX ms", 9),
+    ("STALE", 6),
     ("AGE s", 6),
     ("LAST FAULT", 0),
 )
@@ -80,10 +83,13 @@ class StackView:
                         str(h.deadline_misses),
                         str(h.rejected),
                         str(h.queue_drops),
+                        f"{h.input_age_p99_us / 1e3:.1f}",
+                        f"{h.input_age_max_us / 1e3:.1f}",
+                        str(h.rejected_stale),
                         f"{now - seen:.1f}",
                     ]
                 else:
-                    cells += ["-"] * 8
+                    cells += ["-"] * (len(COLUMNS) - 4)
                 cells.append(self.fault.get(n, ""))
                 rows.append(
                     " ".join(

@@ -28,6 +28,7 @@ class Coordinator:
     def __init__(self, params: HandParams, task_spec: Mapping[str, Any], dt_s: float) -> None:
         self.core = ImpedanceCore(params)
         self.dt_s = dt_s
+        self.task_spec = dict(task_spec)
         self.task: Task = make_task(task_spec)
         self.started = False
         self.stopped = False  # after a `stop` request: zero torque until a new task is set
@@ -84,11 +85,12 @@ class Coordinator:
         )
         return StepOutput(commands, state, events)
 
-    def halt(self, tick: int, reason: str, t_ns: int | None = None) -> None:
-        """Safety stop: zero torque on every finger from the next step; an event says why."""
+    def halt(self, tick: int, reason: str, t_ns: int | None = None, kind: str = "fault") -> None:
+        """Safety stop: zero torque on every finger from the next step; an event (``kind``:
+        ``fault``, or ``stop`` at the end of a session) says why."""
         self.stopped = True
         t_ns = round(tick * self.dt_s * 1e9) if t_ns is None else t_ns
-        self.pending.append(self._event(tick, t_ns, "fault", f"task stopped: {reason}"))
+        self.pending.append(self._event(tick, t_ns, kind, f"task stopped: {reason}"))
 
     def request(self, tick: int, req: m.ControlRequest, t_ns: int | None = None) -> m.ControlReply:
         """Apply a live control request at the next step; reply accepted or why not."""
@@ -97,12 +99,13 @@ class Coordinator:
             if req.op == "set_gains":
                 self.task.set_gains(req.finger, req.params)
                 detail = f"gains {dict(req.params)} finger {req.finger}"
-            elif req.op == "set_task":
-                new = make_task({"kind": req.task, **req.params})
+            elif req.op == "set_task":  # no task name: the scenario's own task, restarted
+                base = {"kind": req.task} if req.task else self.task_spec
+                new = make_task({**base, **req.params})
                 self.task = new
                 self.started = False
                 self.stopped = False
-                detail = f"task {req.task}"
+                detail = f"task {new.name}"
             else:  # stop: zero torque on every finger (the backdrivable hand's safe state)
                 self.stopped = True
                 detail = "stop: zero torque until a new task is set"

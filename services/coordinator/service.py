@@ -18,7 +18,7 @@ from services.errors import ConfigError
 from services.scenario import load_scenario
 from services.shell.bus import Bus, Inbox, Publisher, Queryable
 from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, LoopStats
+from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.pacer import Pacer, apply_realtime_policy
@@ -36,6 +36,7 @@ class CoordinatorIo:
     state: Publisher
     events: Publisher
     stats: LoopStats
+    inputs: InputStats
     health: HealthReporter
     period_s: float
 
@@ -50,6 +51,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
     period = scenario.dt_s * scenario.impedance_every
     stats = LoopStats(deadline_s=period * 1.5 if cfg.clock == "realtime" else None)
+    inputs = InputStats()
     io = CoordinatorIo(
         encoders=bus.inbox(keys.encoder_all(h), m.EncoderReading, sources=FOCS, capacity=4096),
         control=bus.queryable(keys.control(h)),
@@ -57,7 +59,8 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         state=bus.publisher(keys.state(h)),
         events=bus.publisher(keys.event(h, "coordinator")),
         stats=stats,
-        health=HealthReporter(bus, stats),
+        inputs=inputs,
+        health=HealthReporter(bus, stats, inputs=inputs),
         period_s=period,
     )
     bus.declare_token()
@@ -118,27 +121,38 @@ def lockstep(
 def realtime(
     cfg: ServiceConfig, bus: Bus, log: ServiceLog, coordinator: Coordinator, io: CoordinatorIo
 ) -> None:
-    """Paced at the impedance period with the newest encoder reading of every finger. A
-    finger whose readings are older than ``stale_s`` or whose foc vanished stops the task:
-    zero torque on every finger and an event saying why; ``set_task`` restarts it."""
+    """Paced at the impedance period with the newest encoder reading of every finger (stale
+    or future t_ns refused: :class:`InputStats`). A finger whose readings are older than
+    ``stale_s`` or whose foc vanished stops the task: zero torque on every finger and an
+    event saying why; ``set_task`` restarts it. When the session is over (physics ended or
+    vanished, or a stop signal) a last step commands zero torque with a ``stop`` event, so
+    the boards are left at rest rather than to their watchdogs."""
     pacer = Pacer(io.period_s, io.stats)
     apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
     latest: list = [None] * N_FINGERS
     t0 = time.monotonic()
     while True:
         now = pacer.wait()
-        bus.check_stop([])
-        if bus.ended_by("physics"):
-            log.info("physics ended the session")
-            return
-        for e in io.encoders.drain():
-            if e.finger < N_FINGERS:
-                latest[e.finger] = e
         tick = round((now - t0) / coordinator.dt_s)
-        t_ns = time.monotonic_ns()
+        readings = io.encoders.drain()
+        t_ns = time.monotonic_ns()  # after the drain: nothing drained is newer than it
+        for e in readings:
+            if e.finger < N_FINGERS and admit_input(bus, io.inputs, io.encoders.key, e, t_ns):
+                latest[e.finger] = e
         answer_queries(bus, coordinator, io, tick, t_ns)
+        if bus.stop.is_set():
+            ended = bus.stop_reason or "stop requested"
+        else:
+            ended = "physics ended the session" if bus.ended_by("physics") else ""
+        if ended:
+            log.info("session over: zero torque", reason=ended)
+            coordinator.halt(tick, ended, t_ns, kind="stop")
         if None in latest:
+            if ended:
+                return
             continue
+        for e in latest:
+            io.inputs.used(e.t_ns, t_ns)
         why = [
             f"foc{f} vanished"
             if f"foc{f}" in bus.lost
@@ -150,3 +164,5 @@ def realtime(
             coordinator.halt(tick, "; ".join(why), t_ns)
         publish(log, io, coordinator.step(tick, latest, t_ns))
         io.health.poll(tick, t_ns, state="fault" if why else "running")
+        if ended:
+            return

@@ -16,7 +16,7 @@ from services.foc.board import FocBoard
 from services.scenario import Scenario, load_scenario
 from services.shell.bus import Bus, Inbox, Publisher
 from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, LoopStats
+from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.pacer import Pacer, apply_realtime_policy
@@ -33,6 +33,7 @@ class BoardIo:
     applied: Publisher
     events: Publisher
     stats: LoopStats
+    inputs: InputStats
     health: HealthReporter
     dt_s: float
 
@@ -43,6 +44,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     f, h = cfg.finger, cfg.hand_id
     board = FocBoard(params, f)
     stats = LoopStats(deadline_s=scenario.dt_s * 1.5 if cfg.clock == "realtime" else None)
+    inputs = InputStats()
     io = BoardIo(
         rotors=bus.inbox(keys.rotor(h, f), m.RotorState, sources=["physics"]),
         commands=bus.inbox(keys.command(h, f), m.TorqueCommand, sources=["coordinator"]),
@@ -50,7 +52,8 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         applied=bus.publisher(keys.applied(h, f)),
         events=bus.publisher(keys.event(h, bus.name)),
         stats=stats,
-        health=HealthReporter(bus, stats),
+        inputs=inputs,
+        health=HealthReporter(bus, stats, inputs=inputs),
         dt_s=scenario.dt_s,
     )
     bus.declare_token()
@@ -84,15 +87,17 @@ def lockstep(board: FocBoard, io: BoardIo, scenario: Scenario) -> None:
 
 
 def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io: BoardIo) -> None:
-    """Paced at dt on the wall clock with the newest rotor state and command. The command
-    watchdog (``watchdog_s``) drops both motors to zero torque and latches a fault until a
-    command with ``arm`` set; a trip and a re-arm are events. Ends when physics does."""
+    """Paced at dt on the wall clock with the newest rotor state and command (stale or
+    future t_ns refused: :class:`InputStats`). The command watchdog (``watchdog_s``) drops
+    both motors to zero torque and latches a fault until a command with ``arm`` set; a trip
+    and a re-arm are events. Ends when physics does."""
     f = board.finger
     dt = io.dt_s
     pacer = Pacer(dt, io.stats)
     apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
     rotor = None
     last_cmd: float | None = None
+    cmd_t_ns = 0
     tripped = False
     k = 0
 
@@ -109,13 +114,17 @@ def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io:
         if bus.ended_by("physics"):
             log.info("physics ended the session")
             return
-        fresh = io.rotors.drain()
-        if fresh:
-            rotor = fresh[-1]
-        for c in io.commands.drain():
+        rotors, commands = io.rotors.drain(), io.commands.drain()
+        now_ns = time.monotonic_ns()  # after the drains: nothing drained is newer than it
+        for r in rotors:
+            if admit_input(bus, io.inputs, io.rotors.key, r, now_ns):
+                rotor = r
+        for c in commands:
             if c.finger != f:
                 board.refuse()
                 bus.reject(io.commands.key, ValueError(f"command for finger {c.finger}"))
+            elif not admit_input(bus, io.inputs, io.commands.key, c, now_ns):
+                board.refuse()
             elif tripped and not c.arm:
                 continue  # latched: only an explicit re-arm clears the fault
             else:
@@ -123,7 +132,7 @@ def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io:
                     tripped = False
                     event("rearmed", f"foc{f}: watchdog re-armed by the coordinator")
                 board.command(c.torque_nm)
-                last_cmd = now
+                last_cmd, cmd_t_ns = now, c.t_ns
         if not tripped and last_cmd is not None and now - last_cmd > cfg.watchdog_s:
             tripped = True
             board.command((0.0, 0.0))
@@ -132,6 +141,8 @@ def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io:
             continue
         if tripped:
             board.status |= m.STATUS_WATCHDOG
+        elif last_cmd is not None:
+            io.inputs.used(cmd_t_ns, now_ns)
         board.read_encoders(rotor.angle_rad, dt)
         t_ns = time.monotonic_ns()
         reading = board.reading(k, t_ns)

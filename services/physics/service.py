@@ -2,8 +2,9 @@
 
 Lockstep (DESIGN.md section 3): publish rotor(0); for each tick k wait applied torque(k) of
 every finger, step the world, publish rotor(k+1) and truth(k+1). Realtime: paced by the
-wall clock, newest torques (held for at most ``watchdog_s``, then zero). At the end the
-scenario's success criterion is judged on the ground truth and published as a Verdict.
+wall clock, newest torques (held for at most ``watchdog_s``, then zero, with an event). At
+the end the scenario's success criterion is judged on the ground truth and published as a
+Verdict.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from services.physics.world_spec import WorldSpec, WorldSpecError
 from services.scenario import Scenario, load_scenario
 from services.shell.bus import Bus, Inbox
 from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, LoopStats
+from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.pacer import Pacer, apply_realtime_policy
@@ -94,7 +95,9 @@ class Run:
     truth_pub: object
     applied: Inbox
     encoders: Inbox | None
+    events: object
     stats: LoopStats
+    inputs: InputStats
     health: HealthReporter
 
     def publish(self, k: int, t_ns: int) -> None:
@@ -132,8 +135,10 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     truth_pub = bus.publisher(keys.truth(h))
     verdict_pub = bus.publisher(keys.verdict(h))
     applied = bus.inbox(keys.applied_all(h), m.AppliedTorque, sources=FOCS)
+    events_pub = bus.publisher(keys.event(h, bus.name))
     stats = LoopStats(deadline_s=scenario.dt_s * 1.5 if cfg.clock == "realtime" else None)
-    health = HealthReporter(bus, stats)
+    inputs = InputStats()
+    health = HealthReporter(bus, stats, inputs=inputs)
     bus.declare_token()
     with HandWorld(params, spec, scenario.dt_s) as world:
         log.info("waiting for participants", participants=",".join(participants(cfg)))
@@ -149,7 +154,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             truth_pub,
             applied,
             enc_box,
+            events_pub,
             stats,
+            inputs,
             health,
         )
         log.info("running", scenario=scenario.name, ticks=scenario.n_ticks, clock=cfg.clock)
@@ -191,11 +198,14 @@ def run_lockstep(r: Run) -> dict[str, str]:
 
 
 def run_realtime(r: Run) -> dict[str, str]:
-    """Paced by the wall clock at dt: newest applied torque per finger (zero-order hold),
-    held for at most ``watchdog_s`` and then zero; t_ns is this host's monotonic clock."""
+    """Paced by the wall clock at dt: newest applied torque per finger (zero-order hold; stale
+    or future t_ns refused), held for at most ``watchdog_s`` (not at all once its foc has
+    vanished) and then zero, with a ``watchdog`` event when a finger's torque expires; t_ns
+    is this host's monotonic clock."""
     dt, n = r.scenario.dt_s, r.scenario.n_ticks
     hold_s = r.cfg.watchdog_s
-    held: list = [((0.0, 0.0), -1e9)] * N_FINGERS
+    held: list = [((0.0, 0.0), -1e9, 0)] * N_FINGERS  # (torque, received at, its t_ns)
+    expired = [True] * N_FINGERS
     pacer = Pacer(dt, r.stats)
     apply_realtime_policy(r.log, r.cfg.rt_priority, r.cfg.cpus)
     r.publish(0, time.monotonic_ns())
@@ -203,12 +213,32 @@ def run_realtime(r: Run) -> dict[str, str]:
     for k in range(n):
         now = pacer.wait()
         r.bus.check_stop([])
-        for a in r.applied.drain():
-            if a.finger < N_FINGERS:
-                held[a.finger] = (a.torque_nm, now)
+        applied = r.applied.drain()
+        now_ns = time.monotonic_ns()  # after the drain: nothing drained is newer than it
+        for a in applied:
+            if a.finger < N_FINGERS and admit_input(r.bus, r.inputs, r.applied.key, a, now_ns):
+                held[a.finger] = (a.torque_nm, now, a.t_ns)
         torques = []
-        for torque, since in held:
-            fresh = now - since <= hold_s
+        for f, (torque, since, t_ns) in enumerate(held):
+            # a vanished board drives nothing (its driver is off): no hold for it
+            fresh = now - since <= hold_s and FOCS[f] not in r.bus.lost
+            if fresh:
+                r.inputs.used(t_ns, now_ns)
+            elif not expired[f]:
+                why = "vanished" if FOCS[f] in r.bus.lost else f"older than {hold_s * 1e3:.0f} ms"
+                detail = f"physics: finger {f} torque {why}, zero"
+                r.events.put(
+                    m.Event(
+                        tick=k,
+                        t_ns=now_ns,
+                        source="physics",
+                        kind="watchdog",
+                        finger=f,
+                        detail=detail,
+                    )
+                )
+                r.log.warning(detail, kind="watchdog")
+            expired[f] = not fresh
             zeroed += not fresh
             torques.append(torque if fresh else (0.0, 0.0))
         r.observe_encoders()

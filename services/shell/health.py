@@ -1,4 +1,4 @@
-"""Loop timing statistics (pure) and the periodic health message."""
+"""Loop timing and input statistics (pure) and the periodic health message."""
 
 from __future__ import annotations
 
@@ -8,6 +8,21 @@ from collections.abc import Callable, Mapping
 
 from proto import keys
 from proto import messages as m
+
+#: Realtime senders stamp t_ns with this host's monotonic clock, the receiver's own clock
+#: (the coordinator's staleness check relies on it too); this much slack, no more, for a
+#: message stamped after the receiver read its clock. It also bounds how long a forged
+#: future stamp can shadow a stream (later real messages are not newer than it).
+FUTURE_S = 0.01
+
+
+def percentiles_us(values_s) -> tuple[float, float, float]:
+    """(p50, p99, max) of durations in s, as µs; zeros for none."""
+    if not values_s:
+        return (0.0, 0.0, 0.0)
+    s = sorted(values_s)
+    n = len(s)
+    return (s[n // 2] * 1e6, s[min(n - 1, int(n * 0.99))] * 1e6, s[-1] * 1e6)
 
 
 class LoopStats:
@@ -32,23 +47,71 @@ class LoopStats:
 
     def percentiles_us(self) -> tuple[float, float, float]:
         """(p50, p99, max) of the window's periods, µs; zeros before two marks."""
-        if not self.periods:
-            return (0.0, 0.0, 0.0)
-        s = sorted(self.periods)
-        n = len(s)
-        return (s[n // 2] * 1e6, s[min(n - 1, int(n * 0.99))] * 1e6, s[-1] * 1e6)
+        return percentiles_us(self.periods)
+
+
+class InputStats:
+    """A realtime loop's inputs (time is an input, ns on the shared monotonic clock).
+
+    ``admit`` is the freshness rule per stream: a message must be newer than the newest one
+    accepted on its stream (older: stale or replayed; equal: a duplicate) and at most
+    ``future_s`` ahead of now; refusals are counted in ``refused``. ``used`` records the age
+    of an input when the loop uses it (sliding window, like :class:`LoopStats`' periods).
+    """
+
+    def __init__(self, window: int = 2000, future_s: float = FUTURE_S) -> None:
+        self.ages: deque[float] = deque(maxlen=window)
+        self.future_ns = round(future_s * 1e9)
+        self.newest: dict[object, int] = {}
+        self.refused = 0
+
+    def admit(self, stream: object, t_ns: int, now_ns: int) -> str:
+        """'' if the message is accepted (it becomes the stream's newest), else why not."""
+        newest = self.newest.get(stream)
+        if newest is not None and t_ns <= newest:
+            why = f"t_ns {t_ns} not newer than the stream's newest {newest} (stale or replayed)"
+        elif t_ns > now_ns + self.future_ns:
+            why = f"t_ns {t_ns} is {(t_ns - now_ns) * 1e-9:.3g} s in the future"
+        else:
+            self.newest[stream] = t_ns
+            return ""
+        self.refused += 1
+        return why
+
+    def used(self, t_ns: int, now_ns: int) -> None:
+        """The loop uses an input stamped ``t_ns`` at ``now_ns``."""
+        self.ages.append((now_ns - t_ns) * 1e-9)
+
+    def percentiles_us(self) -> tuple[float, float, float]:
+        """(p50, p99, max) input age over the window, µs; zeros before any use."""
+        return percentiles_us(self.ages)
+
+
+def admit_input(bus, inputs: InputStats, key: str, msg, now_ns: int) -> bool:
+    """The freshness rule on a realtime input received on ``key`` (one stream per finger);
+    a refusal is also counted (and logged) as rejected on the bus."""
+    why = inputs.admit((key, msg.finger), msg.t_ns, now_ns)
+    if why:
+        bus.reject(key, ValueError(why))
+    return not why
 
 
 class HealthReporter:
     """Publishes a Health message every ``1/health_hz`` wall seconds when polled."""
 
     def __init__(
-        self, bus, stats: LoopStats, extra_counts: Callable[[], Mapping[str, int]] | None = None
+        self,
+        bus,
+        stats: LoopStats,
+        extra_counts: Callable[[], Mapping[str, int]] | None = None,
+        inputs: InputStats | None = None,
     ) -> None:
-        """``extra_counts`` adds service-specific totals to ``sent`` (e.g. ``recorded``)."""
+        """``extra_counts`` adds service-specific totals to ``sent`` (e.g. ``recorded``);
+        ``inputs`` gives the input ages and stale refusals (zeros without)."""
         self.bus = bus
         self.extra_counts = extra_counts
         self.stats = stats
+        self.inputs = inputs or InputStats(window=1)
         self.pub = bus.publisher(keys.health(bus.cfg.hand_id, bus.name))
         self.period_s = 1.0 / bus.cfg.health_hz
         self.next_s = 0.0
@@ -64,6 +127,7 @@ class HealthReporter:
         rate = (self.stats.count - self.last_count) / max(now - self.last_s, 1e-9)
         self.last_count, self.last_s = self.stats.count, now
         p50, p99, pmax = self.stats.percentiles_us()
+        a50, a99, amax = self.inputs.percentiles_us()
         prefix = len(keys.hand(self.bus.cfg.hand_id)) + 1
         sent = {p.key[prefix:]: p.count for p in self.bus.publishers if p is not self.pub}
         if self.extra_counts is not None:
@@ -81,6 +145,10 @@ class HealthReporter:
                 deadline_misses=self.stats.misses,
                 rejected=self.bus.rejected,
                 queue_drops=self.queue_drops,
+                input_age_p50_us=a50,
+                input_age_p99_us=a99,
+                input_age_max_us=amax,
+                rejected_stale=self.inputs.refused,
                 sent=sent,
                 wall_ns=time.time_ns(),
             )

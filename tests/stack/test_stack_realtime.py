@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 from conftest import (
     client_when_up,
     qddhand,
     realtime_run,
+    run_cli,
     run_scenario,
     service_pid,
     start_run,
@@ -113,77 +116,301 @@ def test_status_without_a_stack_says_so(port):
     assert out.startswith("error:") and "Traceback" not in out
 
 
-@pytest.mark.parametrize("victim", ["foc --finger 0", "coordinator"])
-def test_sigkilled_service_brings_the_others_to_the_safe_state_within_100ms(
+# ------------------------------------------------------------- SIGKILL during a ball grasp
+
+BALL = "hold_ball"
+REST_Z_M = 0.18  # the ball's centre resting on its stand (scenarios/hold_ball.toml)
+SAFE_NS = 100_000_000  # the issue's bound: the others in the safe state within 100 ms
+FOCS = ("foc0", "foc1")
+CURRENT_SETTLE_NS = 5_000_000  # the current loop takes a few ticks to reach zero torque
+
+
+class Live:
+    """What a test sees of a running stack through its own session: the newest ground
+    truth (decoded on demand: it comes at 1 kHz), every event and the newest health."""
+
+    def __init__(self, session, hand_id: str) -> None:
+        self.truth: bytes | None = None
+        self.events: list[m.Event] = []
+        self.health: dict[str, m.Health] = {}
+        session.declare_subscriber(keys.truth(hand_id), self._truth)
+        for n in ("physics", "coordinator", *FOCS):
+            session.declare_subscriber(keys.event(hand_id, n), self._event)
+        session.declare_subscriber(keys.health_all(hand_id), self._health)
+
+    def _truth(self, s) -> None:
+        self.truth = s.payload.to_bytes()
+
+    def _event(self, s) -> None:
+        self.events.append(m.Event.decode(s.payload.to_bytes()))
+
+    def _health(self, s) -> None:
+        h = m.Health.decode(s.payload.to_bytes())
+        self.health[h.service] = h
+
+    def grasped(self) -> bool:
+        return self.truth is not None and holds_ball(m.GroundTruth.decode(self.truth))
+
+    def truth_t_ns(self) -> int:
+        return m.GroundTruth.decode(self.truth).t_ns if self.truth is not None else 0
+
+    def wait_truth_s(self, dt_s: float, what: str) -> None:
+        """Until physics has run ``dt_s`` further (its own clock: stalls don't count)."""
+        later = self.truth_t_ns() + round(dt_s * 1e9)
+        wait_for(lambda: self.truth_t_ns() > later, 10 + 2 * dt_s, what)
+
+    def event(self, source: str, kind: str, finger: int | None = None, after_ns: int = 0):
+        """The first such event stamped after ``after_ns`` (None yet)."""
+        return first_event(self.events, source, kind, finger, after_ns)
+
+
+def set_task(session, hand_id: str) -> None:
+    """The operator restarts the scenario's own task (re-arming the boards' watchdogs)."""
+    req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="", finger=-1, params={})
+    reply = [
+        m.ControlReply.decode(r.ok.payload.to_bytes())
+        for r in session.get(keys.control(hand_id), payload=req.encode(), timeout=5)
+    ]
+    assert reply and reply[0].accepted, reply
+
+
+def hold_the_ball(
+    live: Live, session, hand_id: str, since_ns: int = 0, timeout_s: float = 30
+) -> int:
+    """Until the hand holds the ball. A trip after ``since_ns`` and before that (this loaded
+    2-core VM stalls a loop past the bounds now and then) is answered as an operator would:
+    set_task again. Returns how many trips it answered."""
+    deadline = time.monotonic() + timeout_s
+    answered = 0
+    while not live.grasped():
+        trips = [e for e in live.events if e.kind in ("fault", "watchdog") and e.t_ns > since_ns]
+        if len(trips) > answered:  # (one restart answers every trip seen so far)
+            answered = len(trips)
+            set_task(session, hand_id)
+        assert time.monotonic() < deadline, f"the ball not grasped in {timeout_s} s: {trips}"
+        time.sleep(0.05)
+    return answered
+
+
+def holds_ball(truth: m.GroundTruth) -> bool:
+    """Ground truth: the ball off its stand, both fingertips pressing on it."""
+    (ball,) = (o for o in truth.objects if o.name == "ball")
+    return ball.position_m[2] - REST_Z_M > 0.001 and min(truth.finger_contact_force_n) > 0.5
+
+
+def first_event(events, source: str, kind: str, finger: int | None = None, after_ns: int = 0):
+    return next(
+        (
+            e
+            for e in events
+            if e.source == source
+            and e.kind == kind
+            and finger in (None, e.finger)
+            and e.t_ns > after_ns
+        ),
+        None,
+    )
+
+
+def stop_run(p) -> str:
+    """SIGINT the launcher: it stops every service (the recorder finishes its file)."""
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=20)
+    return out
+
+
+def wait_exited(hand_id: str, services, timeout_s: float = 10) -> None:
+    for n in services:
+        needle = f"service foc --finger {n[3]}" if n.startswith("foc") else f"service {n}"
+        wait_for(lambda x=needle: service_pid(hand_id, x) is None, timeout_s, f"{n} to exit")
+
+
+def log_wall_s(line: str) -> float:
+    """Seconds of the day of a service log line (``HH:MM:SS.mmm ...``, local time)."""
+    h, mi, s = line.split(maxsplit=1)[0].split(":")
+    return int(h) * 3600 + int(mi) * 60 + float(s)
+
+
+@dataclasses.dataclass(frozen=True)
+class Kill:
+    victim: str
+    t_ns: int  # monotonic: the clock the services stamp t_ns with
+    wall_s: float  # wall clock: the one in log lines
+
+    @property
+    def finger(self) -> int:
+        return int(self.victim[-1])
+
+
+def day_s(wall_s: float) -> float:
+    t = time.localtime(wall_s)
+    return t.tm_hour * 3600 + t.tm_min * 60 + t.tm_sec + wall_s % 1
+
+
+def applied_after(r, hand_id: str, f: int, t_ns: int) -> list:
+    return [a for _, _, a in r.decoded([keys.applied(hand_id, f)]) if a.t_ns > t_ns]
+
+
+def safe_after_coordinator(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
+    """Commands stop: each foc's watchdog trips (an event) and its motors apply zero."""
+    events = [e for _, _, e in r.decoded([keys.event(hand_id, n) for n in FOCS])]
+    out = {}
+    for f, n in enumerate(FOCS):
+        trip = first_event(events, n, "watchdog", after_ns=kill.t_ns)
+        assert trip is not None, events
+        out[f"{n} watchdog"] = trip.t_ns - kill.t_ns
+        late = applied_after(r, hand_id, f, trip.t_ns + CURRENT_SETTLE_NS)
+        assert late and all(abs(x) < 1e-3 for a in late for x in a.torque_nm)
+    return out
+
+
+def safe_after_foc(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
+    """The coordinator sees the foc vanish: task stopped (event), zero torque commanded to
+    the other finger; physics zeroes the dead board's last torque after the hold bound."""
+    f, other = kill.finger, 1 - kill.finger
+    events = [
+        e for _, _, e in r.decoded([keys.event(hand_id, n) for n in ("coordinator", "physics")])
+    ]
+    fault = first_event(events, "coordinator", "fault", after_ns=kill.t_ns)
+    assert fault is not None and f"foc{f}" in fault.detail, events
+    zero = [c for _, _, c in r.decoded([keys.command(hand_id, other)]) if c.t_ns > fault.t_ns]
+    assert zero and all(c.torque_nm == (0.0, 0.0) for c in zero)
+    expiry = first_event(events, "physics", "watchdog", finger=f, after_ns=kill.t_ns)
+    assert expiry is not None, events
+    return {"coordinator fault": fault.t_ns - kill.t_ns, "physics zero": expiry.t_ns - kill.t_ns}
+
+
+def safe_after_physics(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
+    """The mechanics are gone: the coordinator ends with zero torque on every finger and a
+    ``stop`` event; it and the foc boards end (as at the end of a session)."""
+    events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
+    stop = first_event(events, "coordinator", "stop", after_ns=kill.t_ns)
+    assert stop is not None, events
+    for f in range(2):
+        last = [c for _, _, c in r.decoded([keys.command(hand_id, f)])][-1]
+        assert last.torque_nm == (0.0, 0.0) and last.t_ns >= stop.t_ns
+    assert r.outcome is None  # no verdict: physics never finished
+    return {"coordinator zero": stop.t_ns - kill.t_ns}
+
+
+def safe_after_router(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
+    """Nothing crosses the bus any more, so nothing after the kill can be recorded: every
+    foc ends with the session (its output stops) and physics zeroes each finger's torque
+    after the hold bound, measured from physics' log; the recording is finished."""
+    kill_s = day_s(kill.wall_s) - 0.001  # (log lines have ms)
+    lines = [
+        ln
+        for ln in (logs / "physics.log").read_text().splitlines()
+        if "kind=watchdog" in ln and log_wall_s(ln) >= kill_s
+    ]
+    firsts = {f: next((ln for ln in lines if f"finger {f} " in ln), None) for f in range(2)}
+    assert None not in firsts.values(), lines
+    assert r.outcome is None
+    return {f"physics zero {f}": (log_wall_s(ln) - kill_s) * 1e9 for f, ln in firsts.items()}
+
+
+SAFE_STATE = {
+    "coordinator": safe_after_coordinator,
+    "foc --finger 0": safe_after_foc,
+    "foc --finger 1": safe_after_foc,
+    "physics": safe_after_physics,
+    "router": safe_after_router,
+}
+
+
+def safe_live(live: Live, kill: Kill) -> bool:
+    """The safe state as seen live (the recording is checked afterwards)."""
+    if kill.victim == "coordinator":
+        return all(live.event(n, "watchdog", after_ns=kill.t_ns) for n in FOCS)
+    if kill.victim.startswith("foc"):
+        return bool(
+            live.event("coordinator", "fault", after_ns=kill.t_ns)
+            and live.event("physics", "watchdog", finger=kill.finger, after_ns=kill.t_ns)
+        )
+    return bool(live.event("coordinator", "stop", after_ns=kill.t_ns))  # physics
+
+
+def sigkill(hand_id: str, victim: str) -> Kill:
+    pid = service_pid(hand_id, f"service {victim}")
+    kill = Kill(victim, time.monotonic_ns(), time.time())
+    os.kill(pid, signal.SIGKILL)
+    return kill
+
+
+@pytest.mark.parametrize("victim", [*SAFE_STATE, "recorder"])
+def test_sigkill_during_a_ball_grasp_leaves_the_safe_state_within_100ms(
     hand_id, port, tmp_path, victim
 ):
-    """Holding a pose in realtime, SIGKILL one service: zero torque within 100 ms, as an
-    event in the recording (times are the senders' monotonic clocks on this host)."""
-    with realtime_run(hand_id, port, tmp_path, 6, "kill.mcap") as (p, rec):
-        time.sleep(2.0)
-        os.kill(service_pid(hand_id, f"service {victim}"), signal.SIGKILL)
-        p.communicate(timeout=60)  # the run goes on to its end (or stops on the failure)
-    r = open_recording(rec)
-    if victim == "coordinator":
-        last_cmd = max(c.t_ns for _, _, c in r.decoded([keys.command(hand_id, 0)]))
-        trips = [
-            e.t_ns
-            for _, _, e in r.decoded([keys.event(hand_id, n) for n in ("foc0", "foc1")])
-            if e.kind == "watchdog" and e.t_ns > last_cmd
-        ]
-        assert len(trips) == 2
-        assert max(trips) - last_cmd < 100e6, (max(trips) - last_cmd) / 1e6
-    else:
-        last_enc = max(e.t_ns for _, _, e in r.decoded([keys.encoder(hand_id, 0)]))
-        faults = [
-            e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")]) if e.kind == "fault"
-        ]
-        assert faults and "foc0" in faults[0].detail
-        assert faults[0].t_ns - last_enc < 100e6, (faults[0].t_ns - last_enc) / 1e6
-        zero = [c for _, _, c in r.decoded([keys.command(hand_id, 1)]) if c.t_ns > faults[0].t_ns]
-        assert zero and all(c.torque_nm == (0.0, 0.0) for c in zero)
-        late = [a for _, _, a in r.decoded([keys.applied(hand_id, 1)]) if a.t_ns > last_enc + 100e6]
-        assert late and all(abs(x) < 1e-3 for a in late for x in a.torque_nm)
+    """Realtime, the hand holding a ball: SIGKILL one service. The others reach the safe
+    state (SAFE_STATE's docstrings) within 100 ms of the kill, on the senders' monotonic
+    clocks as recorded; nobody hangs. A killed recorder changes nothing but the file:
+    recover salvages it, grasp included."""
+    with realtime_run(hand_id, port, tmp_path, 60, "kill.mcap", scenario=BALL) as (p, rec):
+        with client_when_up(port) as s:
+            live = Live(s, hand_id)
+            restarts = hold_the_ball(live, s, hand_id)
+            if victim == "recorder":  # a flush (every 0.5 s) writes the grasp to the file
+                live.wait_truth_s(1.0, "a second of grasp")
+            kill = sigkill(hand_id, victim)
+            if victim == "recorder":  # the grasp goes on, untouched
+                live.wait_truth_s(0.5, "half a second more")
+                assert live.grasped() and not live.event("coordinator", "fault", after_ns=kill.t_ns)
+            elif victim != "router":  # (the router's kill cuts this session off too)
+                wait_for(lambda: safe_live(live, kill), 10, "the safe state")
+        if victim in ("physics", "router"):  # the session is over for them: they end
+            wait_exited(hand_id, ["coordinator", *FOCS, *(["recorder"] * (victim == "router"))])
+        stop_run(p)
+    if victim == "recorder":
+        ok = tmp_path / "recovered.mcap"
+        assert run_cli(["recover", rec, "-o", ok]) == 0
+        truth = [t for _, _, t in open_recording(ok).decoded([keys.truth(hand_id)])]
+        assert truth and holds_ball(truth[-1])
+        assert kill.t_ns - truth[-1].t_ns < 1.5e9  # flushed every 0.5 s
+        return
+    delays = SAFE_STATE[victim](open_recording(rec), hand_id, kill, tmp_path)
+    print(victim, {k: f"{v / 1e6:.1f} ms" for k, v in delays.items()}, f"{restarts=}")
+    assert all(0 < d < SAFE_NS for d in delays.values()), delays
 
 
-def test_a_restarted_foc_rejoins_and_the_task_resumes(hand_id, port, tmp_path):
-    """As compose's restart policy would: the new foc0 rejoins, the coordinator sees it, and
-    after the operator's set_task the finger is torque-controlled again."""
+def test_a_restarted_foc_rejoins_and_the_ball_is_grasped_again(hand_id, port, tmp_path):
+    """As compose's restart policy would: the new foc0 rejoins, the coordinator sees it, the
+    operator's set_task restarts the scenario's task and the ball is grasped again."""
     env = {
         "QDD_HAND_ID": hand_id,
         "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
         "QDD_CLOCK": "realtime",
-        "QDD_SCENARIO": "press",
+        "QDD_SCENARIO": BALL,
     }
-    with realtime_run(hand_id, port, tmp_path, 10, "rejoin.mcap") as (p, rec):
-        time.sleep(2.0)
-        os.kill(service_pid(hand_id, "service foc --finger 0"), signal.SIGKILL)
-        time.sleep(0.5)
+    run = realtime_run(hand_id, port, tmp_path, 60, "rejoin.mcap", scenario=BALL)
+    with run as (p, rec), client_when_up(port) as s:
+        live = Live(s, hand_id)
+        hold_the_ball(live, s, hand_id)
+        kill = sigkill(hand_id, "foc --finger 0")
+        wait_for(lambda: live.event("coordinator", "fault", after_ns=kill.t_ns), 10, "a stop")
+        wait_for(lambda: not live.grasped(), 10, "the ball released")
         again = qddhand("service", "foc", "--finger", "0", env=env)
-        with client_when_up(port) as s:
-            wait_for(
-                lambda: any(r.ok for r in s.liveliness().get(keys.alive(hand_id, "foc0"))),
-                20,
-                "foc0 back",
-            )
-            time.sleep(0.5)
-            req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="hold", finger=-1, params={})
-            reply = [
-                m.ControlReply.decode(r.ok.payload.to_bytes())
-                for r in s.get(keys.control(hand_id), payload=req.encode(), timeout=5)
-            ]
-        assert reply and reply[0].accepted, reply
-        p.communicate(timeout=60)
-        again.wait(timeout=20)
+        try:
+            t_again = time.monotonic_ns()
+
+            def coordinator_sees_both() -> bool:
+                h = live.health.get("coordinator")
+                return h is not None and h.t_ns > t_again and h.state == "running"
+
+            wait_for(coordinator_sees_both, 30, "the coordinator to see foc0 again")
+            resumed = time.monotonic_ns()
+            set_task(s, hand_id)
+            hold_the_ball(live, s, hand_id, since_ns=resumed)
+        finally:
+            stop_run(p)
+            again.wait(timeout=20)
     r = open_recording(rec)
     events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
-    kinds = [e.kind for e in events]
+    kinds = [e.kind for e in events if e.t_ns > kill.t_ns]
     assert "fault" in kinds and kinds.index("fault") < kinds.index("control")
-    resumed = next(e.t_ns for e in events if e.kind == "control")
-    states = [s for _, _, s in r.decoded([keys.state(hand_id)]) if s.t_ns > resumed + 100e6]
-    assert states and all(s.phase != "stopped" and s.task == "hold" for s in states)
-    torques = [a for _, _, a in r.decoded([keys.applied(hand_id, 0)]) if a.t_ns > resumed + 100e6]
-    assert torques and max(abs(x) for a in torques for x in a.torque_nm) > 1e-3  # controlled
+    resumed = first_event(events, "coordinator", "control", after_ns=kill.t_ns).t_ns
+    truth = [t for _, _, t in r.decoded([keys.truth(hand_id)])]
+    assert not any(holds_ball(t) for t in truth if kill.t_ns + SAFE_NS < t.t_ns < resumed)
+    assert holds_ball(truth[-1])
 
 
 @pytest.mark.parametrize("victim", ["foc --finger 1", "physics", "recorder"])

@@ -1,0 +1,110 @@
+"""Realtime input statistics and freshness (services.shell.health), the status table's input
+columns, and the coordinator restarting the scenario's own task — pure code, no Zenoh."""
+
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import pytest
+from test_services_cores import DT, _coordinator, _encoders
+
+from hand_model.params import DEFAULT_PARAMS as P
+from proto import messages as m
+from services.foc.board import FocBoard
+from services.shell.health import InputStats, admit_input, percentiles_us
+from services.status import StackView
+
+MS = 1_000_000
+
+
+def test_percentiles_of_none_and_of_a_window():
+    assert percentiles_us([]) == (0.0, 0.0, 0.0)
+    p50, p99, pmax = percentiles_us([i * 1e-3 for i in range(1, 101)])  # 1..100 ms
+    assert (p50, p99, pmax) == pytest.approx((51e3, 100e3, 100e3))
+
+
+def test_input_ages_are_use_time_minus_stamp_over_a_sliding_window():
+    s = InputStats(window=3)
+    assert s.percentiles_us() == (0.0, 0.0, 0.0)
+    for age_ms in (50, 1, 2, 3):  # the 50 ms one slides out of the window
+        s.used(t_ns=1000 * MS, now_ns=(1000 + age_ms) * MS)
+    assert s.percentiles_us() == pytest.approx((2e3, 3e3, 3e3))
+
+
+def test_freshness_refuses_stale_duplicate_and_far_future_stamps_per_stream():
+    s = InputStats(future_s=0.01)
+    now = 5000 * MS
+    assert s.admit("a", now - 2 * MS, now) == ""
+    assert "stale" in s.admit("a", now - 3 * MS, now)  # older than the newest accepted
+    assert "stale" in s.admit("a", now - 2 * MS, now)  # a duplicate (or a replay)
+    assert s.admit("b", now - 3 * MS, now) == ""  # each stream has its own newest
+    assert "future" in s.admit("a", now + 11 * MS, now)
+    assert s.admit("a", now + 9 * MS, now) == ""  # within the slack
+    assert s.refused == 3
+    # a refused future stamp did not become the newest: the real stream goes on
+    assert s.newest["a"] == now + 9 * MS
+
+
+def test_admit_input_counts_a_refusal_as_rejected_on_the_bus():
+    rejected = []
+    bus = SimpleNamespace(reject=lambda key, err: rejected.append((key, str(err))))
+    s = InputStats()
+    now = time.monotonic_ns()
+    cmd = m.TorqueCommand(tick=1, t_ns=now, finger=1, torque_nm=(0.0, 0.0), arm=False)
+    assert admit_input(bus, s, "k", cmd, now)
+    assert not admit_input(bus, s, "k", cmd, now)
+    other = m.TorqueCommand(tick=1, t_ns=now, finger=0, torque_nm=(0.0, 0.0), arm=False)
+    assert admit_input(bus, s, "k", other, now)  # another finger: another stream
+    assert [k for k, _ in rejected] == ["k"] and s.refused == 1
+
+
+def _health(**kw) -> m.Health:
+    base = dict(
+        tick=1,
+        t_ns=1,
+        service="foc0",
+        state="running",
+        loop_hz=1000.0,
+        period_p50_us=1000.0,
+        period_p99_us=1100.0,
+        period_max_us=1500.0,
+        deadline_misses=0,
+        rejected=4,
+        queue_drops=0,
+        input_age_p50_us=1500.0,
+        input_age_p99_us=4200.0,
+        input_age_max_us=12300.0,
+        rejected_stale=3,
+        sent={},
+        wall_ns=1,
+    )
+    return m.Health(**{**base, **kw})
+
+
+def test_status_table_shows_input_age_and_stale_refusals():
+    view = StackView()
+    view.health["foc0"] = (_health(), time.monotonic())
+    view.alive.add("foc0")
+    header, row = view.table().splitlines()
+    assert all(n in header for n in ("IN P99 ms", "IN MAX ms", "STALE"))
+    fields = row.split()
+    assert fields[:3] == ["foc0", "running", "yes"]
+    assert fields[10:13] == ["4.2", "12.3", "3"]
+
+
+def test_set_task_without_a_name_restarts_the_scenarios_own_task():
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b in boards:
+        b.read_encoders((0.5, 0.6), DT)
+    c = _coordinator(k_n_m=[200.0, 300.0])
+    c.step(0, _encoders(boards, 0))
+    c.halt(5, "foc0 vanished")
+    assert c.step(5, _encoders(boards, 5)).state.phase == "stopped"
+    req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="", finger=-1, params={})
+    assert c.request(10, req).accepted
+    out = c.step(10, _encoders(boards, 10))
+    assert out.state.task == "hold" and out.state.phase != "stopped"
+    assert all(cmd.arm for cmd in out.commands)  # the boards' watchdogs are re-armed
+    assert out.state.k[0] == (200.0, 300.0)  # the scenario's gains, not the defaults
+    assert [e.kind for e in out.events] == ["control", "task_start"]
