@@ -22,9 +22,12 @@ class TickCollector:
         horizon: int = 50,
         count_stale: bool = True,
         source_of: Mapping[int, str] | None = None,
+        first_timeout_s: float | None = None,
     ) -> None:
         """``source_of`` maps a finger to the service that sends its messages, so a wait
-        fails only when the sender of a still-missing message vanishes."""
+        fails only when the sender of a still-missing message vanishes.
+        ``first_timeout_s``: a longer timeout for the very first message (a reader whose
+        first input comes after physics' start barrier)."""
         self.inbox = inbox
         self.source_of = source_of
         self.index = {f: i for i, f in enumerate(fingers)}
@@ -32,6 +35,7 @@ class TickCollector:
         self.horizon = horizon
         self.count_stale = count_stale
         self.pending: dict[int, list[Any]] = {}
+        self._first_timeout_s = first_timeout_s
 
     def collect(self, tick: int) -> list[Any]:
         """Block until every finger's message of ``tick`` is in; returns them in finger order."""
@@ -43,7 +47,11 @@ class TickCollector:
                 self.inbox.waiting_for = frozenset(
                     self.source_of[f] for f, i in index.items() if slot[i] is None
                 )
-            msg = get()
+            if self._first_timeout_s is None:
+                msg = get()
+            else:
+                msg, self._first_timeout_s = get(self._first_timeout_s), None
+                self.inbox.timeout_s = bus.cfg.timeout_s
             i = index.get(msg.finger)
             t = msg.tick
             if i is None:

@@ -61,6 +61,7 @@ def test_docker_compose_end_to_end(tmp_path: Path) -> None:
     assert proc.returncode == 0, f"scripts/docker-e2e exited {proc.returncode}:\n{_tail(log)}"
     assert "docker-e2e: PASSED" in text
     assert "the stopped run's recording is complete" in text
+    assert "secured run (mutual TLS, default-deny ACL) passed" in text
     assert '"passed": true' in text
 
 

@@ -104,9 +104,14 @@ class FakeInbox:
         self.key = "hand/h0/finger/*/applied"
         self.rejected = []
         self.waiting_for = None
-        self.bus = SimpleNamespace(reject=lambda key, err: self.rejected.append(str(err)))
+        self.timeouts = []
+        self.bus = SimpleNamespace(
+            reject=lambda key, err: self.rejected.append(str(err)),
+            cfg=SimpleNamespace(timeout_s=10.0),
+        )
 
-    def get(self):
+    def get(self, timeout_s=None):
+        self.timeouts.append(timeout_s)
         return self.msgs.pop(0)
 
 
@@ -164,3 +169,12 @@ def test_a_hot_winding_derates_the_current_limit():
     # equilibrium between derate_start_c and max_winding_c, current well below the limit
     assert motor.derate_start_c < temps[-1] < motor.max_winding_c
     assert abs(board.drives[0].i_q_a) < 0.9 * P.motor.current_limit_a
+
+
+def test_collector_waits_longer_only_for_the_first_message():
+    inbox = FakeInbox([_applied(0, 0), _applied(1, 0), _applied(2, 0)])
+    c = TickCollector(inbox, (0,), first_timeout_s=40.0)
+    for k in range(3):
+        c.collect(k)
+    assert inbox.timeouts == [40.0, None, None]
+    assert inbox.timeout_s == 10.0  # back to the per-message timeout
