@@ -61,15 +61,34 @@ def test_smack_and_snatch_lifts_the_ball(hand_id, tmp_path):
 
 
 @pytest.mark.stack
+def test_smack_and_snatch_egg_stays_under_its_breaking_force(hand_id, tmp_path):
+    res = run_scenario("smack_snatch_egg", hand_id, tmp_path)
+    limit_n = load_scenario("smack_snatch_egg").raw["success"]["max_contact_force_n"]
+    assert limit_n == 25.0  # the documented threshold, not raised to make it pass
+    m = res.verdict.metrics
+    assert m["peak_contact_force_window_n"] < limit_n
+    assert m["lift_mm"] > 50
+    assert res.code == 0, res.verdict.reason
+
+
+@pytest.mark.stack
 def test_batch_of_randomised_trials(tmp_path):
-    s = run_batch("smack_snatch", 3, seed=7, jobs=2, log_root=str(tmp_path))
+    # the fastest dips, where the table used to pin the fingertips (4/16 passed above 0.73 m/s)
+    s = run_batch(
+        "smack_snatch",
+        3,
+        seed=7,
+        jobs=2,
+        sets=["world.wrist.dip.speed_m_s=0.95"],
+        log_root=str(tmp_path),
+    )
     assert s["trials"] == 3
     assert len({tuple(r["overrides"]) for r in s["results"]}) == 3
     lo, hi = s["wilson95"]
     assert lo <= s["success_rate"] <= hi
     assert s["successes"] + sum(s["causes"].values()) == 3
     json.dumps(s)
-    assert s["successes"] >= 2, s["causes"]
+    assert s["successes"] == 3, s["causes"]
 
 
 # ------------------------------------------------------------------ pure
