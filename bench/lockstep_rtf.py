@@ -15,6 +15,7 @@ physics<->foc round trip per tick could reach) and the achieved RTF against it.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import statistics
 import subprocess
@@ -29,17 +30,19 @@ sys.path.insert(0, str(REPO))
 from services.launcher import RunOptions, free_port, run  # noqa: E402
 
 
-def pingpong_role(port: int, role: str, n: int, mode: str) -> None:
+def pingpong_role(port: int, role: str, n: int) -> None:
+    """One end of the ping-pong; the session settings (mode, profile) come from QDD_* env."""
     import zenoh
 
+    from proto import keys
     from services.shell.bus import zenoh_config
     from services.shell.config import resolve
 
-    cfg = resolve("bench", env={"QDD_CONNECT": f"tcp/127.0.0.1:{port}", "QDD_MODE": mode})
+    cfg = resolve("bench", env={**os.environ, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
     with zenoh.open(zenoh_config(cfg)) as s:
-        inkey, outkey = (
-            ("bench/ping", "bench/pong") if role == "pong" else ("bench/pong", "bench/ping")
-        )
+        # the coordinator's command out, foc0's encoder reading back (what the ACL allows)
+        ping, pong = keys.command("bench", 0), keys.encoder("bench", 0)
+        inkey, outkey = (ping, pong) if role == "pong" else (pong, ping)
         pub = s.declare_publisher(outkey, congestion_control=zenoh.CongestionControl.BLOCK)
         sub = s.declare_subscriber(inkey, zenoh.handlers.FifoChannel(64))
         deadline = time.monotonic() + 10
@@ -62,8 +65,10 @@ def pingpong_role(port: int, role: str, n: int, mode: str) -> None:
         print(" ".join(f"{r * 1e6:.1f}" for r in rtts))
 
 
-def pingpong(n: int, mode: str) -> list[float]:
+def pingpong(n: int, env: dict[str, str]) -> list[float]:
+    """Round trips (us) through a router; ``env``: QDD_* session settings of all three."""
     port = free_port()
+    env = {**os.environ, **env}
     router = subprocess.Popen(
         [
             sys.executable,
@@ -75,6 +80,7 @@ def pingpong(n: int, mode: str) -> list[float]:
             f"tcp/127.0.0.1:{port}",
         ],
         cwd=REPO,
+        env=env,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -82,11 +88,14 @@ def pingpong(n: int, mode: str) -> list[float]:
         time.sleep(1.0)
         args = [sys.executable, __file__, "--role"]
         pong = subprocess.Popen(
-            [*args, "pong", "--port", str(port), "--n", str(n), "--mode", mode], cwd=REPO
+            [*args, "pong", "--port", str(port), "--n", str(n)],
+            cwd=REPO,
+            env={**env, "QDD_IDENTITY": "foc0"},
         )
         ping = subprocess.run(
-            [*args, "ping", "--port", str(port), "--n", str(n), "--mode", mode],
+            [*args, "ping", "--port", str(port), "--n", str(n)],
             cwd=REPO,
+            env={**env, "QDD_IDENTITY": "coordinator"},
             capture_output=True,
             text=True,
             timeout=120,
@@ -99,10 +108,8 @@ def pingpong(n: int, mode: str) -> list[float]:
     return [float(x) for x in ping.stdout.split()]
 
 
-def stack_run(duration_s: float, mode: str, tmp: Path, i: int) -> dict[str, float]:
-    import os
-
-    os.environ["QDD_MODE"] = mode
+def stack_run(duration_s: float, tmp: Path, i: int, **opts) -> dict[str, float]:
+    """One recorded lockstep press; physics' final figures. ``opts``: more RunOptions."""
     log_dir = tmp / f"logs{i}"
     res = run(
         RunOptions(
@@ -112,6 +119,7 @@ def stack_run(duration_s: float, mode: str, tmp: Path, i: int) -> dict[str, floa
             record_path=str(tmp / f"bench{i}.mcap"),
             log_dir=str(log_dir),
             quiet=True,
+            **opts,
         ),
         out=lambda s: None,
     )
@@ -138,13 +146,14 @@ def main() -> None:
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.role:
-        pingpong_role(a.port, a.role, a.n, a.mode)
+        pingpong_role(a.port, a.role, a.n)
         return
+    os.environ["QDD_MODE"] = a.mode
     print(
         f"baseline: {a.pings} ping-pong round trips through a router ({a.mode} mode) ...",
         flush=True,
     )
-    rtts = pingpong(a.pings, a.mode)
+    rtts = pingpong(a.pings, {"QDD_MODE": a.mode})
     rtt = statistics.median(rtts)
     p90 = sorted(rtts)[int(0.9 * len(rtts))]
     with tempfile.TemporaryDirectory() as d:
@@ -154,7 +163,7 @@ def main() -> None:
                 f"stack run {i + 1}/{a.repeat}: press, {a.duration:g} s lockstep, recorded ...",
                 flush=True,
             )
-            runs.append(stack_run(a.duration, a.mode, Path(d), i))
+            runs.append(stack_run(a.duration, Path(d), i))
     med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     rtf = med["real_time_factor"]
     tick_us = 1000.0

@@ -109,6 +109,7 @@ def lockstep(
         horizon=4 * every,
         count_stale=False,
         source_of=dict(enumerate(FOCS)),
+        first_timeout_s=bus.cfg.startup_timeout_s + bus.cfg.timeout_s,  # after the barrier
     )
     for k in range(0, scenario.n_ticks, every):
         encs = encoders.collect(k)

@@ -61,13 +61,14 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     if cfg.clock == "realtime":
         realtime(cfg, bus, log, board, io)
     else:
-        lockstep(board, io, scenario)
+        # physics sends tick 0 after its start barrier: wait for that as long as it may take
+        lockstep(board, io, scenario, cfg.startup_timeout_s + cfg.timeout_s)
     io.health.poll(scenario.n_ticks, scenario.n_ticks * scenario.dt_ns, state="done", force=True)
 
 
-def lockstep(board: FocBoard, io: BoardIo, scenario: Scenario) -> None:
+def lockstep(board: FocBoard, io: BoardIo, scenario: Scenario, first_timeout_s: float) -> None:
     f = board.finger
-    rotor = TickCollector(io.rotors, (f,))
+    rotor = TickCollector(io.rotors, (f,), first_timeout_s=first_timeout_s)
     command = TickCollector(io.commands, (f,))
     dt, every = scenario.dt_s, scenario.impedance_every
     for k in range(scenario.n_ticks):
