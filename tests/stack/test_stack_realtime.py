@@ -43,6 +43,13 @@ def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
     for service in ("physics", "foc0", "foc1", "coordinator"):
         health = [h for _, _, h in r.decoded([keys.health(hand_id, service)])]
         assert health and max(h.period_p50_us for h in health) > 0, service
+        # input ages: positive, ordered, the p99 within the coordinator's stale bound; no
+        # genuine message refused as stale or future
+        last = [h for h in health if h.state == "running"][-1]
+        ages = (last.input_age_p50_us, last.input_age_p99_us, last.input_age_max_us)
+        print(service, "input age p50/p99/max ms", [round(a / 1e3, 2) for a in ages])
+        assert 0 < ages[0] <= ages[1] <= ages[2] and ages[1] < 100e3, (service, ages)
+        assert all(h.rejected_stale == 0 for h in health), service
 
 
 def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tmp_path):
@@ -266,7 +273,7 @@ def safe_after_coordinator(r, hand_id, kill: Kill, logs: Path) -> dict[str, floa
 
 def safe_after_foc(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
     """The coordinator sees the foc vanish: task stopped (event), zero torque commanded to
-    the other finger; physics zeroes the dead board's last torque after the hold bound."""
+    the other finger; physics stops applying the dead board's torque (event)."""
     f, other = kill.finger, 1 - kill.finger
     events = [
         e for _, _, e in r.decoded([keys.event(hand_id, n) for n in ("coordinator", "physics")])
@@ -282,7 +289,8 @@ def safe_after_foc(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
 
 def safe_after_physics(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
     """The mechanics are gone: the coordinator ends with zero torque on every finger and a
-    ``stop`` event; it and the foc boards end (as at the end of a session)."""
+    ``stop`` event (it sees physics' token go, or the launcher's SIGTERM comes first); it
+    and the foc boards end, as at the end of a session."""
     events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
     stop = first_event(events, "coordinator", "stop", after_ns=kill.t_ns)
     assert stop is not None, events
@@ -294,9 +302,10 @@ def safe_after_physics(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
 
 
 def safe_after_router(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
-    """Nothing crosses the bus any more, so nothing after the kill can be recorded: every
-    foc ends with the session (its output stops) and physics zeroes each finger's torque
-    after the hold bound, measured from physics' log; the recording is finished."""
+    """Nothing crosses the bus any more, so nothing after the kill can be recorded: each
+    foc and the coordinator see the session end (physics' token goes) and end; physics sees
+    the boards vanish and zeroes their torques, measured from physics' log (wall clock, ms);
+    the recorder still finishes its file (without a verdict)."""
     kill_s = day_s(kill.wall_s) - 0.001  # (log lines have ms)
     lines = [
         ln
@@ -479,3 +488,73 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
             for _, _, a in r.decoded([keys.applied(hand_id, f)])
             for x in a.torque_nm
         )
+
+
+def forged(key: str, hand_id: str, t_ns: int):
+    """A well-formed, plausible message for ``key`` stamped ``t_ns`` (the forger's choice)."""
+    f = int(key.split("/")[-2])
+    if key == keys.command(hand_id, f):
+        return m.TorqueCommand(tick=1, t_ns=t_ns, finger=f, torque_nm=(0.1, -0.1), arm=True)
+    if key == keys.encoder(hand_id, f):
+        return m.EncoderReading(
+            tick=1,
+            t_ns=t_ns,
+            finger=f,
+            counts=(9000, -9000),
+            velocity_rad_s=(0.0, 0.0),
+            i_q_a=(0.0, 0.0),
+            i_d_a=(0.0, 0.0),
+            bus_current_a=0.0,
+            winding_temp_c=(25.0, 25.0),
+            status=0,
+        )
+    if key == keys.applied(hand_id, f):
+        return m.AppliedTorque(tick=1, t_ns=t_ns, finger=f, torque_nm=(0.1, -0.1))
+    return m.RotorState(tick=1, t_ns=t_ns, finger=f, angle_rad=(3.0, -3.0), velocity_rad_s=(0, 0))
+
+
+def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, port, tmp_path):
+    """During a ball grasp, a forger publishes well-formed, plausible commands, encoder
+    readings, applied torques and rotor states stamped 1 s in the past or 1 h in the future:
+    every loop refuses them (counted in health as rejected_stale) and the grasp holds.
+    (Ones stamped *now* cannot be told apart: that is what authentication is for.)"""
+    targets = [
+        k(hand_id, f)
+        for f in range(2)
+        for k in (keys.command, keys.encoder, keys.applied, keys.rotor)
+    ]
+    with realtime_run(hand_id, port, tmp_path, 60, "stale.mcap", scenario=BALL) as (p, rec):
+        with client_when_up(port) as s:
+            live = Live(s, hand_id)
+            hold_the_ball(live, s, hand_id)
+            start = time.monotonic_ns()
+            pubs = [(k, s.declare_publisher(k)) for k in targets]
+            sent = 0
+            while time.monotonic_ns() < start + 1_000_000_000:
+                now = time.monotonic_ns()
+                for k, pub in pubs:
+                    pub.put(
+                        forged(
+                            k, hand_id, now - 1_000_000_000 if sent % 2 else now + 3600 * 10**9
+                        ).encode()
+                    )
+                sent += 1
+                time.sleep(0.002)
+            live.wait_truth_s(0.2, "the loops to drain the forgeries")
+            assert live.grasped()
+        stop_run(p)
+    assert sent > 100
+    r = open_recording(rec)
+    assert not [
+        e
+        for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])
+        if e.kind == "fault" and e.t_ns > start
+    ]
+    last = {}
+    for _, _, h in r.decoded([keys.health(hand_id, n) for n in ("physics", *FOCS, "coordinator")]):
+        last[h.service] = h
+    print({n: h.rejected_stale for n, h in last.items()})
+    for n, h in last.items():
+        assert h.rejected_stale > 0 and h.rejected >= h.rejected_stale, (n, h)
+    truth = [t for _, _, t in r.decoded([keys.truth(hand_id)]) if t.t_ns > start]
+    assert truth and all(holds_ball(t) for t in truth)
