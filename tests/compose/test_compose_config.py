@@ -61,7 +61,7 @@ def compose() -> list[str]:
     return cmd
 
 
-def _config(compose: list[str], env: dict, tmp_path: Path) -> dict:
+def _config(compose: list[str], env: dict, tmp_path: Path, *overlays: str) -> dict:
     """The resolved model, with nothing but ``env`` (and no .env file) to interpolate from."""
     base = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp_path)}
     empty = tmp_path / "empty.env"
@@ -71,6 +71,7 @@ def _config(compose: list[str], env: dict, tmp_path: Path) -> dict:
             *compose,
             "-f",
             str(REPO / "compose.yaml"),
+            *(x for o in overlays for x in ("-f", str(REPO / o))),
             "--env-file",
             str(empty),
             "config",
@@ -110,3 +111,29 @@ def test_compose_config_matches_the_launcher(compose: list[str], env: dict, tmp_
     assert model["services"]["router"]["build"]["network"] == "host"
     images = {s["image"] for s in model["services"].values()}
     assert images == {env.get("QDD_IMAGE", "qddhand:latest")}
+
+
+def test_the_secure_overlay_gives_each_service_only_its_own_credentials(
+    compose: list[str], tmp_path, credentials
+) -> None:
+    env = {**ENV, "QDD_CERTS_DIR": str(credentials), "QDD_UID": "1234", "QDD_GID": "5678"}
+    model = _config(compose, env, tmp_path, "compose.secure.yaml")
+    open_model = _config(compose, env, tmp_path)
+    assert set(model["services"]) == set(open_model["services"])
+    for name, s in model["services"].items():
+        e = s["environment"]
+        assert (e["QDD_PROFILE"], e["QDD_CERTS"], e["QDD_IDENTITY"]) == ("secure", "/certs", name)
+        assert e["QDD_AUTH"] == "mtls"
+        for k, v in open_model["services"][name]["environment"].items():  # the rest unchanged
+            assert e[k] == v, (name, k)
+        assert s["user"] == "1234:5678", name
+        mounts = {v["target"]: v for v in s["volumes"] if v["target"].startswith("/certs")}
+        # the router checks passwords (users.txt) and has none of its own
+        own = ("users.txt",) if name == "router" else (f"{name}.password",)
+        own = {f"/certs/{f}" for f in ("ca.crt", f"{name}.crt", f"{name}.key", *own)}
+        assert set(mounts) == own, name
+        for target, v in mounts.items():
+            # long syntax: a missing file is an error, never an empty directory made in its place
+            assert v["type"] == "bind" and v["read_only"] is True, target
+            assert not v.get("bind", {}).get("create_host_path", False), target
+            assert Path(v["source"]) == credentials / Path(target).name

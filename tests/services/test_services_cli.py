@@ -52,7 +52,10 @@ def test_top_level_help(capsys: pytest.CaptureFixture[str]) -> None:
             "params",
             ["hand parameters", "derived"],
         ),
-        ("health", ["liveliness token", "--timeout", "--hand-id", "--connect"]),
+        ("health", ["liveliness token", "--timeout", "--hand-id", "--connect", "--profile"]),
+        ("status", ["--once", "--profile", "--certs", "--identity"]),
+        ("control", ["stop", "set-task", "set-gains", "control queryable"]),
+        ("certs", ["init", "check", "mutual TLS"]),
     ],
 )
 def test_subcommand_help(capsys: pytest.CaptureFixture[str], sub: str, mentions: list) -> None:
