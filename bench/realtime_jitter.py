@@ -10,13 +10,17 @@ In one run on this machine:
 Jitter = |period - nominal|; a miss = a period over 1.5 x nominal. Prints p50/p99/max per
 loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
 
-    ./dev bench realtime_jitter [--duration 30]
+    ./dev bench realtime_jitter [--duration 30] [--rt-priority 50]
+
+``--rt-priority N`` runs the bare loop and every service's loop thread under SCHED_FIFO at N
+(QDD_RT_PRIORITY; needs CAP_SYS_NICE, else both fall back to normal scheduling).
 """
 
 from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import sys
 import tempfile
 import time
@@ -29,7 +33,8 @@ from proto import keys  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
 from services.launcher import RunOptions, run  # noqa: E402
 from services.shell.health import LoopStats  # noqa: E402
-from services.shell.pacer import Pacer  # noqa: E402
+from services.shell.log import service_log  # noqa: E402
+from services.shell.pacer import Pacer, apply_realtime_policy  # noqa: E402
 
 
 def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
@@ -45,13 +50,16 @@ def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
     }
 
 
-def bare_loop(duration_s: float, period_s: float) -> dict[str, float]:
+def bare_loop(duration_s: float, period_s: float, priority: int) -> dict[str, float]:
+    apply_realtime_policy(service_log("bench", "info"), priority, "")
     pacer = Pacer(period_s, LoopStats())
     stamps = []
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
         pacer.wait()
         stamps.append(time.monotonic_ns())
+    if priority > 0:  # back to normal scheduling for the stack's launcher
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     return stats(stamps, period_s)
 
 
@@ -91,9 +99,11 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--duration", type=float, default=30.0, help="seconds per measurement")
+    ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)")
     a = ap.parse_args()
+    os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)
     print(f"baseline: bare paced loop at 1 kHz for {a.duration:g} s ...", flush=True)
-    base = bare_loop(a.duration, 1e-3)
+    base = bare_loop(a.duration, 1e-3, a.rt_priority)
     print(f"stack: realtime press for {a.duration:g} s with the recorder ...", flush=True)
     with tempfile.TemporaryDirectory() as d:
         loops = stack(a.duration, Path(d))
