@@ -59,9 +59,9 @@ class Coordinator:
         goals = self.task.goals(t_s, est)
         if self.task.phase != phase:
             events.append(self._event(tick, t_ns, "phase", f"{phase} -> {self.task.phase}"))
-        grav = self.task.gravity_comp
+        grav, down = self.task.gravity_comp, self.task.down_hand
         taus = [
-            (0.0, 0.0) if self.stopped else self.core.torques(f, est[f], goals[f], grav)
+            (0.0, 0.0) if self.stopped else self.core.torques(f, est[f], goals[f], grav, down)
             for f in range(N_FINGERS)
         ]
         commands = [

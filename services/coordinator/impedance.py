@@ -3,7 +3,8 @@
 Sees the hand only through encoder counts and velocity estimates (as on the real hand):
 q = counts * 2 pi / CPR, theta = D q, x = FK(theta), xdot = J thetadot. Cartesian
 (tau = J^T (K (x_d - x) - B xdot)) or joint-space (tau = K (theta_d - theta) - B thetadot)
-impedance plus the model's gravity torque (optional), then tau_q = D^T tau_theta, scaled
+impedance plus the model's gravity torque (optional; gravity's direction in the hand frame
+comes from the task), then tau_q = D^T tau_theta, scaled
 down as a vector when a motor would exceed its torque limit.
 """
 
@@ -15,7 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.gravity import gravity_torque_nm
+from hand_model.gravity import DOWN_HAND, gravity_torque_nm
 from hand_model.impedance import cartesian_impedance, joint_impedance
 from hand_model.kinematics import FingerKinematics
 from hand_model.params import HandParams
@@ -85,9 +86,15 @@ class ImpedanceCore:
         return self.kin[finger].fk(goal.target)
 
     def torques(
-        self, finger: int, est: FingerEstimate, goal: FingerGoal, gravity_comp: bool = True
+        self,
+        finger: int,
+        est: FingerEstimate,
+        goal: FingerGoal,
+        gravity_comp: bool = True,
+        down_hand: Sequence[float] = DOWN_HAND,
     ) -> tuple[float, float]:
-        """Motor torque commands, Nm, clamped to the torque limit."""
+        """Motor torque commands, Nm, clamped to the torque limit; ``down_hand``: gravity's
+        direction in the hand frame (X, Y) for the compensation."""
         if goal.space == "cartesian":
             tau_theta = cartesian_impedance(
                 est.jacobian, est.x_m, est.xdot_m_s, goal.target, goal.k, goal.b
@@ -97,7 +104,9 @@ class ImpedanceCore:
                 est.theta_rad, est.thetadot_rad_s, goal.target, goal.k, goal.b
             )
         if gravity_comp:
-            tau_theta = tau_theta + gravity_torque_nm(self.params.fingers[finger], est.theta_rad)
+            tau_theta = tau_theta + gravity_torque_nm(
+                self.params.fingers[finger], est.theta_rad, down_hand=down_hand
+            )
         tau_q = self.diff.motor_torque_from_joint_torque(tau_theta)
         # saturate the vector, not each motor, so the fingertip force keeps its direction
         peak = max(abs(tau_q[0]), abs(tau_q[1]))

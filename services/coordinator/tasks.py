@@ -4,16 +4,21 @@ Tasks share the one impedance core (:mod:`services.coordinator.impedance`); they
 targets, gains and phases. Parameters come from a scenario's ``[task]`` table; gains are
 either one pair for every finger or one pair per finger. Units are in the names:
 ``k_n_m``/``b_ns_m`` (Cartesian), ``k_nm_rad``/``b_nms_rad`` (joint space).
-``gravity_comp`` (default true) adds the finger model's gravity torque to every command.
+``gravity_comp`` (default true) adds the finger model's gravity torque to every command;
+``gravity_dir_hand`` (default [0, -1]: hand -Y down) is gravity's direction in the hand frame
+(X, Y) for it: on a real robot the arm's kinematics give the hand's orientation (a known
+input, not ground truth); shorter than 1 when the finger plane is tilted.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 
+from hand_model.gravity import DOWN_HAND
 from services.coordinator.impedance import FingerEstimate, FingerGoal, pair
 
 N_FINGERS = 2
@@ -44,7 +49,9 @@ class Task:
     """Base: a name, a phase, gains per finger, and ``goals(t, estimates)``."""
 
     name = "task"
-    KNOWN: frozenset[str] = frozenset({"kind", "space", "ramp_s", "gravity_comp"})
+    KNOWN: frozenset[str] = frozenset(
+        {"kind", "space", "ramp_s", "gravity_comp", "gravity_dir_hand"}
+    )
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         unknown = sorted(
@@ -61,6 +68,9 @@ class Task:
         self.b = per_finger(spec.get(b_key, b0), b_key)
         self.ramp_s = float(spec.get("ramp_s", 0.5))
         self.gravity_comp = bool(spec.get("gravity_comp", True))
+        self.down_hand = pair(spec.get("gravity_dir_hand", DOWN_HAND), "gravity_dir_hand")
+        if math.hypot(*self.down_hand) > 1.0 + 1e-9:
+            raise ValueError(f"task {self.name}: gravity_dir_hand must not be longer than 1")
         self.phase = "start"
         self.start: list[tuple[float, float]] = []
 

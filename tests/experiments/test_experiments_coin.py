@@ -27,9 +27,9 @@ def test_coin_is_slid_to_the_edge_pinched_and_lifted(hand_id, tmp_path):
     ]
     assert m["slide_mm"] >= 20  # from 13 mm before the edge to half over it
     assert m["sliding_s"] >= 0.4
-    # constant normal force while sliding: 1.0 N commanded plus finger 1's own weight
-    # (about 0.25 N: the coordinator's gravity model assumes hand -Y down)
-    assert 1.0 <= m["slide_normal_force_n"] <= 1.4
+    # constant normal force while sliding: 1.0 N commanded; finger 1's own weight is
+    # compensated (task.gravity_dir_hand: the arm knows the hand's orientation)
+    assert m["slide_normal_force_n"] == pytest.approx(1.0, rel=0.1)
     assert m["slide_normal_force_std_n"] < 0.1
     assert m["lift_mm"] >= 30  # rode the arm's 30 mm lift
     assert m["grip_force_n"] >= 0.5
