@@ -208,10 +208,16 @@ TASKS: dict[str, type[Task]] = {"hold": HoldTask, "press": PressTask}
 
 
 def _register_experiments() -> None:
-    from services.coordinator import task_coin
+    from services.coordinator import task_coin, task_regrasp
     from services.coordinator import task_experiments as tx
 
-    for cls in (tx.PressSweepTask, tx.TrajectoryTask, tx.SmackSnatchTask, task_coin.CoinPickTask):
+    for cls in (
+        tx.PressSweepTask,
+        tx.TrajectoryTask,
+        tx.SmackSnatchTask,
+        task_coin.CoinPickTask,
+        task_regrasp.PalmRegraspTask,
+    ):
         TASKS[cls.name] = cls
 
 

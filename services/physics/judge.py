@@ -87,12 +87,13 @@ JUDGES: dict[str, type[Judge]] = {"contact_force": ContactForceJudge, "track": T
 
 
 def _register_experiments() -> None:
-    from services.physics import judge_coin
+    from services.physics import judge_coin, judge_regrasp
     from services.physics import judge_experiments as jx
 
     JUDGES["force_displacement"] = jx.ForceDisplacementJudge
     JUDGES["grasp"] = jx.GraspJudge
     JUDGES["coin_pick"] = judge_coin.CoinPickJudge
+    JUDGES["palm_regrasp"] = judge_regrasp.PalmRegraspJudge
 
 
 def make_judge(
