@@ -45,6 +45,12 @@ def smoothstep(u: float) -> float:
     return u * u * (3.0 - 2.0 * u)
 
 
+def lerp(a: Sequence[float], b: Sequence[float], s: float) -> tuple[float, float]:
+    """The pair a + s (b - a)."""
+    v = np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
+    return (float(v[0]), float(v[1]))
+
+
 class Task:
     """Base: a name, a phase, gains per finger, and ``goals(t, estimates)``."""
 
@@ -111,8 +117,7 @@ class Task:
 
     def ramp(self, t_s: float, a: Sequence[float], b: Sequence[float]) -> tuple[float, float]:
         s = smoothstep((t_s - self.t0) / self.ramp_s) if self.ramp_s > 0 else 1.0
-        v = np.asarray(a) + s * (np.asarray(b) - np.asarray(a))
-        return (float(v[0]), float(v[1]))
+        return lerp(a, b, s)
 
     def goals(self, t_s: float, est: Sequence[FingerEstimate]) -> list[FingerGoal]:
         raise NotImplementedError
@@ -124,10 +129,17 @@ class HoldTask(Task):
     ``x_d_m`` / ``theta_d_rad`` per finger (default: where the finger is at the start),
     reached by a smooth ramp over ``ramp_s``; ``steps = [{t_s, finger, x_d_m}, ...]`` jump a
     finger's target at t_s (a step input, for settling tests).
+
+    ``pregrasp_theta_rad`` (per finger, optional): first open to this joint posture over
+    ``pregrasp_s`` (joint space, the default joint gains), then ramp from there to the
+    targets. A (re)started grasp so begins from a known opened pose whatever a stop left: an
+    object resting on the tips falls back, a finger sagged straight onto its joint limit (a
+    singular pose, where a Cartesian target cannot bend it) comes back to the approach the
+    grasp was made for.
     """
 
     name = "hold"
-    KNOWN = Task.KNOWN | {"steps"}
+    KNOWN = Task.KNOWN | {"steps", "pregrasp_theta_rad", "pregrasp_s"}
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
@@ -143,8 +155,20 @@ class HoldTask(Task):
                     f"task hold: steps[{i}] needs t_s, finger, {self.target_key}: {e}"
                 ) from None
         self.steps.sort()
+        pre = spec.get("pregrasp_theta_rad")
+        self.pregrasp = per_finger(pre, "pregrasp_theta_rad") if pre is not None else None
+        self.pregrasp_s = float(spec.get("pregrasp_s", 0.4))
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
+        if self.pregrasp is None:
+            self.close_from(t_s, est)
+            return
+        self.t0 = t_s
+        self.open_from = [(float(e.theta_rad[0]), float(e.theta_rad[1])) for e in est]
+        self.phase = "pregrasp"
+
+    def close_from(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
+        """Start the ramp to the targets from where the fingers are now."""
         super().begin(t_s, est)
         self.targets = (
             per_finger(self.targets_spec, self.target_key)
@@ -154,6 +178,15 @@ class HoldTask(Task):
         self.phase = "ramp"
 
     def goals(self, t_s: float, est: Sequence[FingerEstimate]) -> list[FingerGoal]:
+        if self.phase == "pregrasp":
+            s = smoothstep((t_s - self.t0) / self.pregrasp_s) if self.pregrasp_s > 0 else 1.0
+            if s < 1.0:
+                k, b = DEFAULT_GAINS["joint"]
+                return [
+                    FingerGoal("joint", lerp(self.open_from[f], self.pregrasp[f], s), k, b)
+                    for f in range(N_FINGERS)
+                ]
+            self.close_from(t_s, est)
         out = []
         stepped = [t for t in self.steps if t[0] <= t_s]
         for f in range(N_FINGERS):
