@@ -101,14 +101,20 @@ class Stack:
         return p
 
     def stop(self, grace_s: float = 2.0) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(p.pid, signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for p in self.procs.values():
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                p.wait(timeout=max(0.0, deadline - time.monotonic()))
+        """SIGTERM, then SIGKILL after ``grace_s``. The recorder and the router go last (with
+        a grace of their own), so that what the others say on their way out (a final
+        zero-torque command, a ``stop`` event) is still recorded."""
+        last = [n for n in ("recorder", "router") if n in self.procs]
+        first = [n for n in self.procs if n not in last]
+        for group in (first, last):
+            deadline = time.monotonic() + grace_s
+            for n in group:
+                if self.procs[n].poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(self.procs[n].pid, signal.SIGTERM)
+            for n in group:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self.procs[n].wait(timeout=max(0.0, deadline - time.monotonic()))
         for p in self.procs.values():
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGKILL)  # the whole group, even if the leader exited
