@@ -46,6 +46,14 @@ class Judge:
         raise NotImplementedError
 
 
+def outcome(
+    fails: list[str], why: str, metrics: dict[str, float]
+) -> tuple[bool, str, dict[str, float]]:
+    """``evaluate()``'s result: passed when nothing failed; the reason lists the failures
+    first, then what was measured."""
+    return not fails, ("failed: " + "; ".join(fails) + "; " if fails else "") + why, metrics
+
+
 class ContactForceJudge(Judge):
     def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
         super().__init__(spec, dt_s)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from proto import messages as m
-from services.physics.judge import Judge
+from services.physics.judge import Judge, outcome
 
 ON_TABLE_M = 0.0005  # the coin still rests on the table: height within 0.5 mm
 SLIDING_M_S = 0.01  # the coin slides: in-plane speed above 10 mm/s
@@ -111,4 +111,4 @@ class CoinPickJudge(Judge):
             f" +- {metrics['slide_normal_force_std_n']:.2f} N, lifted {metrics['lift_mm']:.1f} mm"
             f", grip {metrics['grip_force_n']:.2f} N, {off * 1e3:.1f} mm off the tip line"
         )
-        return not fails, ("failed: " + "; ".join(fails) + "; " if fails else "") + why, metrics
+        return outcome(fails, why, metrics)

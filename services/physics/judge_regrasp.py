@@ -25,7 +25,7 @@ from typing import Any
 
 from proto import messages as m
 from services.coordinator.task_regrasp import palm_regrasp_schedule
-from services.physics.judge import Judge
+from services.physics.judge import Judge, outcome
 
 
 class PalmRegraspJudge(Judge):
@@ -105,4 +105,4 @@ class PalmRegraspJudge(Judge):
             f"{max(slides) * 1e3:.1f} mm along the tips, reset within {max(resets) * 1e3:.2f} mm"
             f" (tips) / {max(backs) * 1e3:.2f} mm (hand), drift {self.drift * 1e3:.1f} mm"
         )
-        return not fails, ("failed: " + "; ".join(fails) + "; " if fails else "") + why, metrics
+        return outcome(fails, why, metrics)

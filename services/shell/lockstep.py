@@ -22,6 +22,7 @@ class TickCollector:
         horizon: int = 50,
         count_stale: bool = True,
         source_of: Mapping[int, str] | None = None,
+        *,
         first_timeout_s: float | None = None,
     ) -> None:
         """``source_of`` maps a finger to the service that sends its messages, so a wait
