@@ -48,7 +48,9 @@ def test_every_published_message_is_recorded_and_validates(hand_id, tmp_path):
             if channel.id not in validators:
                 validators[channel.id] = jsonschema.Draft202012Validator(json.loads(schema.data))
             msg = keys.message_type(channel.topic).decode(message.data)
-            validators[channel.id].validate(json.loads(json.dumps({**msg.to_dict(), "v": 1})))
+            validators[channel.id].validate(
+                json.loads(json.dumps({**msg.to_dict(), "v": msg.VERSION}))
+            )
             n += 1
     assert n == sum(rec.counts.values())
     assert rec.outcome["passed"] is True
