@@ -182,21 +182,34 @@ def set_task(session, hand_id: str) -> None:
 
 
 def hold_the_ball(
-    live: Live, session, hand_id: str, since_ns: int = 0, timeout_s: float = 30
+    live: Live,
+    session,
+    hand_id: str,
+    *,
+    since_ns: int = 0,
+    timeout_s: float = 30,
+    steady_s: float = 0.3,
 ) -> int:
-    """Until the hand holds the ball. A trip after ``since_ns`` and before that (this loaded
-    2-core VM stalls a loop past the bounds now and then) is answered as an operator would:
-    set_task again. Returns how many trips it answered."""
+    """Until the hand has held the ball for ``steady_s`` of physics time (every sample seen,
+    one per 50 ms, grasped: the grasp has settled). A trip after ``since_ns`` and before
+    that (this loaded 2-core VM stalls a loop past the bounds now and then) is answered as
+    an operator would: set_task again. Returns how many trips it answered."""
     deadline = time.monotonic() + timeout_s
-    answered = 0
-    while not live.grasped():
+    answered, held_from = 0, None
+    while True:
+        if live.grasped():
+            t = live.truth_t_ns()
+            held_from = t if held_from is None else held_from
+            if t - held_from >= steady_s * 1e9:
+                return answered
+        else:
+            held_from = None
         trips = [e for e in live.events if e.kind in ("fault", "watchdog") and e.t_ns > since_ns]
         if len(trips) > answered:  # (one restart answers every trip seen so far)
-            answered = len(trips)
+            answered, held_from = len(trips), None
             set_task(session, hand_id)
-        assert time.monotonic() < deadline, f"the ball not grasped in {timeout_s} s: {trips}"
+        assert time.monotonic() < deadline, f"the ball not held in {timeout_s} s: {trips}"
         time.sleep(0.05)
-    return answered
 
 
 def holds_ball(truth: m.GroundTruth) -> bool:
