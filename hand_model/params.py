@@ -187,6 +187,9 @@ class FingerParams:
                 )
 
 
+N_FINGERS = 2  # the paper's hand; every service and stream is sized by it
+
+
 def _default_fingers() -> tuple[FingerParams, FingerParams]:
     return (FingerParams(), FingerParams(base_xy_m=(0.040, 0.0), side=-1))
 
@@ -216,8 +219,10 @@ class HandParams:
         if not isinstance(self.motor, MotorParams):
             raise ParamError(f"motor must be MotorParams (got {self.motor!r})")
         fingers = self.fingers
-        if not isinstance(fingers, tuple | list) or len(fingers) != 2:
-            raise ParamError(f"fingers must be a sequence of 2 FingerParams (got {fingers!r})")
+        if not isinstance(fingers, tuple | list) or len(fingers) != N_FINGERS:
+            raise ParamError(
+                f"fingers must be a sequence of {N_FINGERS} FingerParams (got {fingers!r})"
+            )
         for i, finger in enumerate(fingers):
             if not isinstance(finger, FingerParams):
                 raise ParamError(f"fingers[{i}] must be FingerParams (got {finger!r})")

@@ -19,9 +19,9 @@ from typing import Any
 import numpy as np
 
 from hand_model.gravity import DOWN_HAND
+from hand_model.params import N_FINGERS
 from services.coordinator.impedance import FingerEstimate, FingerGoal, pair
 
-N_FINGERS = 2
 _GAIN_KEYS = {
     "cartesian": ("k_n_m", "b_ns_m", "x_d_m"),
     "joint": ("k_nm_rad", "b_nms_rad", "theta_d_rad"),

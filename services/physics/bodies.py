@@ -36,6 +36,9 @@ PALM_MASS_KG = 1.25  # the paper's hand weight; the palm is kinematic anyway
 LINK_WIDTH_M = 0.018  # along world Y, so planar objects at y = 0 touch the links
 LINK_THICKNESS_M = 0.010  # in the finger plane; thinner than the tip sphere's diameter
 TIP_RADIUS_M = 0.007
+# palm, links and fingertips (silicone-covered tips): PyBullet's default lateral friction,
+# set explicitly; the friction coefficient of a contact is the product of both bodies' values
+HAND_FRICTION = 0.5
 
 
 # Link indices of the hand multibody: finger f has joint-1 link 3f, joint-2 link 3f + 1 and
@@ -140,6 +143,15 @@ def create_hand(
         base = LINKS_PER_FINGER * f
         p.changeDynamics(hand, base, mass=finger.link_mass_kg, localInertiaDiagonal=i1, **kw)
         p.changeDynamics(hand, base + 1, mass=finger.link_mass_kg, localInertiaDiagonal=i2, **kw)
+    for link in range(-1, n):  # palm and every link: set, not left to PyBullet's defaults
+        p.changeDynamics(
+            hand,
+            link,
+            lateralFriction=HAND_FRICTION,
+            rollingFriction=0.0,
+            spinningFriction=0.0,
+            **kw,
+        )
     return hand
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import time
 
+from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from services.errors import ConfigError
@@ -27,7 +28,6 @@ from services.shell.log import ServiceLog
 from services.shell.pacer import Pacer, apply_realtime_policy
 from services.shell.params import hand_params
 
-N_FINGERS = 2
 FOCS = [f"foc{f}" for f in range(N_FINGERS)]
 
 

@@ -22,11 +22,12 @@ from __future__ import annotations
 import re
 from collections.abc import Iterable
 
+from hand_model.params import N_FINGERS
 from proto import keys
 
 OPERATOR = "operator"
 # the services of compose.yaml (a test keeps the two equal) and the operator
-SERVICES = ("router", "recorder", "physics", "foc0", "foc1", "coordinator")
+SERVICES = ("router", "recorder", "physics", *(f"foc{f}" for f in range(N_FINGERS)), "coordinator")
 IDENTITIES = (*SERVICES, OPERATOR)
 _FOC = re.compile(r"foc([0-7])")
 _ANY_HAND = f"{keys.ROOT}/*"
