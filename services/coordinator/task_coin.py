@@ -36,6 +36,7 @@ MAX_CLOSE_M = 0.06  # a closing target never runs further than this from where i
 
 class CoinPickTask(Task):
     name = "coin_pick"
+    SPACES = ("cartesian",)
     KNOWN = Task.KNOWN | {
         "close_speed_m_s",
         "contact_m",
@@ -52,8 +53,6 @@ class CoinPickTask(Task):
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
-        if self.space != "cartesian":
-            raise ValueError("task coin_pick: space must be cartesian")
         self.close_speed = float(spec.get("close_speed_m_s", 0.05))
         self.contact_m = float(spec.get("contact_m", 0.003))
         self.normal_n = pair(spec.get("normal_force_n", (1.0, 1.0)), "normal_force_n")

@@ -48,12 +48,11 @@ class PressSweepTask(Task):
     """
 
     name = "press_sweep"
+    SPACES = ("cartesian",)
     KNOWN = Task.KNOWN | {"finger", "y_d_m", "stage_s", "step_s", "hold_k_n_m", "hold_b_ns_m"}
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
-        if self.space != "cartesian":
-            raise ValueError("task press_sweep: space must be cartesian")
         self.finger = int(spec.get("finger", 0))
         if not 0 <= self.finger < N_FINGERS:
             raise ValueError(f"task press_sweep: finger must be 0..{N_FINGERS - 1}")
@@ -168,6 +167,7 @@ class SmackSnatchTask(Task):
     """
 
     name = "smack_snatch"
+    SPACES = ("cartesian",)
     KNOWN = Task.KNOWN | {
         "trigger_m",
         "grasp_x_m",
@@ -179,8 +179,6 @@ class SmackSnatchTask(Task):
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
-        if self.space != "cartesian":
-            raise ValueError("task smack_snatch: space must be cartesian")
         self.trigger_m = float(spec.get("trigger_m", 0.005))
         if self.trigger_m <= 0:
             raise ValueError("task smack_snatch: trigger_m must be > 0")

@@ -61,13 +61,12 @@ def palm_regrasp_waypoints(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
 
 class PalmRegraspTask(TrajectoryTask):
     name = "palm_regrasp"
+    SPACES = ("cartesian",)
     KNOWN = TrajectoryTask.KNOWN | PARAMS
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         if "waypoints" in spec:
             raise ValueError("task palm_regrasp: waypoints are generated, not given")
-        if spec.get("space", "cartesian") != "cartesian":
-            raise ValueError("task palm_regrasp: space must be cartesian")
         try:
             waypoints = palm_regrasp_waypoints(spec)
         except (KeyError, TypeError, ValueError) as e:

@@ -55,6 +55,7 @@ class Task:
     """Base: a name, a phase, gains per finger, and ``goals(t, estimates)``."""
 
     name = "task"
+    SPACES: tuple[str, ...] = ("cartesian", "joint")  # the impedance spaces it works in
     KNOWN: frozenset[str] = frozenset(
         {"kind", "space", "ramp_s", "gravity_comp", "gravity_dir_hand"}
     )
@@ -66,8 +67,8 @@ class Task:
         if unknown:
             raise ValueError(f"task {self.name}: unknown parameter {unknown[0]!r}")
         self.space = str(spec.get("space", "cartesian"))
-        if self.space not in _GAIN_KEYS:
-            raise ValueError(f"task {self.name}: space must be cartesian or joint")
+        if self.space not in self.SPACES:
+            raise ValueError(f"task {self.name}: space must be {' or '.join(self.SPACES)}")
         k_key, b_key, self.target_key = _GAIN_KEYS[self.space]
         k0, b0 = DEFAULT_GAINS[self.space]
         self.k = per_finger(spec.get(k_key, k0), k_key)
@@ -208,12 +209,11 @@ class PressTask(Task):
     """
 
     name = "press"
+    SPACES = ("cartesian",)
     KNOWN = Task.KNOWN | {"finger", "hold_k_n_m", "hold_b_ns_m"}
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
-        if self.space != "cartesian":
-            raise ValueError("task press: space must be cartesian")
         self.finger = int(spec.get("finger", 0))
         if not 0 <= self.finger < N_FINGERS:
             raise ValueError(f"task press: finger must be 0..{N_FINGERS - 1}")
