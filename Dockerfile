@@ -42,6 +42,7 @@ COPY hand_model /src/hand_model
 COPY services /src/services
 COPY recorder /src/recorder
 COPY scenarios /src/scenarios
+COPY qddhand /src/qddhand
 RUN set -eu; \
     /opt/qddhand/bin/pip install --no-deps $(cat /deps/pip-args) /src; \
     /opt/qddhand/bin/pip check; \
@@ -55,7 +56,7 @@ RUN set -eu; \
 assert r.files("services.zenoh").joinpath("router.json5").is_file(); \
 assert r.files("services.zenoh").joinpath("client.json5").is_file(); \
 assert r.files("scenarios").joinpath("press.toml").is_file(); \
-import services.cli, recorder.service, services.physics.service'; \
+import qddhand.cli, recorder.service, services.physics.service'; \
     /opt/qddhand/bin/qddhand scenarios
 
 FROM ${BASE_IMAGE}

@@ -5,7 +5,7 @@
 #
 # Every link is TLS; every service is a client of the router and authenticates as itself
 # (QDD_AUTH: mtls, the default, or userpass); the router enforces the default-deny ACL of
-# services/security/acl.py. Each container gets only its own key, certificate and password
+# services/shell/security/acl.py. Each container gets only its own key, certificate and password
 # and the CA certificate, read-only; nothing secret is in the image. Services run as your
 # uid/gid, so that they can read the keys `qddhand certs init` made readable by you only.
 # QDD_CERTS_DIR: the credentials directory (default ./certs).

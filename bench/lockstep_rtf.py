@@ -27,7 +27,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from services.launcher import RunOptions, free_port, run  # noqa: E402
+from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
 
 
 def pingpong_role(port: int, role: str, n: int) -> None:
@@ -73,7 +73,7 @@ def pingpong(n: int, env: dict[str, str]) -> list[float]:
         [
             sys.executable,
             "-m",
-            "services",
+            "qddhand",
             "service",
             "router",
             "--connect",

@@ -30,8 +30,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from proto import keys  # noqa: E402
+from qddhand.launcher import RunOptions, run  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
-from services.launcher import RunOptions, run  # noqa: E402
 from services.shell.health import LoopStats  # noqa: E402
 from services.shell.log import service_log  # noqa: E402
 from services.shell.pacer import Pacer, apply_realtime_policy  # noqa: E402

@@ -34,8 +34,8 @@ from mcap.writer import CompressionType, Writer  # noqa: E402
 
 from proto import keys  # noqa: E402
 from proto import messages as m  # noqa: E402
+from qddhand.launcher import free_port  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
-from services.launcher import free_port  # noqa: E402
 
 HAND = "bench"
 
@@ -82,7 +82,7 @@ def recorder_run(publishers: int, n: int, path: Path) -> float:
         "QDD_RECORD_PATH": str(path),
         "QDD_SCENARIO": "press",
     }
-    py = [sys.executable, "-m", "services", "service"]
+    py = [sys.executable, "-m", "qddhand", "service"]
     router = subprocess.Popen([*py, "router"], env=env, cwd=REPO, stderr=subprocess.DEVNULL)
     rec = subprocess.Popen([*py, "recorder"], env=env, cwd=REPO, stderr=subprocess.DEVNULL)
     try:

@@ -23,8 +23,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from lockstep_rtf import pingpong, stack_run
 
-from services.security import acl
-from services.security.certs import init_certs
+from qddhand.certs import init_certs
+from services.shell.security import acl
 
 PROFILES = ("open", "secure")
 

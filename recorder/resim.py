@@ -200,8 +200,8 @@ def hand_params_of(rec: Recording, notes: list[str] | None = None):
 
 
 def _load_scenario(rec: Recording, overrides: Mapping[str, str], notes: list[str]):
-    from services.errors import ServiceError
-    from services.scenario import load_scenario
+    from scenarios.errors import ScenarioError
+    from scenarios.loader import load_scenario
 
     name = str(rec.session.get("scenario") or "")
     if not name:
@@ -216,7 +216,7 @@ def _load_scenario(rec: Recording, overrides: Mapping[str, str], notes: list[str
         notes.append(f"no scenario attached: using the current packaged scenario {name!r}")
         sc = load_scenario(name, overrides)
         return sc, sc.source
-    except ServiceError as e:
+    except ScenarioError as e:
         raise RecordingError(f"scenario of {rec.path}: {e}") from None
 
 

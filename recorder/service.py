@@ -22,8 +22,8 @@ from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
 from recorder.writer import SessionWriter
+from scenarios.loader import Scenario, load_scenario
 from services.errors import ServiceError
-from services.scenario import Scenario, load_scenario
 from services.shell.bus import WAKE, Bus
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from services.launcher import RunOptions, free_port, run
+from qddhand.launcher import RunOptions, free_port, run
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -76,7 +76,7 @@ def port() -> int:
 def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
     """Start ``qddhand ARGS`` (the venv's interpreter) in the background."""
     return subprocess.Popen(
-        [sys.executable, "-m", "services", *args],
+        [sys.executable, "-m", "qddhand", *args],
         cwd=REPO,
         env={**os.environ, **(env or {})},
         stdout=subprocess.PIPE,
@@ -218,7 +218,7 @@ def press_recording(tmp_path_factory) -> Path:
         [
             sys.executable,
             "-m",
-            "services",
+            "qddhand",
             "run",
             "press",
             "--record-path",
@@ -244,7 +244,7 @@ def standalone_router(log_path: Path, *args: str, env: dict | None = None):
     endpoint = f"tcp/127.0.0.1:{port}"
     with open(log_path, "wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "services", "service", "router", "--connect", endpoint, *args],
+            [sys.executable, "-m", "qddhand", "service", "router", "--connect", endpoint, *args],
             cwd=REPO,
             env={**os.environ, **(env or {})},
             stdout=log,
@@ -278,8 +278,8 @@ def standalone_router(log_path: Path, *args: str, env: dict | None = None):
 def credentials(tmp_path_factory):
     """Secured-profile credentials of every identity, plus ``guest``: signed by the project
     CA but in no ACL subject."""
-    from services.security import acl
-    from services.security.certs import init_certs
+    from qddhand.certs import init_certs
+    from services.shell.security import acl
 
     d = tmp_path_factory.mktemp("certs")
     init_certs(d, (*acl.IDENTITIES, "guest"))
@@ -289,8 +289,8 @@ def credentials(tmp_path_factory):
 @pytest.fixture(scope="session")
 def foreign(tmp_path_factory):
     """Credentials with the same identity names, signed by another CA."""
-    from services.security import acl
-    from services.security.certs import init_certs
+    from qddhand.certs import init_certs
+    from services.shell.security import acl
 
     d = tmp_path_factory.mktemp("foreign")
     init_certs(d, acl.IDENTITIES)

@@ -14,9 +14,9 @@ from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
+from scenarios.loader import load_scenario
 from services.coordinator.controller import Coordinator
 from services.errors import ConfigError
-from services.scenario import load_scenario
 from services.shell.bus import Bus, Inbox, Publisher, Queryable
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input

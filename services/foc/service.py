@@ -12,8 +12,8 @@ import time
 
 from proto import keys
 from proto import messages as m
+from scenarios.loader import Scenario, load_scenario
 from services.foc.board import FocBoard
-from services.scenario import Scenario, load_scenario
 from services.shell.bus import Bus, Inbox, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input

@@ -15,11 +15,11 @@ import time
 from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
+from scenarios.loader import Scenario, load_scenario
 from services.errors import ConfigError
 from services.physics.judge import Judge, make_judge
 from services.physics.world import HandWorld, WorldTruth
 from services.physics.world_spec import WorldSpec, WorldSpecError
-from services.scenario import Scenario, load_scenario
 from services.shell.bus import Bus, Inbox
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input

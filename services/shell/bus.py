@@ -26,9 +26,9 @@ import zenoh
 from proto import keys
 from proto.errors import ProtoError
 from services.errors import ConfigError, ParticipantLost, ServiceError, Stopping, WaitTimeout
-from services.security import profile
 from services.shell.config import ServiceConfig
 from services.shell.log import ServiceLog
+from services.shell.security import profile
 
 WAKE = b"qdd-wake"
 _ALARM_PERIOD_S = 0.02

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+from scenarios.errors import ScenarioError
 from services.errors import ParticipantLost, ServiceError, Stopping, WaitTimeout
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
@@ -35,7 +36,7 @@ def run_service(
     except WaitTimeout as e:
         log.error(str(e))
         code = EXIT_TIMEOUT
-    except ServiceError as e:
+    except (ServiceError, ScenarioError) as e:
         log.error(str(e))
         code = EXIT_ERROR
     else:

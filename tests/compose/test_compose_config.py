@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from test_compose_topology import ENV as TOPOLOGY_ENV
 
-from services.topology import load_topology
+from qddhand.topology import load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "docker-e2e"

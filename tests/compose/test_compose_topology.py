@@ -1,7 +1,7 @@
 """compose.yaml as Docker Compose reads it and as the local launcher reads it: one topology.
 
 Pure (no Docker, no compose binary): the YAML is read here independently of
-services.topology (merge keys resolved by the YAML loader, as Compose does) and compared with
+qddhand.topology (merge keys resolved by the YAML loader, as Compose does) and compared with
 ``load_topology``; then the Docker-only parts (host network, init, healthchecks, depends_on,
 the recordings volume, the build) are checked against what the launcher and the CLI expect.
 """
@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from services import cli
+from qddhand import cli
+from qddhand.topology import default_compose_path, interpolate, load_topology
 from services.shell import config as cfgmod
-from services.topology import default_compose_path, interpolate, load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"
@@ -146,7 +146,7 @@ def test_dockerignore_keeps_secrets_and_clutter_out() -> None:
     ]
     assert lines[0] == "*", "allow-list: ignore everything, then let the sources in"
     allowed = {ln[1:].rstrip("/") for ln in lines if ln.startswith("!")}
-    assert {"pyproject.toml", "proto", "services", "recorder", "scenarios"} <= allowed
+    assert {"pyproject.toml", "proto", "services", "recorder", "scenarios", "qddhand"} <= allowed
     assert not allowed & {"tests", "recordings", "logs", ".venv", "certs", ".git"}
     for pat in ("**/certs", "**/*.pem", "**/*.key"):
         assert pat in lines

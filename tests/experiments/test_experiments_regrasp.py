@@ -6,10 +6,10 @@ import pytest
 from conftest import run_scenario
 
 from proto import messages as msg
+from scenarios.loader import load_scenario
 from services.coordinator.task_regrasp import palm_regrasp_schedule
 from services.coordinator.tasks import make_task
 from services.physics.judge import make_judge
-from services.scenario import load_scenario
 
 REPEATS = 5
 

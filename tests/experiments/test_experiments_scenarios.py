@@ -10,11 +10,11 @@ from conftest import run_scenario as stack_run
 
 from hand_model.params import DEFAULT_PARAMS
 from proto import keys
-from services.batch import run_batch, sample_overrides, wilson_interval
-from services.experiments.force_plot import plot, stages
+from qddhand.batch import run_batch, sample_overrides, wilson_interval
+from qddhand.force_plot import plot, stages
+from scenarios.loader import load_scenario
 from services.physics.world import HandWorld
 from services.physics.world_spec import WorldSpec, WorldSpecError
-from services.scenario import load_scenario
 
 
 def run_scenario(name, hand_id, tmp_path, *sets):

@@ -13,11 +13,11 @@ import zenoh
 from conftest import standalone_router
 
 from proto import keys
+from qddhand.launcher import free_port
 from recorder import synthetic
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.replay import replay
-from services.launcher import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 

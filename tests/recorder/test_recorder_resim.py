@@ -15,8 +15,8 @@ from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.resim import resim
 from recorder.writer import SessionWriter
+from scenarios.loader import load_scenario, scenario_dir
 from services.coordinator.controller import Coordinator
-from services.scenario import load_scenario, scenario_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -9,12 +9,13 @@ import pytest
 from conftest import REPO
 from cryptography import x509
 
+from qddhand.certs import init_certs
+from qddhand.topology import load_topology
 from services.errors import ConfigError
-from services.security import acl
-from services.security.certs import init_certs, loose_files
-from services.security.profile import settings, tls_endpoints
 from services.shell.config import resolve
-from services.topology import load_topology
+from services.shell.security import acl
+from services.shell.security.credentials import loose_files
+from services.shell.security.profile import settings, tls_endpoints
 
 
 def puts_allowed(ac: dict, ident: str) -> set[str]:

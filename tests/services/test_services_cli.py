@@ -1,4 +1,4 @@
-"""services.cli.main: --help everywhere, one-line errors for user mistakes, listing commands.
+"""qddhand.cli.main: --help everywhere, one-line errors for user mistakes, listing commands.
 
 Only paths that finish before any service or Zenoh session starts are exercised here.
 """
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from services import cli
+from qddhand import cli
 
 
 @pytest.fixture(autouse=True)

@@ -11,9 +11,9 @@ from test_services_cores import DT, _coordinator, _encoders
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import messages as m
+from qddhand.status import StackView
 from services.foc.board import FocBoard
 from services.shell.health import InputStats, admit_input, percentiles_us
-from services.status import StackView
 
 MS = 1_000_000
 

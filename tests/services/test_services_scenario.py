@@ -1,4 +1,4 @@
-"""services.scenario: packaged scenarios, --set overrides and every refusal."""
+"""scenarios.loader: packaged scenarios, --set overrides and every refusal."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from services import scenario as sc
-from services.errors import ConfigError
+from scenarios import loader as sc
+from scenarios.errors import ScenarioError
 
 NAMES = [n for n, _ in sc.list_scenarios()]
 
@@ -32,7 +32,7 @@ def _file(tmp_path: Path, text: str, name: str = "mini.toml") -> str:
 
 
 def _error(name_or_path: str, overrides: dict | None = None) -> str:
-    with pytest.raises(ConfigError) as ei:
+    with pytest.raises(ScenarioError) as ei:
         sc.load_scenario(name_or_path, overrides)
     msg = str(ei.value)
     assert "\n" not in msg

@@ -1,4 +1,4 @@
-"""services.topology: compose.yaml read as the launcher's topology, with interpolation."""
+"""qddhand.topology: compose.yaml read as the launcher's topology, with interpolation."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from services import topology as t
+from qddhand import topology as t
 from services.errors import ConfigError
 
 EXPECTED = {"router", "recorder", "physics", "foc0", "foc1", "coordinator"}

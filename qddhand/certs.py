@@ -22,10 +22,9 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from services.errors import ConfigError
+from services.shell.security.credentials import USERS
 
 CA_DAYS, LEAF_DAYS = 3650, 825
-USERS = "users.txt"
-_SECRET_SUFFIXES = (".key", ".password")
 
 
 def _write(path: Path, data: bytes, secret: bool) -> None:
@@ -145,13 +144,3 @@ def init_certs(
     users = [f"{p.stem}:{p.read_text().strip()}" for p in sorted(d.glob("*.password")) if p.stem]
     _write(d / USERS, ("\n".join(users) + "\n").encode(), secret=True)
     return missing
-
-
-def loose_files(directory: str | Path) -> list[str]:
-    """Secret files of the directory that other users could read (should be none)."""
-    d = Path(directory)
-    bad = []
-    for p in sorted(d.iterdir()):
-        if (p.suffix in _SECRET_SUFFIXES or p.name == USERS) and p.stat().st_mode & 0o077:
-            bad.append(p.name)
-    return bad

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from services.security import acl
-from services.security.certs import init_certs, loose_files
+from qddhand.certs import init_certs
+from services.shell.security import acl
+from services.shell.security.credentials import loose_files
 
 
 def cmd_init(a: argparse.Namespace) -> int:

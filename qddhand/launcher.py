@@ -27,10 +27,10 @@ import zenoh
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
+from qddhand.topology import ServiceSpec, load_topology
 from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
-from services.topology import ServiceSpec, load_topology
 
 EXIT_PASS, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
 
@@ -80,7 +80,7 @@ class Stack:
     def start(self, spec: ServiceSpec) -> subprocess.Popen:
         cmd = list(spec.command)
         if cmd[0] == "qddhand":
-            cmd = [sys.executable, "-m", "services", *cmd[1:]]
+            cmd = [sys.executable, "-m", "qddhand", *cmd[1:]]
         env = {
             **self.env,
             **spec.environment,

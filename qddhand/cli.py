@@ -12,9 +12,10 @@ import sys
 from collections.abc import Callable, Sequence
 
 from recorder.errors import RecordingError
+from scenarios.errors import ScenarioError
 from services.errors import ServiceError
-from services.security.profile import AUTHS, PROFILES
 from services.shell import config as cfgmod
+from services.shell.security.profile import AUTHS, PROFILES
 
 SERVICES = ("router", "physics", "foc", "coordinator", "recorder")
 # the service options a client tool takes (which stack, and how to authenticate to it)
@@ -44,8 +45,8 @@ def cmd_service(a: argparse.Namespace) -> int:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from services import launcher
-    from services.scenario import load_scenario
+    from qddhand import launcher
+    from scenarios.loader import load_scenario
 
     sets = tuple(a.set or ())
     load_scenario(a.scenario, dict(s.split("=", 1) for s in sets if "=" in s))  # fail early
@@ -81,7 +82,7 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(a: argparse.Namespace) -> int:
-    from services.scenario import list_scenarios
+    from scenarios.loader import list_scenarios
 
     rows = list_scenarios()
     width = max((len(n) for n, _ in rows), default=4)
@@ -109,7 +110,7 @@ def cmd_params(a: argparse.Namespace) -> int:
 
 
 def cmd_health(a: argparse.Namespace) -> int:
-    from services.probe import check_health
+    from qddhand.probe import check_health
 
     cfg = cfgmod.resolve("probe", a)
     ok, detail = check_health(cfg, a.name, a.timeout)
@@ -118,7 +119,7 @@ def cmd_health(a: argparse.Namespace) -> int:
 
 
 def cmd_status(a: argparse.Namespace) -> int:
-    from services.status import status
+    from qddhand.status import status
 
     return status(cfgmod.resolve("probe", a), a.once, a.interval)
 
@@ -223,11 +224,11 @@ def build_parser() -> argparse.ArgumentParser:
     cfgmod.add_arguments(s, names=TOOL_OPTIONS)
     s.set_defaults(fn=cmd_status)
 
+    from qddhand.batch import add_command as add_batch
+    from qddhand.certs_command import add_command as add_certs
+    from qddhand.control import add_command as add_control
+    from qddhand.force_plot import add_command as add_force_plot
     from recorder.cli import add_commands
-    from services.batch import add_command as add_batch
-    from services.control import add_command as add_control
-    from services.experiments.force_plot import add_command as add_force_plot
-    from services.security.commands import add_command as add_certs
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)
@@ -241,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
-    except (ServiceError, RecordingError) as e:
+    except (ServiceError, RecordingError, ScenarioError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

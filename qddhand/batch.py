@@ -29,8 +29,8 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from scenarios.loader import load_scenario
 from services.errors import ConfigError
-from services.scenario import load_scenario
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -94,7 +94,7 @@ def run_batch(
     progress: Callable[[int, int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run ``trials`` randomised trials; returns the JSON-able summary (see module doc)."""
-    from services.launcher import RunOptions, run
+    from qddhand.launcher import RunOptions, run
 
     base = dict(s.split("=", 1) for s in sets)
     sc = load_scenario(scenario, base)

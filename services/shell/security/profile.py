@@ -5,7 +5,7 @@ service is a client of the router: peer-to-peer links would bypass the router's 
 control (DESIGN.md section 9). Authentication is ``mtls`` (the project CA signs one
 certificate per identity; the common name is the identity) or ``userpass`` (TLS checks the
 router's certificate; the client proves its identity with a user name and password).
-The router enforces :func:`services.security.acl.access_control`.
+The router enforces :func:`services.shell.security.acl.access_control`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from services.errors import ConfigError
-from services.security import acl
-from services.security.certs import USERS, loose_files
+from services.shell.security import acl
+from services.shell.security.credentials import USERS, loose_files
 
 if TYPE_CHECKING:
     from services.shell.config import ServiceConfig

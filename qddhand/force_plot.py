@@ -1,7 +1,7 @@
 """The paper's force / efficiency figure (Fig. Plot1-b) from a force_displacement verdict.
 
 ``qddhand force-plot [SCENARIO ...] [--out PNG]`` (or ``python -m
-services.experiments.force_plot``) runs each press sweep scenario on a local stack (default:
+qddhand.force_plot``) runs each press sweep scenario on a local stack (default:
 press_sweep_k050, press_sweep, press_sweep_k200)
 and plots fingertip force (left axis) and efficiency = force / supply current (right axis)
 against displacement (actual minus desired fingertip position orthogonal to the scale).
@@ -76,7 +76,7 @@ def plot(runs: Sequence[tuple[str, Mapping[str, float]]], path: str | Path, dpi:
 
 
 def run_and_plot(scenarios: Sequence[str], out: str | Path, dpi: int = 130) -> tuple[Path, list]:
-    from services.launcher import RunOptions, run
+    from qddhand.launcher import RunOptions, run
 
     runs, verdicts = [], []
     for name in scenarios:

@@ -24,7 +24,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from services.errors import ConfigError
+from scenarios.errors import ScenarioError
 
 _ALLOWED = {"name", "description", "duration_s", "clock", "world", "task", "success", "random"}
 
@@ -71,12 +71,12 @@ def _path_for(name_or_path: str) -> Path:
     p = Path(name_or_path)
     if p.suffix == ".toml" or "/" in name_or_path:
         if not p.is_file():
-            raise ConfigError(f"scenario file {name_or_path} does not exist")
+            raise ScenarioError(f"scenario file {name_or_path} does not exist")
         return p
     p = scenario_dir() / f"{name_or_path}.toml"
     if not p.is_file():
         known = ", ".join(n for n, _ in list_scenarios())
-        raise ConfigError(f"unknown scenario {name_or_path!r} (known: {known})")
+        raise ScenarioError(f"unknown scenario {name_or_path!r} (known: {known})")
     return p
 
 
@@ -93,52 +93,52 @@ def apply_overrides(raw: dict, overrides: Mapping[str, str]) -> dict:
     for key, text in overrides.items():
         parts = key.split(".")
         if parts[0] not in _ALLOWED:
-            raise ConfigError(f"--set {key}: unknown scenario key {parts[0]!r}")
+            raise ScenarioError(f"--set {key}: unknown scenario key {parts[0]!r}")
         node = out
         for part in parts[:-1]:
             nxt = node.get(part) if isinstance(node, dict) else None
             if nxt is None:
                 nxt = node[part] = {}
             if not isinstance(nxt, dict):
-                raise ConfigError(f"--set {key}: {part!r} is not a table")
+                raise ScenarioError(f"--set {key}: {part!r} is not a table")
             node = nxt
         node[parts[-1]] = _parse_value(text)
     return out
 
 
 def load_scenario(name_or_path: str, overrides: Mapping[str, str] | None = None) -> Scenario:
-    """Load, override and validate a scenario; ConfigError names the offending key."""
+    """Load, override and validate a scenario; ScenarioError names the offending key."""
     path = _path_for(name_or_path)
     try:
         raw = tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"scenario {path}: invalid TOML: {e}") from None
+        raise ScenarioError(f"scenario {path}: invalid TOML: {e}") from None
     raw = apply_overrides(raw, overrides or {})
     unknown = sorted(set(raw) - _ALLOWED)
     if unknown:
-        raise ConfigError(f"scenario {path}: unknown key {unknown[0]!r}")
+        raise ScenarioError(f"scenario {path}: unknown key {unknown[0]!r}")
     clock = raw.get("clock", {})
     if not isinstance(clock, dict):
-        raise ConfigError(f"scenario {path}: [clock] must be a table (dt_s, impedance_every)")
+        raise ScenarioError(f"scenario {path}: [clock] must be a table (dt_s, impedance_every)")
     try:
         duration = float(raw.get("duration_s", 0))
         dt = float(clock.get("dt_s", 0.001))
         every = clock.get("impedance_every", 5)
     except (TypeError, ValueError) as e:
-        raise ConfigError(f"scenario {path}: {e}") from None
+        raise ScenarioError(f"scenario {path}: {e}") from None
     if not 0 < duration <= 3600:
-        raise ConfigError(f"scenario {path}: duration_s must be within (0, 3600] s")
+        raise ScenarioError(f"scenario {path}: duration_s must be within (0, 3600] s")
     if type(every) is not int:
-        raise ConfigError(
+        raise ScenarioError(
             f"scenario {path}: clock.impedance_every must be an integer (got {every!r})"
         )
     if not 1e-5 <= dt <= 0.01:
-        raise ConfigError(f"scenario {path}: clock.dt_s must be within [1e-5, 0.01] s")
+        raise ScenarioError(f"scenario {path}: clock.dt_s must be within [1e-5, 0.01] s")
     if not 1 <= every <= 100:
-        raise ConfigError(f"scenario {path}: clock.impedance_every must be within [1, 100]")
+        raise ScenarioError(f"scenario {path}: clock.impedance_every must be within [1, 100]")
     for table in ("task", "success"):
         if not isinstance(raw.get(table), dict) or "kind" not in raw[table]:
-            raise ConfigError(f"scenario {path}: [{table}] with a kind is required")
+            raise ScenarioError(f"scenario {path}: [{table}] with a kind is required")
     return Scenario(
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),

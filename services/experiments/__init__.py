@@ -1,1 +1,0 @@
-"""Analysis and figures of the paper's experiments (scenarios/*.toml, DESIGN.md section 5)."""
