@@ -36,7 +36,7 @@ x-health: &health
 
 x-service: &service
   image: ${QDD_IMAGE:-qddhand:latest}
-  network_mode: host # loopback Zenoh, no bridge network (see DESIGN.md section 7)
+  network_mode: host # loopback Zenoh, no bridge network (see docs/design.md §7)
   init: true # tini as PID 1 forwards SIGTERM; every service stops cleanly within 1 s
   environment: *env
   stop_grace_period: 3s

@@ -9,5 +9,9 @@ class UnreachableError(HandModelError):
     """A fingertip target lies outside the finger's reachable annulus."""
 
 
-class ParamError(HandModelError):
-    """An invalid, unknown or wrongly typed parameter; the message names the field."""
+class TableError(HandModelError, ValueError):
+    """An invalid value in a table of parameters; the message starts with its dotted path."""
+
+
+class ParamError(TableError):
+    """An invalid, unknown or wrongly typed hand parameter; the message names the field."""

@@ -14,51 +14,21 @@ import dataclasses
 import math
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from hand_model.errors import ParamError
+from hand_model.tables import integer, number, raising, vector
 
 
-def _number(obj: object, name: str) -> float:
-    """Check that field `name` is a finite real number and store it as float."""
-    value = getattr(obj, name)
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ParamError(f"{name} must be a number (got {value!r})")
-    if not math.isfinite(value):
-        raise ParamError(f"{name} must be finite (got {value!r})")
-    object.__setattr__(obj, name, float(value))
-    return float(value)
-
-
-def _positive(obj: object, name: str) -> float:
-    value = _number(obj, name)
-    if value <= 0.0:
-        raise ParamError(f"{name} must be > 0 (got {value})")
+def _field(obj: object, name: str, check: Callable[..., Any] = number, **kw: Any) -> Any:
+    """Check dataclass field ``name`` with a :mod:`hand_model.tables` function (default
+    :func:`~hand_model.tables.number`) and store the checked value (floats, tuples)."""
+    with raising(ParamError):
+        value = check(getattr(obj, name), name, **kw)
+    object.__setattr__(obj, name, value)
     return value
-
-
-def _integer(obj: object, name: str, minimum: int) -> int:
-    value = getattr(obj, name)
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ParamError(f"{name} must be an integer (got {value!r})")
-    if value < minimum:
-        raise ParamError(f"{name} must be >= {minimum} (got {value})")
-    return value
-
-
-def _pair(obj: object, name: str) -> tuple[float, float]:
-    """Check that field `name` holds exactly two finite numbers; store it as a float tuple."""
-    value = getattr(obj, name)
-    if isinstance(value, str) or not isinstance(value, tuple | list) or len(value) != 2:
-        raise ParamError(f"{name} must be a sequence of 2 numbers (got {value!r})")
-    for item in value:
-        if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
-            raise ParamError(f"{name} must hold finite numbers (got {value!r})")
-    pair = (float(value[0]), float(value[1]))
-    object.__setattr__(obj, name, pair)
-    return pair
 
 
 @dataclass(frozen=True)
@@ -104,8 +74,8 @@ class MotorParams:
     max_winding_c: float = 120.0  # degC: zero current at and above (enamel class-B margin)
 
     def __post_init__(self) -> None:
-        _positive(self, "kv_rpm_per_v")
-        _integer(self, "pole_pairs", 1)
+        _field(self, "kv_rpm_per_v", positive=True)
+        _field(self, "pole_pairs", integer, minimum=1)
         for name in (
             "phase_resistance_ohm",
             "phase_inductance_h",
@@ -113,23 +83,21 @@ class MotorParams:
             "current_limit_a",
             "bus_voltage_v",
             "current_bandwidth_hz",
+            "thermal_resistance_k_per_w",
+            "thermal_capacitance_j_per_k",
         ):
-            _positive(self, name)
-        for name in ("thermal_resistance_k_per_w", "thermal_capacitance_j_per_k"):
-            _positive(self, name)
-        _number(self, "ambient_c")
+            _field(self, name, positive=True)
         if (
-            not _number(self, "ambient_c")
-            < _number(self, "derate_start_c")
-            < _number(self, "max_winding_c")
+            not _field(self, "ambient_c")
+            < _field(self, "derate_start_c")
+            < _field(self, "max_winding_c")
         ):
             raise ParamError(
                 "thermal limits must satisfy ambient_c < derate_start_c < max_winding_c "
                 f"(got {self.ambient_c}, {self.derate_start_c}, {self.max_winding_c})"
             )
-        if _number(self, "quiescent_current_a") < 0.0:
-            raise ParamError(f"quiescent_current_a must be >= 0 (got {self.quiescent_current_a})")
-        _integer(self, "foc_substeps", 1)
+        _field(self, "quiescent_current_a", minimum=0.0)
+        _field(self, "foc_substeps", integer, minimum=1)
 
     @property
     def kt_nm_per_a(self) -> float:
@@ -169,16 +137,14 @@ class FingerParams:
     tip_mass_kg: float = 0.002  # kg, fingertip pad at the end of link 2; chosen
 
     def __post_init__(self) -> None:
-        _positive(self, "link1_m")
-        _positive(self, "link2_m")
-        _positive(self, "link_mass_kg")
-        _positive(self, "tip_mass_kg")
-        _pair(self, "base_xy_m")
+        for name in ("link1_m", "link2_m", "link_mass_kg", "tip_mass_kg"):
+            _field(self, name, positive=True)
+        _field(self, "base_xy_m", vector, n=2)
         side = self.side
         if isinstance(side, bool) or side not in (1, -1):
             raise ParamError(f"side must be +1 or -1 (got {side!r})")
-        lower = _pair(self, "joint_lower_rad")
-        upper = _pair(self, "joint_upper_rad")
+        lower = _field(self, "joint_lower_rad", vector, n=2)
+        upper = _field(self, "joint_upper_rad", vector, n=2)
         for i in range(2):
             if lower[i] >= upper[i]:
                 raise ParamError(
@@ -188,6 +154,12 @@ class FingerParams:
 
 
 N_FINGERS = 2  # the paper's hand; every service and stream is sized by it
+
+
+def finger_index(value: object, path: str) -> int:
+    """A finger number from a table at ``path``: 0 .. N_FINGERS - 1 (1.0 counts as 1: a
+    control request's parameters are all numbers)."""
+    return integer(value, path, minimum=0, maximum=N_FINGERS - 1, whole_floats=True)
 
 
 def _default_fingers() -> tuple[FingerParams, FingerParams]:
@@ -211,11 +183,8 @@ class HandParams:
 
     def __post_init__(self) -> None:
         for name in ("n1", "n2"):
-            if _number(self, name) == 0.0:
-                raise ParamError(f"{name} must be non-zero")
-            if getattr(self, name) < 0.0:
-                raise ParamError(f"{name} must be > 0 (got {getattr(self, name)})")
-        _integer(self, "encoder_cpr", 4)
+            _field(self, name, positive=True)
+        _field(self, "encoder_cpr", integer, minimum=4)
         if not isinstance(self.motor, MotorParams):
             raise ParamError(f"motor must be MotorParams (got {self.motor!r})")
         fingers = self.fingers
@@ -227,10 +196,8 @@ class HandParams:
             if not isinstance(finger, FingerParams):
                 raise ParamError(f"fingers[{i}] must be FingerParams (got {finger!r})")
         object.__setattr__(self, "fingers", tuple(fingers))
-        base = _pair(self, "base_size_m")
-        if min(base) <= 0.0:
-            raise ParamError(f"base_size_m must be > 0 (got {base})")
-        _pair(self, "press_reference_joint_rad")
+        _field(self, "base_size_m", vector, n=2, positive=True)
+        _field(self, "press_reference_joint_rad", vector, n=2)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (tuples as lists), JSON-able, for recording metadata."""

@@ -13,6 +13,7 @@ from proto.errors import ProtoError
 ROOT = "hand"
 _ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _SERVICE = re.compile(r"[a-z][a-z0-9_]{0,31}")
+_FOC = re.compile(r"foc([0-7])")
 
 
 def check_hand_id(hand_id: str) -> str:
@@ -93,6 +94,17 @@ def verdict(hand_id: str) -> str:
 def control(hand_id: str) -> str:
     """The coordinator's control queryable (payload ControlRequest, reply ControlReply)."""
     return f"{hand(hand_id)}/control"
+
+
+def foc_service(finger: int) -> str:
+    """The service name of finger ``finger``'s motor board: ``foc0``, ``foc1``, ..."""
+    return f"foc{int(finger)}"
+
+
+def foc_finger(name: str) -> int | None:
+    """The finger of a motor board's service name (``foc1`` -> 1); None for another name."""
+    match = _FOC.fullmatch(name)
+    return int(match.group(1)) if match else None
 
 
 def _service(name: str) -> str:

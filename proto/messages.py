@@ -1,4 +1,4 @@
-"""Every message type of the wire contract (DESIGN.md section 2), declared once.
+"""Every message type of the wire contract (docs/design.md §2), declared once.
 
 Units are in field names; ``tick`` is the control tick (1 ms FOC period by default) and
 ``t_ns`` the control time in nanoseconds (tick * dt in lockstep, the sender's monotonic clock
@@ -6,6 +6,8 @@ in realtime). Fields named ``wall_*`` are wall-clock readings and are left out o
 """
 
 from __future__ import annotations
+
+import enum
 
 from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, mat, vec
 from proto.message import T_NS, TICK, field, message, record
@@ -15,13 +17,28 @@ NAME = Str(64)
 #: Bound on every physical quantity: refuses absurd values that are finite.
 PHYS = 1e9
 
-# Status bits of EncoderReading.status.
-STATUS_OK = 0
-STATUS_CMD_CLAMPED = 1  # the last command exceeded the current limit and was clamped
-STATUS_CMD_REJECTED = 2  # a malformed command was refused since the last reading
-STATUS_WATCHDOG = 4  # command watchdog tripped: torque forced to zero until re-armed
-STATUS_VOLTAGE_SAT = 8  # the current loop hit the bus voltage limit during the tick
-STATUS_DERATED = 16  # the thermal model derates the current limit (winding too hot)
+
+class Status(enum.IntFlag):
+    """Bits of ``EncoderReading.status`` (a plain int on the wire)."""
+
+    OK = 0
+    CMD_CLAMPED = 1  # the last command exceeded the current limit and was clamped
+    CMD_REJECTED = 2  # a malformed command was refused since the last reading
+    WATCHDOG = 4  # command watchdog tripped: torque forced to zero until re-armed
+    VOLTAGE_SAT = 8  # the current loop hit the bus voltage limit during the tick
+    DERATED = 16  # the thermal model derates the current limit (winding too hot)
+
+
+class EventKind(enum.StrEnum):
+    """Values of ``Event.kind`` (a plain string on the wire)."""
+
+    TASK_START = "task_start"  # coordinator: a task (re)started; its first command re-arms
+    PHASE = "phase"  # coordinator: the task's phase changed, detail "old -> new"
+    CONTROL = "control"  # coordinator: a live control request was accepted
+    FAULT = "fault"  # coordinator: safety stop (a finger's readings stale or gone)
+    STOP = "stop"  # coordinator: the session is over, zero torque
+    WATCHDOG = "watchdog"  # foc: no command in time; physics: a finger's torque expired
+    REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latched watchdog
 
 
 @message("rotor", version=1)

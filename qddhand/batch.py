@@ -29,7 +29,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from scenarios.loader import load_scenario
 from services.errors import ConfigError
 
 
@@ -95,15 +94,19 @@ def run_batch(
 ) -> dict[str, Any]:
     """Run ``trials`` randomised trials; returns the JSON-able summary (see module doc)."""
     from qddhand.launcher import RunOptions, run
+    from qddhand.scenario_check import check_scenario
+    from services.shell.config import resolve
+    from services.shell.params import hand_params
 
     base = dict(s.split("=", 1) for s in sets)
-    sc = load_scenario(scenario, base)
+    params = hand_params(resolve("operator"))  # what the services will load
+    sc = check_scenario(scenario, base, params)
     ranges = sc.raw.get("random", {})
     if not isinstance(ranges, dict):
         raise ConfigError(f"scenario {sc.name}: [random] must be a table")
     plan = [sample_overrides(ranges, seed, i) for i in range(trials)]
-    for ov in plan[:1]:  # fail early on a bad range key
-        load_scenario(scenario, {**dict(s.split("=", 1) for s in ov), **base})
+    for ov in plan[:1]:  # fail early on a bad range key or value
+        check_scenario(scenario, {**dict(s.split("=", 1) for s in ov), **base}, params)
     tag = f"{time.strftime('%Y%m%d-%H%M%S')}_{sc.name}_{uuid.uuid4().hex[:6]}"
     results: list[dict[str, Any] | None] = [None] * trials
     lock = threading.Lock()

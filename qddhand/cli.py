@@ -46,10 +46,12 @@ def cmd_service(a: argparse.Namespace) -> int:
 
 def cmd_run(a: argparse.Namespace) -> int:
     from qddhand import launcher
-    from scenarios.loader import load_scenario
+    from qddhand.scenario_check import check_scenario
+    from services.shell.params import hand_params
 
     sets = tuple(a.set or ())
-    load_scenario(a.scenario, dict(s.split("=", 1) for s in sets if "=" in s))  # fail early
+    overrides = dict(s.split("=", 1) for s in sets if "=" in s)
+    check_scenario(a.scenario, overrides, hand_params(cfgmod.resolve("operator")))
     bad = [s for s in sets if "=" not in s]
     if bad:
         raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")

@@ -21,7 +21,7 @@ from services.errors import ServiceError
 from services.shell.bus import open_session
 from services.shell.config import ServiceConfig
 
-FAULT_KINDS = ("watchdog", "fault", "rearmed")
+FAULT_KINDS = (m.EventKind.WATCHDOG, m.EventKind.FAULT, m.EventKind.REARMED)
 COLUMNS = (
     ("SERVICE", 12),
     ("STATE", 8),

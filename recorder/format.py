@@ -1,4 +1,4 @@
-"""What makes an MCAP file a qddhand recording (DESIGN.md section 6), shared by writer and reader.
+"""What makes an MCAP file a qddhand recording (docs/design.md §6), shared by writer and reader.
 
 - one channel per Zenoh key, topic = the key, message encoding ``msgpack``;
 - one schema per message type, encoding ``jsonschema``, name ``qddhand.<NAME>``, data the

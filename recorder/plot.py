@@ -136,11 +136,11 @@ def _axes_count(panel: str) -> int:
 
 def _events(ax, s: _Series, label: bool) -> None:
     for t, e in s.events:
-        if e.kind in ("task_start",):
+        if e.kind == m.EventKind.TASK_START:
             continue
         ax.axvline(t, color="0.6", lw=0.8, ls=":", zorder=0)
         if label:
-            text = e.detail if e.kind == "phase" else f"{e.kind}: {e.detail}"
+            text = e.detail if e.kind == m.EventKind.PHASE else f"{e.kind}: {e.detail}"
             ax.annotate(
                 text[:40],
                 (t, 1.0),

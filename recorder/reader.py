@@ -1,7 +1,7 @@
 """Reading recordings: ``open_recording(path)`` checks the file and returns a :class:`Recording`.
 
 Only complete files are opened (``make_reader``, which raises at once on a truncated file:
-DESIGN.md section 9); a truncated one raises :class:`RecordingError` pointing to
+docs/design.md §9); a truncated one raises :class:`RecordingError` pointing to
 ``qddhand recover``, which salvages its complete chunks (recorder.salvage).
 """
 

@@ -1,4 +1,4 @@
-"""Replay: republish a recording onto Zenoh (DESIGN.md section 6).
+"""Replay: republish a recording onto Zenoh (docs/design.md §6).
 
 Messages go out in log-time (control-time) order with their recorded relative timing
 scaled by ``rate`` (1.0 = physical time; ``rate=None`` = as fast as possible), on the same
@@ -8,7 +8,7 @@ unchanged, so a subscriber cannot tell a replay from the live session (``tick`` 
 they are data. Liveliness tokens are not recorded, so none is replayed.
 
 One Zenoh session (client mode, multicast scouting off), closed on every path including
-Ctrl-C: a zenoh-python process that exits with a session open hangs (DESIGN.md section 9).
+Ctrl-C: a zenoh-python process that exits with a session open hangs (docs/design.md §9).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Re-simulation: run the *current* coordinator on a recording's encoder inputs and diff its
-torque commands against the recorded ones (DESIGN.md section 6).
+torque commands against the recorded ones (docs/design.md §6).
 
 The coordinator is rebuilt from what the recording says about its session: the scenario
 TOML attached to the file (so a later edit of ``scenarios/NAME.toml`` does not change the
@@ -251,8 +251,8 @@ def resim(
     tolerance_nm: float = 0.0,
 ) -> ResimResult:
     """Re-run the coordinator on ``path``'s encoder readings; see the module docstring."""
+    from hand_model.params import N_FINGERS
     from services.coordinator.controller import Coordinator
-    from services.coordinator.tasks import N_FINGERS
 
     if not (isinstance(tolerance_nm, int | float) and math.isfinite(tolerance_nm)) or (
         tolerance_nm < 0

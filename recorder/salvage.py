@@ -1,4 +1,4 @@
-"""Salvaging a truncated recording (the Python mcap library has no recover: DESIGN.md §6).
+"""Salvaging a truncated recording (the Python mcap library has no recover: docs/design.md §6).
 
 The file is read front to back with mcap's ``StreamReader`` (what ``NonSeekingReader``
 wraps; used directly here to count chunks and check each chunk's CRC) over the prefix of

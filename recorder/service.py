@@ -1,7 +1,7 @@
-"""recorder service: every message of one hand into one MCAP file (DESIGN.md section 6).
+"""recorder service: every message of one hand into one MCAP file (docs/design.md §6).
 
 One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python callback per
-message: DESIGN.md section 9); the liveliness token is declared after it, so physics (which
+message: docs/design.md §9); the liveliness token is declared after it, so physics (which
 waits for the recorder) starts only once the recorder is subscribed. The file is flushed
 every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
 ``DRAIN_S``) or when every watched service seen alive is gone and the verdict arrived (or
@@ -16,6 +16,7 @@ from pathlib import Path
 
 import zenoh
 
+from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
@@ -30,7 +31,7 @@ from services.shell.health import HealthReporter, LoopStats
 from services.shell.log import ServiceLog
 from services.shell.params import hand_params
 
-WATCHED = frozenset({"physics", "foc0", "foc1", "coordinator"})
+WATCHED = frozenset({"physics", *map(keys.foc_service, range(N_FINGERS)), "coordinator"})
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone

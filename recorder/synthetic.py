@@ -39,7 +39,7 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
                     (0.0, 0.0),
                     0.5,
                     (25.0, 25.0),
-                    m.STATUS_OK,
+                    m.Status.OK,
                 ),
             )
             yield keys.applied(h, f), m.AppliedTorque(k, t, f, (0.01, -0.01))

@@ -11,10 +11,10 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.params import HandParams
+from hand_model.params import N_FINGERS, HandParams
 from proto import messages as m
 from services.coordinator.impedance import ImpedanceCore
-from services.coordinator.tasks import N_FINGERS, Task, make_task
+from services.coordinator.tasks import Task, make_task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -34,7 +34,9 @@ class Coordinator:
         self.stopped = False  # after a `stop` request: zero torque until a new task is set
         self.pending: list[m.Event] = []
 
-    def _event(self, tick: int, t_ns: int, kind: str, detail: str, finger: int = -1) -> m.Event:
+    def _event(
+        self, tick: int, t_ns: int, kind: m.EventKind, detail: str, finger: int = -1
+    ) -> m.Event:
         return m.Event(
             tick=tick, t_ns=t_ns, source="coordinator", kind=kind, finger=finger, detail=detail
         )
@@ -54,11 +56,13 @@ class Coordinator:
         if not self.started:
             self.task.begin(t_s, est)
             self.started = True
-            events.append(self._event(tick, t_ns, "task_start", f"task {self.task.name}"))
+            events.append(self._event(tick, t_ns, m.EventKind.TASK_START, f"task {self.task.name}"))
         phase = self.task.phase
         goals = self.task.goals(t_s, est)
         if self.task.phase != phase:
-            events.append(self._event(tick, t_ns, "phase", f"{phase} -> {self.task.phase}"))
+            events.append(
+                self._event(tick, t_ns, m.EventKind.PHASE, f"{phase} -> {self.task.phase}")
+            )
         grav, down = self.task.gravity_comp, self.task.down_hand
         taus = [
             (0.0, 0.0) if self.stopped else self.core.torques(f, est[f], goals[f], grav, down)
@@ -85,9 +89,15 @@ class Coordinator:
         )
         return StepOutput(commands, state, events)
 
-    def halt(self, tick: int, reason: str, t_ns: int | None = None, kind: str = "fault") -> None:
+    def halt(
+        self,
+        tick: int,
+        reason: str,
+        t_ns: int | None = None,
+        kind: m.EventKind = m.EventKind.FAULT,
+    ) -> None:
         """Safety stop: zero torque on every finger from the next step; an event (``kind``:
-        ``fault``, or ``stop`` at the end of a session) says why."""
+        ``FAULT``, or ``STOP`` at the end of a session) says why."""
         self.stopped = True
         t_ns = round(tick * self.dt_s * 1e9) if t_ns is None else t_ns
         self.pending.append(self._event(tick, t_ns, kind, f"task stopped: {reason}"))
@@ -111,5 +121,5 @@ class Coordinator:
                 detail = "stop: zero torque until a new task is set"
         except ValueError as e:
             return m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
-        self.pending.append(self._event(tick, t_ns, "control", detail))
+        self.pending.append(self._event(tick, t_ns, m.EventKind.CONTROL, detail))
         return m.ControlReply(tick=tick, t_ns=t_ns, accepted=True, reason=detail)

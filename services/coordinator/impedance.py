@@ -112,14 +112,3 @@ class ImpedanceCore:
         peak = max(abs(tau_q[0]), abs(tau_q[1]))
         scale = self.torque_limit_nm / peak if peak > self.torque_limit_nm else 1.0
         return (float(tau_q[0] * scale), float(tau_q[1] * scale))
-
-
-def pair(v: Sequence[float], what: str) -> tuple[float, float]:
-    """A validated pair of finite floats from task parameters."""
-    try:
-        a, b = (float(x) for x in v)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be a pair of numbers (got {v!r})") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise ValueError(f"{what} must be finite (got {v!r})")
-    return (a, b)

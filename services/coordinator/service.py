@@ -1,169 +1,126 @@
-"""coordinator service: impedance control and task state machines at the impedance rate.
+"""coordinator service: impedance control and task state machines, as a node.
 
-Lockstep: at every impedance tick k (k % impedance_every == 0) wait encoder(k) of every
-finger, answer pending control queries, publish torque command(k) per finger (acting from
-k+1), the coordinator state and any events. Subscribes to encoder readings only.
+Each step (every ``impedance_every`` ticks, from every finger's encoder reading of that
+tick): answer pending control queries, run :meth:`Coordinator.step`, publish one torque
+command per finger (acting from k+1), the coordinator state and any events. Realtime adds
+the stale-input stop and the zero-torque end of session (docs/design.md §8).
 """
 
 from __future__ import annotations
-
-import dataclasses
-import time
 
 from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
-from scenarios.loader import load_scenario
-from services.coordinator.controller import Coordinator
+from scenarios.loader import Scenario, load_scenario
+from services.coordinator.controller import Coordinator, StepOutput
 from services.errors import ConfigError
-from services.shell.bus import Bus, Inbox, Publisher, Queryable
+from services.shell.bus import Bus, Queryable
 from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
-from services.shell.lockstep import TickCollector
+from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.pacer import Pacer, apply_realtime_policy
+from services.shell.node import Input, Tick
 from services.shell.params import hand_params
 
-FOCS = [f"foc{f}" for f in range(N_FINGERS)]
 
-
-@dataclasses.dataclass
-class CoordinatorIo:
-    encoders: Inbox
-    control: Queryable
-    commands: list[Publisher]
-    state: Publisher
-    events: Publisher
-    stats: LoopStats
-    inputs: InputStats
-    health: HealthReporter
-    period_s: float
-
-
-def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
-    params = hand_params(cfg)
-    scenario = load_scenario(cfg.scenario, cfg.overrides())
-    h = cfg.hand_id
-    try:
-        coordinator = Coordinator(params, scenario.task, scenario.dt_s)
-    except ValueError as e:
-        raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
-    period = scenario.dt_s * scenario.impedance_every
-    stats = LoopStats(deadline_s=period * 1.5 if cfg.clock == "realtime" else None)
-    inputs = InputStats()
-    io = CoordinatorIo(
-        encoders=bus.inbox(keys.encoder_all(h), m.EncoderReading, sources=FOCS, capacity=4096),
-        control=bus.queryable(keys.control(h)),
-        commands=[bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)],
-        state=bus.publisher(keys.state(h)),
-        events=bus.publisher(keys.event(h, "coordinator")),
-        stats=stats,
-        inputs=inputs,
-        health=HealthReporter(bus, stats, inputs=inputs),
-        period_s=period,
-    )
-    bus.declare_token()
-    log.info("running", task=coordinator.task.name, clock=cfg.clock, period_s=period)
-    if cfg.clock == "realtime":
-        realtime(cfg, bus, log, coordinator, io)
-    else:
-        lockstep(bus, log, coordinator, io, scenario)
-    n = scenario.n_ticks
-    io.health.poll(n, n * scenario.dt_ns, state="done", force=True)
-
-
-def answer_queries(
-    bus: Bus, coordinator: Coordinator, io: CoordinatorIo, tick: int, t_ns: int
-) -> None:
-    """Reply to pending control queries (applied at this step)."""
-    key = io.control.key
-    for query in io.control.drain():
-        try:
-            req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
-            reply = coordinator.request(tick, req, t_ns)
-        except ProtoError as e:
-            bus.reject(key, e)
-            reply = m.ControlReply(tick=tick, t_ns=t_ns, accepted=False, reason=str(e))
-        query.reply(key, reply.encode())
-        query.drop()
-
-
-def publish(log: ServiceLog, io: CoordinatorIo, out) -> None:
-    for f, c in enumerate(out.commands):
-        io.commands[f].put(c)
-    io.state.put(out.state)
-    for e in out.events:
-        io.events.put(e)
-        log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
-
-
-def lockstep(
-    bus: Bus, log: ServiceLog, coordinator: Coordinator, io: CoordinatorIo, scenario
-) -> None:
-    """At every impedance tick k wait encoder(k) of every finger; command(k) acts from k+1."""
-    every = scenario.impedance_every
-    encoders = TickCollector(
-        io.encoders,
-        range(N_FINGERS),
-        horizon=4 * every,
-        count_stale=False,
-        source_of=dict(enumerate(FOCS)),
-        first_timeout_s=bus.cfg.startup_timeout_s + bus.cfg.timeout_s,  # after the barrier
-    )
-    for k in range(0, scenario.n_ticks, every):
-        encs = encoders.collect(k)
-        answer_queries(bus, coordinator, io, k, encs[0].t_ns)
-        publish(log, io, coordinator.step(k, encs))
-        io.stats.mark(time.monotonic())
-        io.health.poll(k, encs[0].t_ns)
-
-
-def realtime(
-    cfg: ServiceConfig, bus: Bus, log: ServiceLog, coordinator: Coordinator, io: CoordinatorIo
-) -> None:
-    """Paced at the impedance period with the newest encoder reading of every finger (stale
-    or future t_ns refused: :class:`InputStats`). A finger whose readings are older than
+class CoordinatorNode:
+    """The control loop under either clock. A finger whose newest reading is older than
     ``stale_s`` or whose foc vanished stops the task: zero torque on every finger and an
     event saying why; ``set_task`` restarts it. When the session is over (physics ended or
     vanished, or a stop signal) a last step commands zero torque with a ``stop`` event, so
     the boards are left at rest rather than to their watchdogs."""
-    pacer = Pacer(io.period_s, io.stats)
-    apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
-    latest: list = [None] * N_FINGERS
-    t0 = time.monotonic()
-    while True:
-        now = pacer.wait()
-        tick = round((now - t0) / coordinator.dt_s)
-        readings = io.encoders.drain()
-        t_ns = time.monotonic_ns()  # after the drain: nothing drained is newer than it
-        for e in readings:
-            if e.finger < N_FINGERS and admit_input(bus, io.inputs, io.encoders.key, e, t_ns):
-                latest[e.finger] = e
-        answer_queries(bus, coordinator, io, tick, t_ns)
-        if bus.stop.is_set():
-            ended = bus.stop_reason or "stop requested"
-        else:
-            ended = "physics ended the session" if bus.ended_by("physics") else ""
-        if ended:
-            log.info("session over: zero torque", reason=ended)
-            coordinator.halt(tick, ended, t_ns, kind="stop")
-        if None in latest:
-            if ended:
-                return
-            continue
+
+    steps = None
+    ends_with = "physics"
+    stop_ends_session = True
+
+    def __init__(
+        self, bus: Bus, log: ServiceLog, ctl: Coordinator, scenario: Scenario, stale_s: float
+    ) -> None:
+        h = bus.cfg.hand_id
+        self.name, self.log, self.bus, self.ctl, self.stale_s = bus.name, log, bus, ctl, stale_s
+        self.period_ticks = scenario.impedance_every
+        self.focs = tuple(keys.foc_service(f) for f in range(N_FINGERS))
+        self.inputs = (
+            Input(
+                "encoder",
+                keys.encoder_all(h),
+                m.EncoderReading,
+                tuple(range(N_FINGERS)),
+                dict(enumerate(self.focs)),
+                every=scenario.impedance_every,
+                sampled=True,
+                after_barrier=True,
+                capacity=4096,
+            ),
+        )
+        self.control: Queryable = bus.queryable(keys.control(h))
+        self.commands = [bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)]
+        self.state = bus.publisher(keys.state(h))
+        self.events = bus.publisher(keys.event(h, "coordinator"))
+
+    def start(self, tick: Tick) -> None:
+        pass
+
+    def finish(self, tick: Tick) -> None:
+        pass
+
+    def _answer_queries(self, tick: Tick) -> None:
+        """Reply to pending control queries (applied at this step)."""
+        key = self.control.key
+        for query in self.control.drain():
+            try:
+                req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
+                reply = self.ctl.request(tick.k, req, tick.t_ns)
+            except ProtoError as e:
+                self.bus.reject(key, e)
+                reply = m.ControlReply(tick=tick.k, t_ns=tick.t_ns, accepted=False, reason=str(e))
+            query.reply(key, reply.encode())
+            query.drop()
+
+    def _publish(self, out: StepOutput) -> None:
+        for f, c in enumerate(out.commands):
+            self.commands[f].put(c)
+        self.state.put(out.state)
+        for e in out.events:
+            self.events.put(e)
+            self.log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
+
+    def _faults(self, tick: Tick, latest: list[m.EncoderReading]) -> list[str]:
+        """Why the task must stop: a finger's foc vanished or its readings are stale."""
+        why = []
+        for foc, e in zip(self.focs, latest, strict=True):
+            age_s = (tick.t_ns - e.t_ns) * 1e-9
+            if foc in tick.lost:
+                why.append(f"{foc} vanished")
+            elif age_s > self.stale_s:
+                why.append(f"{foc} readings {age_s * 1e3:.0f} ms old")
+        return why
+
+    def step(self, tick: Tick) -> str:
+        latest = tick.latest["encoder"]
+        self._answer_queries(tick)
+        if tick.ending:
+            self.ctl.halt(tick.k, tick.ending, tick.t_ns, kind=m.EventKind.STOP)
+        if None in latest:  # realtime: not every finger has reported yet
+            return "running"
         for e in latest:
-            io.inputs.used(e.t_ns, t_ns)
-        why = [
-            f"foc{f} vanished"
-            if f"foc{f}" in bus.lost
-            else f"foc{f} readings {age * 1e3:.0f} ms old"
-            for f, age in enumerate((t_ns - e.t_ns) * 1e-9 for e in latest)
-            if f"foc{f}" in bus.lost or age > cfg.stale_s
-        ]
-        if why and not coordinator.stopped:
-            coordinator.halt(tick, "; ".join(why), t_ns)
-        publish(log, io, coordinator.step(tick, latest, t_ns))
-        io.health.poll(tick, t_ns, state="fault" if why else "running")
-        if ended:
-            return
+            tick.used(e.t_ns)
+        why = self._faults(tick, latest)
+        if why and not self.ctl.stopped:
+            self.ctl.halt(tick.k, "; ".join(why), tick.t_ns)
+        self._publish(self.ctl.step(tick.k, latest, tick.t_ns))
+        return "fault" if why else "running"
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    try:
+        ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s)
+    except ValueError as e:
+        raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
+    node = CoordinatorNode(bus, log, ctl, scenario, cfg.stale_s)
+    driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
+    bus.declare_token()
+    log.info("running", task=ctl.task.name, clock=cfg.clock, period_s=driver.period_s)
+    driver.run()

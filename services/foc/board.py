@@ -47,7 +47,7 @@ class FocBoard:
         self.counts: list[int] | None = None
         self.velocity = [0.0, 0.0]
         self.torque_cmd = (0.0, 0.0)
-        self.status = m.STATUS_OK
+        self.status = m.Status.OK
 
     def read_encoders(self, rotor_angle_rad: Sequence[float], dt_s: float) -> tuple[int, int]:
         """Sample both encoders; returns multi-turn counts and updates the velocity estimate.
@@ -80,14 +80,14 @@ class FocBoard:
             cmd = self.torque_cmd[i]
             if abs(cmd) > lim:
                 cmd = math.copysign(lim, cmd)
-                self.status |= m.STATUS_CMD_CLAMPED
+                self.status |= m.Status.CMD_CLAMPED
                 if lim < self.torque_limit_nm:
-                    self.status |= m.STATUS_DERATED
+                    self.status |= m.Status.DERATED
             d.set_torque(cmd)
 
     def refuse(self) -> None:
         """Note a refused command; the last valid one stays in force."""
-        self.status |= m.STATUS_CMD_REJECTED
+        self.status |= m.Status.CMD_REJECTED
 
     def run_tick(
         self, rotor_angle_rad: Sequence[float], rotor_velocity_rad_s: Sequence[float], tick_s: float
@@ -123,5 +123,5 @@ class FocBoard:
             winding_temp_c=(self.thermal[0].temperature_c, self.thermal[1].temperature_c),
             status=self.status,
         )
-        self.status = m.STATUS_OK
+        self.status = m.Status.OK
         return msg

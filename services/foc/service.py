@@ -1,154 +1,140 @@
-"""foc service (``--finger N``): the stand-in for one finger's motor board.
+"""foc service (``--finger N``): the stand-in for one finger's motor board, as a node.
 
-Lockstep at tick k: wait rotor(k); sample encoder(k); if k-1 was an impedance tick, wait
-torque command(k-1); run the electrical sub-steps over [k, k+1); publish applied(k), then
-encoder(k) (DESIGN.md section 3; the order only shortens physics' critical path).
+Each step (every tick): sample encoder(k) from rotor(k), take the torque commands received
+(lockstep: command(k-1) after an impedance tick), run the electrical sub-steps over
+[k, k+1), publish applied(k), then encoder(k) (docs/design.md §3: applied first shortens
+physics' critical path). Realtime adds the command watchdog (docs/design.md §8).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import time
+import math
 
 from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
 from services.foc.board import FocBoard
-from services.shell.bus import Bus, Inbox, Publisher
+from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
-from services.shell.lockstep import TickCollector
+from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.pacer import Pacer, apply_realtime_policy
+from services.shell.node import Input, Tick
 from services.shell.params import hand_params
 
 
-@dataclasses.dataclass
-class BoardIo:
-    """The board's streams: what it reads and what it publishes."""
+class BoardNode:
+    """One board under either clock. ``watchdog_s`` (realtime): no accepted command for
+    that long drops both motors to zero torque and latches a fault until a command with
+    ``arm`` set; a trip and a re-arm are events. None (lockstep) disables it."""
 
-    rotors: Inbox
-    commands: Inbox
-    encoder: Publisher
-    applied: Publisher
-    events: Publisher
-    stats: LoopStats
-    inputs: InputStats
-    health: HealthReporter
-    dt_s: float
+    period_ticks = 1
+    steps = None
+    ends_with = "physics"
+    stop_ends_session = False
+
+    def __init__(
+        self,
+        bus: Bus,
+        log: ServiceLog,
+        board: FocBoard,
+        scenario: Scenario,
+        watchdog_s: float | None,
+    ) -> None:
+        f, h = board.finger, bus.cfg.hand_id
+        self.name, self.log, self.board, self.dt_s = bus.name, log, board, scenario.dt_s
+        self.watchdog_s = watchdog_s
+        self.inputs = (
+            Input(
+                "rotor", keys.rotor(h, f), m.RotorState, (f,), {f: "physics"}, after_barrier=True
+            ),
+            Input(
+                "command",
+                keys.command(h, f),
+                m.TorqueCommand,
+                (f,),
+                {f: "coordinator"},
+                lag=1,
+                every=scenario.impedance_every,
+                on_refuse=board.refuse,
+            ),
+        )
+        self.applied: Publisher = bus.publisher(keys.applied(h, f))
+        self.encoder: Publisher = bus.publisher(keys.encoder(h, f))
+        self.events: Publisher = bus.publisher(keys.event(h, bus.name))
+        self.last_cmd_s: float | None = None
+        self.cmd_t_ns = 0
+        self.tripped = False
+
+    def start(self, tick: Tick) -> None:
+        pass
+
+    def finish(self, tick: Tick) -> None:
+        pass
+
+    def _event(self, tick: Tick, kind: m.EventKind, detail: str) -> None:
+        self.events.put(
+            m.Event(
+                tick=tick.k,
+                t_ns=tick.t_ns,
+                source=self.name,
+                kind=kind,
+                finger=self.board.finger,
+                detail=detail,
+            )
+        )
+        self.log.warning(detail, kind=kind)
+
+    def _take_commands(self, tick: Tick) -> None:
+        """Apply the commands received, then the watchdog."""
+        foc = self.name
+        for c in tick.fresh.get("command", ()):
+            if self.tripped and not c.arm:
+                continue  # latched: only an explicit re-arm clears the fault
+            if self.tripped:
+                self.tripped = False
+                self._event(
+                    tick, m.EventKind.REARMED, f"{foc}: watchdog re-armed by the coordinator"
+                )
+            self.board.command(c.torque_nm)
+            self.last_cmd_s, self.cmd_t_ns = tick.now_s, c.t_ns
+        w = self.watchdog_s
+        late = self.last_cmd_s is not None and tick.now_s - self.last_cmd_s > (w or math.inf)
+        if late and not self.tripped:
+            self.tripped = True
+            self.board.command((0.0, 0.0))
+            why = f"{foc}: no command for {w * 1e3:.0f} ms, zero torque"
+            self._event(tick, m.EventKind.WATCHDOG, why)
+        if self.tripped:
+            self.board.status |= m.Status.WATCHDOG
+        elif self.last_cmd_s is not None:
+            tick.used(self.cmd_t_ns)
+
+    def step(self, tick: Tick) -> str:
+        if tick.ending:
+            return "done"
+        rotor = tick.one("rotor")
+        reading = None
+        if rotor is not None:  # realtime: none before physics' first state
+            self.board.read_encoders(rotor.angle_rad, self.dt_s)
+            reading = self.board.reading(tick.k, tick.t_ns)  # what the board measured at k
+        self._take_commands(tick)
+        if reading is not None:
+            torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
+            self.applied.put(
+                m.AppliedTorque(
+                    tick=tick.k, t_ns=tick.t_ns, finger=self.board.finger, torque_nm=torques
+                )
+            )
+            self.encoder.put(reading)
+        return "fault" if self.tripped else "running"
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
-    params = hand_params(cfg)
     scenario = load_scenario(cfg.scenario, cfg.overrides())
-    f, h = cfg.finger, cfg.hand_id
-    board = FocBoard(params, f)
-    stats = LoopStats(deadline_s=scenario.dt_s * 1.5 if cfg.clock == "realtime" else None)
-    inputs = InputStats()
-    io = BoardIo(
-        rotors=bus.inbox(keys.rotor(h, f), m.RotorState, sources=["physics"]),
-        commands=bus.inbox(keys.command(h, f), m.TorqueCommand, sources=["coordinator"]),
-        encoder=bus.publisher(keys.encoder(h, f)),
-        applied=bus.publisher(keys.applied(h, f)),
-        events=bus.publisher(keys.event(h, bus.name)),
-        stats=stats,
-        inputs=inputs,
-        health=HealthReporter(bus, stats, inputs=inputs),
-        dt_s=scenario.dt_s,
-    )
+    board = FocBoard(hand_params(cfg), cfg.finger)
+    realtime = cfg.clock == "realtime"
+    node = BoardNode(bus, log, board, scenario, cfg.watchdog_s if realtime else None)
+    driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
     bus.declare_token()
-    log.info("running", finger=f, ticks=scenario.n_ticks, clock=cfg.clock)
-    if cfg.clock == "realtime":
-        realtime(cfg, bus, log, board, io)
-    else:
-        # physics sends tick 0 after its start barrier: wait for that as long as it may take
-        lockstep(board, io, scenario, cfg.startup_timeout_s + cfg.timeout_s)
-    io.health.poll(scenario.n_ticks, scenario.n_ticks * scenario.dt_ns, state="done", force=True)
-
-
-def lockstep(board: FocBoard, io: BoardIo, scenario: Scenario, first_timeout_s: float) -> None:
-    f = board.finger
-    rotor = TickCollector(io.rotors, (f,), first_timeout_s=first_timeout_s)
-    command = TickCollector(io.commands, (f,))
-    dt, every = scenario.dt_s, scenario.impedance_every
-    for k in range(scenario.n_ticks):
-        (r,) = rotor.collect(k)
-        board.read_encoders(r.angle_rad, dt)
-        reading = board.reading(k, r.t_ns)  # what the board measured at k
-        if k >= 1 and (k - 1) % every == 0:
-            (c,) = command.collect(k - 1)
-            board.command(c.torque_nm)
-        torques = board.run_tick(r.angle_rad, r.velocity_rad_s, dt)
-        # physics waits for applied(k) every tick, the coordinator for encoder(k) only every
-        # `every` ticks and with a whole physics round trip to answer: applied goes first
-        io.applied.put(m.AppliedTorque(tick=k, t_ns=r.t_ns, finger=f, torque_nm=torques))
-        io.encoder.put(reading)
-        io.stats.mark(time.monotonic())
-        io.health.poll(k, r.t_ns)
-
-
-def realtime(cfg: ServiceConfig, bus: Bus, log: ServiceLog, board: FocBoard, io: BoardIo) -> None:
-    """Paced at dt on the wall clock with the newest rotor state and command (stale or
-    future t_ns refused: :class:`InputStats`). The command watchdog (``watchdog_s``) drops
-    both motors to zero torque and latches a fault until a command with ``arm`` set; a trip
-    and a re-arm are events. Ends when physics does."""
-    f = board.finger
-    dt = io.dt_s
-    pacer = Pacer(dt, io.stats)
-    apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
-    rotor = None
-    last_cmd: float | None = None
-    cmd_t_ns = 0
-    tripped = False
-    k = 0
-
-    def event(kind: str, detail: str) -> None:
-        t_ns = time.monotonic_ns()
-        io.events.put(
-            m.Event(tick=k, t_ns=t_ns, source=bus.name, kind=kind, finger=f, detail=detail)
-        )
-        log.warning(detail, kind=kind)
-
-    while True:
-        now = pacer.wait()
-        bus.check_stop([])
-        if bus.ended_by("physics"):
-            log.info("physics ended the session")
-            return
-        rotors, commands = io.rotors.drain(), io.commands.drain()
-        now_ns = time.monotonic_ns()  # after the drains: nothing drained is newer than it
-        for r in rotors:
-            if admit_input(bus, io.inputs, io.rotors.key, r, now_ns):
-                rotor = r
-        for c in commands:
-            if c.finger != f:
-                board.refuse()
-                bus.reject(io.commands.key, ValueError(f"command for finger {c.finger}"))
-            elif not admit_input(bus, io.inputs, io.commands.key, c, now_ns):
-                board.refuse()
-            elif tripped and not c.arm:
-                continue  # latched: only an explicit re-arm clears the fault
-            else:
-                if tripped:
-                    tripped = False
-                    event("rearmed", f"foc{f}: watchdog re-armed by the coordinator")
-                board.command(c.torque_nm)
-                last_cmd, cmd_t_ns = now, c.t_ns
-        if not tripped and last_cmd is not None and now - last_cmd > cfg.watchdog_s:
-            tripped = True
-            board.command((0.0, 0.0))
-            event("watchdog", f"foc{f}: no command for {cfg.watchdog_s * 1e3:.0f} ms, zero torque")
-        if rotor is None:
-            continue
-        if tripped:
-            board.status |= m.STATUS_WATCHDOG
-        elif last_cmd is not None:
-            io.inputs.used(cmd_t_ns, now_ns)
-        board.read_encoders(rotor.angle_rad, dt)
-        t_ns = time.monotonic_ns()
-        reading = board.reading(k, t_ns)
-        torques = board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, dt)
-        io.applied.put(m.AppliedTorque(tick=k, t_ns=t_ns, finger=f, torque_nm=torques))
-        io.encoder.put(reading)
-        io.health.poll(k, t_ns, state="fault" if tripped else "running")
-        k += 1
+    log.info("running", finger=cfg.finger, ticks=scenario.n_ticks, clock=cfg.clock)
+    driver.run()

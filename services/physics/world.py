@@ -1,12 +1,12 @@
 """The PyBullet world of the physics process: the hand (palm + two planar 2R fingers), the
 scenario's objects and the wrist motion. Pure: no clock, no I/O; time is `tick`.
 
-Boundary (DESIGN.md section 1): electromagnetic rotor torques in, rotor angles/velocities
+Boundary (docs/design.md §1): electromagnetic rotor torques in, rotor angles/velocities
 out, once per tick. The rotors are not separate bodies: their inertia is reflected into
 the joints (see bodies.link_inertia_diagonals) and the differential maps torques and
 angles (hand_model.transmission.Differential).
 
-Dynamics choices (all explicit, DESIGN.md section 9):
+Dynamics choices (all explicit, docs/design.md §9):
 
 * every finger joint's default velocity motor is disabled (force 0) and PyBullet's own
   joint damping, link linear/angular damping are 0; the drive-train losses are applied
@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import pybullet as p
 
+from hand_model.maths import Vec3
 from hand_model.params import HandParams
 from hand_model.transmission import Differential
 from services.physics import bodies
@@ -54,8 +55,6 @@ CONTACT_ERP = 0.2
 # the default 0.2 lets the palm lag 4 v dt behind the wrist trajectory (2 mm at 0.5 m/s).
 CONSTRAINT_ERP = 1.0
 WRIST_MAX_FORCE_N = 1e5
-
-Vec3 = tuple[float, float, float]
 
 
 @dataclass(frozen=True)
@@ -85,14 +84,7 @@ class HandWorld:
     def __init__(self, params: HandParams, spec: WorldSpec, dt_s: float = 1e-3) -> None:
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be > 0 (got {dt_s})")
-        for f, finger in enumerate(params.fingers):
-            for j in range(2):
-                theta = spec.initial_joint_rad[f][j]
-                if not finger.joint_lower_rad[j] <= theta <= finger.joint_upper_rad[j]:
-                    raise ValueError(
-                        f"world.initial_joint_rad[{f}][{j}] = {theta} is outside the joint "
-                        f"limits [{finger.joint_lower_rad[j]}, {finger.joint_upper_rad[j]}]"
-                    )
+        spec.check_joint_limits(params)
         self.params = params
         self.spec = spec
         self.dt_s = float(dt_s)

@@ -41,74 +41,31 @@ import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-if TYPE_CHECKING:
-    from services.physics.wrist_motion import ShakeSpec
+from hand_model.errors import TableError
+from hand_model.maths import Vec3
+from hand_model.params import N_FINGERS, HandParams
+from hand_model.tables import (
+    array,
+    boolean,
+    choice,
+    entry,
+    raising,
+    reject_unknown,
+    require,
+    string,
+    table,
+    vector,
+)
+from services.physics.wrist_motion import ShakeSpec
 
 SHAPES = ("box", "sphere", "cylinder")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
 
-Vec3 = tuple[float, float, float]
 
-
-class WorldSpecError(ValueError):
+class WorldSpecError(TableError):
     """An invalid world description; the message names the field."""
-
-
-# ---------------------------------------------------------------------------------------
-# small validators; `path` is the dotted field name used in messages
-
-
-def _number(value: object, path: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise WorldSpecError(f"{path} must be a number (got {value!r})")
-    if not math.isfinite(value):
-        raise WorldSpecError(f"{path} must be finite (got {value!r})")
-    return float(value)
-
-
-def _positive(value: object, path: str) -> float:
-    x = _number(value, path)
-    if x <= 0.0:
-        raise WorldSpecError(f"{path} must be > 0 (got {x})")
-    return x
-
-
-def _non_negative(value: object, path: str) -> float:
-    x = _number(value, path)
-    if x < 0.0:
-        raise WorldSpecError(f"{path} must be >= 0 (got {x})")
-    return x
-
-
-def _bool(value: object, path: str) -> bool:
-    if not isinstance(value, bool):
-        raise WorldSpecError(f"{path} must be true or false (got {value!r})")
-    return value
-
-
-def _numbers(value: object, n: int, path: str) -> tuple[float, ...]:
-    if isinstance(value, str | bytes) or not isinstance(value, Sequence) or len(value) != n:
-        raise WorldSpecError(f"{path} must be an array of {n} numbers (got {value!r})")
-    return tuple(_number(v, f"{path}[{i}]") for i, v in enumerate(value))
-
-
-def _table(value: object, path: str) -> Mapping[str, Any]:
-    if not isinstance(value, Mapping):
-        raise WorldSpecError(f"{path} must be a table (got {value!r})")
-    return value
-
-
-def _reject_unknown(d: Mapping[str, Any], known: Sequence[str], path: str) -> None:
-    for key in d:
-        if key not in known:
-            raise WorldSpecError(
-                f"{path}.{key} is not a known key (known: {', '.join(sorted(known))})"
-            )
-
-
-# ---------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -141,7 +98,7 @@ class ObjectSpec:
 
     @staticmethod
     def from_dict(d: object, path: str) -> ObjectSpec:
-        t = _table(d, path)
+        t = table(d, path)
         known = (
             "name",
             "shape",
@@ -158,16 +115,12 @@ class ObjectSpec:
             "planar",
             "on",
         )
-        _reject_unknown(t, known, path)
-        for key in ("name", "shape", "position_m"):
-            if key not in t:
-                raise WorldSpecError(f"{path}.{key} is required")
+        reject_unknown(t, known, path)
+        require(t, ("name", "shape", "position_m"), path)
         name = t["name"]
         if not isinstance(name, str) or not _NAME_RE.fullmatch(name):
             raise WorldSpecError(f"{path}.name must match [a-z0-9_]+ (got {name!r})")
-        shape = t["shape"]
-        if shape not in SHAPES:
-            raise WorldSpecError(f"{path}.shape must be one of {', '.join(SHAPES)} (got {shape!r})")
+        shape = choice(t["shape"], f"{path}.shape", SHAPES)
 
         needed = {"box": ("size_m",), "sphere": ("radius_m",), "cylinder": ("radius_m", "length_m")}
         for key in ("size_m", "radius_m", "length_m"):
@@ -175,46 +128,26 @@ class ObjectSpec:
                 raise WorldSpecError(f"{path}.{key} is required for shape {shape!r}")
             if key in t and key not in needed[shape]:
                 raise WorldSpecError(f"{path}.{key} does not apply to shape {shape!r}")
-        size: Vec3 = (0.0, 0.0, 0.0)
-        if "size_m" in t:
-            raw = _numbers(t["size_m"], 3, f"{path}.size_m")
-            for i, v in enumerate(raw):
-                if v <= 0.0:
-                    raise WorldSpecError(f"{path}.size_m[{i}] must be > 0 (got {v})")
-            size = (raw[0], raw[1], raw[2])
-        radius = _positive(t["radius_m"], f"{path}.radius_m") if "radius_m" in t else 0.0
-        length = _positive(t["length_m"], f"{path}.length_m") if "length_m" in t else 0.0
-        pos = _numbers(t["position_m"], 3, f"{path}.position_m")
-
-        mass = _non_negative(t.get("mass_kg", 0.0), f"{path}.mass_kg")
-        friction = _non_negative(t.get("friction", 0.8), f"{path}.friction")
-        rolling = _non_negative(t.get("rolling_friction", 0.0), f"{path}.rolling_friction")
-        spinning = _non_negative(t.get("spinning_friction", 0.0), f"{path}.spinning_friction")
-        restitution = _non_negative(t.get("restitution", 0.0), f"{path}.restitution")
-        if restitution > 1.0:
-            raise WorldSpecError(f"{path}.restitution must be <= 1 (got {restitution})")
-        scale = _bool(t.get("scale", False), f"{path}.scale")
-        planar = _bool(t.get("planar", False), f"{path}.planar")
-        on = t.get("on", "")
-        if not isinstance(on, str):
-            raise WorldSpecError(f"{path}.on must be an object name (got {on!r})")
+        mass = entry(t, path, "mass_kg", 0.0, minimum=0.0)
+        planar = entry(t, path, "planar", False, boolean)
         if planar and mass == 0.0:
             raise WorldSpecError(f"{path}.planar needs mass_kg > 0 (a static object cannot move)")
+        # the dimensions its shape does not use are absent (checked above): 0
         return ObjectSpec(
             name=name,
             shape=shape,
-            position_m=(pos[0], pos[1], pos[2]),
-            size_m=size,
-            radius_m=radius,
-            length_m=length,
+            position_m=entry(t, path, "position_m", check=vector, n=3),
+            size_m=entry(t, path, "size_m", check=vector, n=3, positive=True) or (0.0, 0.0, 0.0),
+            radius_m=entry(t, path, "radius_m", positive=True) or 0.0,
+            length_m=entry(t, path, "length_m", positive=True) or 0.0,
             mass_kg=mass,
-            friction=friction,
-            rolling_friction=rolling,
-            spinning_friction=spinning,
-            restitution=restitution,
-            scale=scale,
+            friction=entry(t, path, "friction", 0.8, minimum=0.0),
+            rolling_friction=entry(t, path, "rolling_friction", 0.0, minimum=0.0),
+            spinning_friction=entry(t, path, "spinning_friction", 0.0, minimum=0.0),
+            restitution=entry(t, path, "restitution", 0.0, minimum=0.0, maximum=1.0),
+            scale=entry(t, path, "scale", False, boolean),
             planar=planar,
-            on=on,
+            on=entry(t, path, "on", "", string),
         )
 
     @property
@@ -243,19 +176,15 @@ class DisturbanceSpec:
 
     @staticmethod
     def from_dict(d: object, path: str) -> DisturbanceSpec:
-        t = _table(d, path)
-        _reject_unknown(t, ("object", "t_s", "duration_s", "force_n", "torque_nm"), path)
-        for key in ("object", "t_s", "duration_s"):
-            if key not in t:
-                raise WorldSpecError(f"{path}.{key} is required")
-        f = _numbers(t.get("force_n", [0.0, 0.0, 0.0]), 3, f"{path}.force_n")
-        tq = _numbers(t.get("torque_nm", [0.0, 0.0, 0.0]), 3, f"{path}.torque_nm")
+        t = table(d, path)
+        reject_unknown(t, ("object", "t_s", "duration_s", "force_n", "torque_nm"), path)
+        require(t, ("object", "t_s", "duration_s"), path)
         return DisturbanceSpec(
-            object=str(t["object"]),
-            t_s=_non_negative(t["t_s"], f"{path}.t_s"),
-            duration_s=_positive(t["duration_s"], f"{path}.duration_s"),
-            force_n=(f[0], f[1], f[2]),
-            torque_nm=(tq[0], tq[1], tq[2]),
+            object=entry(t, path, "object", check=string),
+            t_s=entry(t, path, "t_s", minimum=0.0),
+            duration_s=entry(t, path, "duration_s", positive=True),
+            force_n=entry(t, path, "force_n", (0.0, 0.0, 0.0), vector, n=3),
+            torque_nm=entry(t, path, "torque_nm", (0.0, 0.0, 0.0), vector, n=3),
         )
 
 
@@ -280,11 +209,9 @@ class WristSpec:
 
     @staticmethod
     def from_dict(d: object, path: str, objects: Sequence[ObjectSpec] = ()) -> WristSpec:
-        t = _table(d, path)
-        _reject_unknown(t, ("keyframes", "dip", "shake"), path)
+        t = table(d, path)
+        reject_unknown(t, ("keyframes", "dip", "shake"), path)
         if "shake" in t:
-            from services.physics.wrist_motion import ShakeSpec
-
             shake = ShakeSpec.from_dict(t["shake"], f"{path}.shake")
             path_only = {k: v for k, v in t.items() if k != "shake"}
             return dataclasses.replace(WristSpec.from_dict(path_only, path, objects), shake=shake)
@@ -294,19 +221,17 @@ class WristSpec:
             return WristSpec(keyframes=_dip_keyframes(t["dip"], f"{path}.dip", objects))
         if "keyframes" not in t:
             return WristSpec()
-        raw = t["keyframes"]
         kpath = f"{path}.keyframes"
-        if isinstance(raw, str | bytes) or not isinstance(raw, Sequence) or not raw:
-            raise WorldSpecError(f"{kpath} must be a non-empty array of [t_s, x_m, y_m, z_m]")
+        raw = array(t["keyframes"], kpath, "[t_s, x_m, y_m, z_m]", non_empty=True)
         frames = []
         for i, k in enumerate(raw):
-            v = _numbers(k, 4, f"{kpath}[{i}]")
+            v = vector(k, f"{kpath}[{i}]", 4)
             if frames and v[0] <= frames[-1][0]:
                 raise WorldSpecError(
                     f"{kpath}[{i}] time must be greater than the previous keyframe's "
                     f"(got {v[0]} after {frames[-1][0]})"
                 )
-            frames.append((v[0], v[1], v[2], v[3]))
+            frames.append(v)
         return WristSpec(keyframes=tuple(frames))
 
     def position_at(self, t_s: float) -> Vec3:
@@ -363,7 +288,7 @@ def _dip_keyframes(
     ``above``: the bottom is ``clearance_m`` above the named object's top plus
     ``aim_error_m`` (the arm sees the object's top, not the table under it).
     """
-    t = _table(d, path)
+    t = table(d, path)
     known = (
         "start_z_m",
         "bottom_z_m",
@@ -376,11 +301,9 @@ def _dip_keyframes(
         "x_m",
         "y_m",
     )
-    _reject_unknown(t, known, path)
-    for key in ("start_z_m", "speed_m_s"):
-        if key not in t:
-            raise WorldSpecError(f"{path}.{key} is required")
-    z0 = _number(t["start_z_m"], f"{path}.start_z_m")
+    reject_unknown(t, known, path)
+    require(t, ("start_z_m", "speed_m_s"), path)
+    z0 = entry(t, path, "start_z_m")
     if "above" in t:
         name = t["above"]
         match = [o for o in objects if o.name == name]
@@ -388,20 +311,20 @@ def _dip_keyframes(
             raise WorldSpecError(f"{path}.above: no object named {name!r}")
         zb = (
             match[0].top_z_m
-            + _non_negative(t.get("clearance_m", 0.02), f"{path}.clearance_m")
-            + _number(t.get("aim_error_m", 0.0), f"{path}.aim_error_m")
+            + entry(t, path, "clearance_m", 0.02, minimum=0.0)
+            + entry(t, path, "aim_error_m", 0.0)
         )
     elif "bottom_z_m" in t:
-        zb = _number(t["bottom_z_m"], f"{path}.bottom_z_m")
+        zb = entry(t, path, "bottom_z_m")
     else:
         raise WorldSpecError(f"{path}: bottom_z_m or above is required")
     if zb >= z0:
         raise WorldSpecError(f"{path}: the bottom ({zb:.4f}) must be below start_z_m ({z0})")
-    v = _positive(t["speed_m_s"], f"{path}.speed_m_s")
-    t0 = _non_negative(t.get("t0_s", 0.2), f"{path}.t0_s")
-    z1 = _number(t.get("lift_z_m", z0), f"{path}.lift_z_m")
-    x = _number(t.get("x_m", 0.0), f"{path}.x_m")
-    y = _number(t.get("y_m", 0.0), f"{path}.y_m")
+    v = entry(t, path, "speed_m_s", positive=True)
+    t0 = entry(t, path, "t0_s", 0.2, minimum=0.0)
+    z1 = entry(t, path, "lift_z_m", z0)
+    x = entry(t, path, "x_m", 0.0)
+    y = entry(t, path, "y_m", 0.0)
     t1 = t0 + (z0 - zb) / v
     t2 = t1 + abs(z1 - zb) / v
     frames = [(0.0, x, y, z0)]
@@ -422,10 +345,11 @@ class WorldSpec:
     disturbances: tuple[DisturbanceSpec, ...] = ()
 
     @staticmethod
+    @raising(WorldSpecError)
     def from_dict(d: Mapping[str, Any] | None = None, path: str = "world") -> WorldSpec:
         """Validate and build; raises WorldSpecError naming the field (``path`` prefix)."""
-        t = _table({} if d is None else d, path)
-        _reject_unknown(
+        t = table({} if d is None else d, path)
+        reject_unknown(
             t,
             (
                 "gravity_m_s2",
@@ -437,18 +361,20 @@ class WorldSpec:
             ),
             path,
         )
-        gravity = _non_negative(t.get("gravity_m_s2", 9.81), f"{path}.gravity_m_s2")
-        g_dir = _numbers(t.get("gravity_dir", (0.0, 0.0, -1.0)), 3, f"{path}.gravity_dir")
+        gravity = entry(t, path, "gravity_m_s2", 9.81, minimum=0.0)
+        g_dir = entry(t, path, "gravity_dir", (0.0, 0.0, -1.0), vector, n=3)
         g_norm = math.hypot(*g_dir)
         if g_norm == 0.0:
             raise WorldSpecError(f"{path}.gravity_dir must not be the zero vector")
 
-        ij = t.get("initial_joint_rad", [[0.0, 0.5], [0.0, 0.5]])
         ipath = f"{path}.initial_joint_rad"
-        if isinstance(ij, str | bytes) or not isinstance(ij, Sequence) or len(ij) != 2:
-            raise WorldSpecError(f"{ipath} must be an array of 2 [theta1, theta2] pairs")
-        q0 = _numbers(ij[0], 2, f"{ipath}[0]")
-        q1 = _numbers(ij[1], 2, f"{ipath}[1]")
+        ij = array(
+            t.get("initial_joint_rad", WorldSpec.initial_joint_rad),
+            ipath,
+            "[theta1, theta2] pairs",
+            n=N_FINGERS,
+        )
+        initial = tuple(vector(q, f"{ipath}[{f}]", 2) for f, q in enumerate(ij))
 
         raw_objects = t.get("objects", [])
         opath = f"{path}.objects"
@@ -456,16 +382,14 @@ class WorldSpec:
             # a table of tables keyed by name (lets --set world.objects.ball.radius_m=...)
             named = []
             for key, value in raw_objects.items():
-                od = dict(_table(value, f"{opath}.{key}"))
+                od = dict(table(value, f"{opath}.{key}"))
                 if od.setdefault("name", key) != key:
                     raise WorldSpecError(f"{opath}.{key}.name must be {key!r} (its key)")
                 named.append(od)
             raw_objects = named
-        if isinstance(raw_objects, str | bytes) or not isinstance(raw_objects, Sequence):
-            raise WorldSpecError(f"{opath} must be an array of tables")
         objects = []
         seen: set[str] = set()
-        for i, od in enumerate(raw_objects):
+        for i, od in enumerate(array(raw_objects, opath, "tables")):
             o = ObjectSpec.from_dict(od, f"{opath}[{i}]")
             if o.name in seen:
                 raise WorldSpecError(f"{opath}[{i}].name {o.name!r} is not unique")
@@ -479,12 +403,9 @@ class WorldSpec:
             objects.append(o)
 
         wrist = WristSpec.from_dict(t.get("wrist", {}), f"{path}.wrist", objects)
-        raw_dist = t.get("disturbances", [])
         dpath = f"{path}.disturbances"
-        if isinstance(raw_dist, str | bytes) or not isinstance(raw_dist, Sequence):
-            raise WorldSpecError(f"{dpath} must be an array of tables")
         disturbances = []
-        for i, dd in enumerate(raw_dist):
+        for i, dd in enumerate(array(t.get("disturbances", []), dpath, "tables")):
             dist = DisturbanceSpec.from_dict(dd, f"{dpath}[{i}]")
             match = [o for o in objects if o.name == dist.object]
             if not match or match[0].is_static:
@@ -493,11 +414,22 @@ class WorldSpec:
         return WorldSpec(
             gravity_m_s2=gravity,
             gravity_dir=(g_dir[0] / g_norm, g_dir[1] / g_norm, g_dir[2] / g_norm),
-            initial_joint_rad=((q0[0], q0[1]), (q1[0], q1[1])),
+            initial_joint_rad=initial,
             objects=tuple(objects),
             wrist=wrist,
             disturbances=tuple(disturbances),
         )
+
+    def check_joint_limits(self, params: HandParams) -> None:
+        """Every initial joint angle lies within its finger's joint limits (rad)."""
+        for f, finger in enumerate(params.fingers):
+            for j in range(2):
+                theta = self.initial_joint_rad[f][j]
+                if not finger.joint_lower_rad[j] <= theta <= finger.joint_upper_rad[j]:
+                    raise WorldSpecError(
+                        f"world.initial_joint_rad[{f}][{j}] = {theta} is outside the joint "
+                        f"limits [{finger.joint_lower_rad[j]}, {finger.joint_upper_rad[j]}]"
+                    )
 
     def object(self, name: str) -> ObjectSpec:
         for o in self.objects:

@@ -21,12 +21,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-Vec3 = tuple[float, float, float]
-
-
-def _smoothstep(u: float) -> float:
-    u = min(1.0, max(0.0, u))
-    return u * u * (3.0 - 2.0 * u)
+from hand_model.maths import Vec3, smoothstep
+from hand_model.tables import entry, integer, reject_unknown, require, table, vector
 
 
 @dataclass(frozen=True)
@@ -50,7 +46,7 @@ class ShakeSpec:
         cyc = tau * f
         # u: periods from the nearer end of the shake; the envelope rises, then falls
         u, sign = (cyc, 1.0) if cyc < self.cycles / 2 else (self.cycles - cyc, -1.0)
-        e = _smoothstep(u)
+        e = smoothstep(u)
         de = sign * 6.0 * u * (1.0 - u) * f if u < 1.0 else 0.0
         return e * math.sin(w * tau), de * math.sin(w * tau) + e * w * math.cos(w * tau)
 
@@ -68,20 +64,14 @@ class ShakeSpec:
 
     @staticmethod
     def from_dict(d: Mapping[str, Any], path: str) -> ShakeSpec:
-        from services.physics import world_spec as ws
-
-        t = ws._table(d, path)
-        ws._reject_unknown(t, ("t0_s", "cycles", "frequency_hz", "amplitude_m"), path)
-        for key in ("t0_s", "cycles", "frequency_hz", "amplitude_m"):
-            if key not in t:
-                raise ws.WorldSpecError(f"{path}.{key} is required")
-        cycles = t["cycles"]
-        if isinstance(cycles, bool) or not isinstance(cycles, int) or cycles < 2:
-            raise ws.WorldSpecError(f"{path}.cycles must be an integer >= 2 (got {cycles!r})")
-        a = ws._numbers(t["amplitude_m"], 3, f"{path}.amplitude_m")
+        """Validate a ``[world.wrist.shake]`` table at ``path``; raises TableError."""
+        keys = ("t0_s", "cycles", "frequency_hz", "amplitude_m")
+        t = table(d, path)
+        reject_unknown(t, keys, path)
+        require(t, keys, path)
         return ShakeSpec(
-            t0_s=ws._non_negative(t["t0_s"], f"{path}.t0_s"),
-            cycles=cycles,
-            frequency_hz=ws._positive(t["frequency_hz"], f"{path}.frequency_hz"),
-            amplitude_m=(a[0], a[1], a[2]),
+            t0_s=entry(t, path, "t0_s", minimum=0.0),
+            cycles=entry(t, path, "cycles", check=integer, minimum=2),
+            frequency_hz=entry(t, path, "frequency_hz", positive=True),
+            amplitude_m=entry(t, path, "amplitude_m", check=vector, n=3),
         )

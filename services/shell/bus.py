@@ -1,7 +1,7 @@
 """The Zenoh bus of one service: exactly one session, counted publishers, validated inboxes.
 
 Loops read their inputs in their own thread from FIFO channels (no Python callback on the
-network thread: DESIGN.md section 9). zenoh-python's ``recv()`` has no timeout, and a thread
+network thread: docs/design.md §9). zenoh-python's ``recv()`` has no timeout, and a thread
 blocked in it runs no Python signal handler, so one *alarm* thread per process watches the
 signal wake-up fd, liveliness losses and wait deadlines, and wakes a blocked inbox with a
 session-local sample carrying the ``WAKE`` attachment. The inbox then raises
@@ -81,9 +81,10 @@ def open_session(cfg: ServiceConfig, router: bool = False) -> zenoh.Session:
 
 
 class Publisher:
-    """A declared publisher that encodes messages and counts them (reported in health)."""
+    """A declared publisher that encodes messages, counts them (reported in health) and sums
+    the wall time spent publishing (``busy_s``, s: the lockstep driver's timing split)."""
 
-    __slots__ = ("_put", "count", "key", "zpub")
+    __slots__ = ("_put", "busy_s", "count", "key", "zpub")
 
     def __init__(self, session: zenoh.Session, key: str) -> None:
         pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -91,9 +92,12 @@ class Publisher:
         self._put = pub.put
         self.key = key
         self.count = 0
+        self.busy_s = 0.0
 
     def put(self, msg: Any) -> None:
+        t0 = time.perf_counter()
         self._put(msg.encode())
+        self.busy_s += time.perf_counter() - t0
         self.count += 1
 
     def put_raw(self, payload: bytes) -> None:
@@ -345,7 +349,7 @@ class Bus:
 
     # -- lifecycle ----------------------------------------------------------------------
     def close(self) -> None:
-        """Close the session (a zenoh-python process that exits unclosed hangs: DESIGN §9)."""
+        """Close the session (a zenoh process that exits unclosed hangs: docs/design.md §9)."""
         if self._closed:
             return
         self._closed = True

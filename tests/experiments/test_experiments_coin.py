@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 
 import pytest
-from conftest import run_scenario
+from helpers import phase_changes, run_scenario
 
 from proto import messages as msg
-from services.physics.judge import make_judge
+from services.physics.judges import make_judge
 from services.physics.world_spec import WorldSpec, WorldSpecError
 
 
@@ -17,8 +17,7 @@ def test_coin_is_slid_to_the_edge_pinched_and_lifted(hand_id, tmp_path):
     res = run_scenario("coin_pick", hand_id, tmp_path, record=False)
     m = res.verdict.metrics
     assert res.code == 0, res.verdict.reason
-    phases = [e.detail for e in res.events if e.kind == "phase"]
-    assert phases == [
+    assert phase_changes(res) == [
         "approach -> slide",
         "slide -> hold",  # finger 0 found the edge from its encoders
         "hold -> pinch",

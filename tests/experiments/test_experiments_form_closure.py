@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import run_scenario
+from helpers import phase_changes, run_scenario
 
 from scenarios.loader import load_scenario
 from services.physics.world_spec import WorldSpec, WorldSpecError
@@ -24,8 +24,7 @@ def test_form_closure_holds_through_a_wrist_shake(name, max_drift_mm, hand_id, t
     assert m["pulse_peak_displacement_mm"] < max_drift_mm
     assert m["lift_mm"] > 38  # the hand went up 40 mm: the object came with it
     assert m["settle_spread_mm"] < 0.1
-    phases = [e.detail for e in res.events if e.kind == "phase"]
-    assert phases[-3:] == ["approach -> close", "close -> lock", "lock -> hold"]
+    assert phase_changes(res)[-3:] == ["approach -> close", "close -> lock", "lock -> hold"]
 
 
 def test_one_joint_space_task_for_every_object():

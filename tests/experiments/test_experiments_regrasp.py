@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import pytest
-from conftest import run_scenario
+from helpers import phase_changes, run_scenario
 
 from proto import messages as msg
 from scenarios.loader import load_scenario
-from services.coordinator.task_regrasp import palm_regrasp_schedule
+from scenarios.schedules import palm_regrasp_schedule
 from services.coordinator.tasks import make_task
-from services.physics.judge import make_judge
+from services.physics.judges import make_judge
 
 REPEATS = 5
 
@@ -19,7 +19,7 @@ def test_palm_push_slides_the_object_along_the_tips_and_gravity_resets_it(hand_i
     res = run_scenario("palm_regrasp", hand_id, tmp_path, record=False)
     m = res.verdict.metrics
     assert res.code == 0, res.verdict.reason
-    phases = [e.detail.split(" -> ")[1] for e in res.events if e.kind == "phase"]
+    phases = [p.split(" -> ")[1] for p in phase_changes(res)]
     assert phases[:2] == ["approach", "settle"]
     assert phases[2:] == [f"{p}{i}" for i in range(REPEATS) for p in ("push", "return", "rest")]
     assert m["repeats"] == REPEATS

@@ -1,4 +1,4 @@
-"""The paper's experiments as scenarios (DESIGN.md section 5): verdicts over the real stack,
+"""The paper's experiments as scenarios (docs/design.md §5): verdicts over the real stack,
 the batch runner, and the rule that the coordinator only ever reads encoder readings."""
 
 from __future__ import annotations
@@ -6,7 +6,8 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import run_scenario as stack_run
+from helpers import phase_changes
+from helpers import run_scenario as stack_run
 
 from hand_model.params import DEFAULT_PARAMS
 from proto import keys
@@ -56,8 +57,7 @@ def test_smack_and_snatch_lifts_the_ball(hand_id, tmp_path):
     res = run_scenario("smack_snatch", hand_id, tmp_path)
     assert res.code == 0, res.verdict.reason
     assert res.verdict.metrics["lift_mm"] > 50
-    phases = [e.detail for e in res.events if e.kind == "phase"]
-    assert "free -> close" in phases  # closed on the encoder trigger, not on a timer
+    assert "free -> close" in phase_changes(res)  # closed on the encoder trigger, not on a timer
 
 
 @pytest.mark.stack
@@ -174,7 +174,7 @@ class _FakeBus:
 
     def __init__(self, cfg):
         self.cfg, self.name = cfg, "coordinator"
-        self.inboxes, self.queryables, self.publishers = [], [], []
+        self.inboxes, self.queryables, self.pub_keys, self.publishers = [], [], [], []
 
     def inbox(self, key, msg_type, sources=(), capacity=1024):
         self.inboxes.append((key, msg_type.__name__))
@@ -185,8 +185,8 @@ class _FakeBus:
         return _FakeInbox(key)
 
     def publisher(self, key):
-        self.publishers.append(key)
-        return type("P", (), {"put": lambda self, m: None})()
+        self.pub_keys.append(key)
+        return type("P", (), {"put": lambda self, m: None, "busy_s": 0.0})()
 
     def __getattr__(self, name):  # declare_token, watch, ... : no-ops
         return lambda *a, **k: None
@@ -208,7 +208,7 @@ def test_coordinator_subscribes_to_encoder_readings_only(scenario):
         body(cfg, bus, _Log())
     assert bus.inboxes == [(keys.encoder_all("hx"), "EncoderReading")]
     assert bus.queryables == [keys.control("hx")]  # operator requests, never ground truth
-    assert keys.truth("hx") not in bus.publishers + [k for k, _ in bus.inboxes]
+    assert keys.truth("hx") not in bus.pub_keys + [k for k, _ in bus.inboxes]
 
 
 @pytest.mark.stack
@@ -232,7 +232,7 @@ def test_force_closure_grasp_survives_an_external_wrench(hand_id, tmp_path):
 
 def test_windowed_contact_force_ignores_one_step_impulses():
     from proto import messages as msg
-    from services.physics.judge import make_judge
+    from services.physics.judges import make_judge
 
     spec = {"kind": "grasp", "object": "egg", "t_ref_s": 0.0, "max_contact_force_n": 25.0}
     raw = make_judge(spec, 1e-3)

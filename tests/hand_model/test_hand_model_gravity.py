@@ -7,10 +7,6 @@ import pytest
 
 from hand_model.gravity import gravity_torque_nm
 from hand_model.params import DEFAULT_PARAMS
-from hand_model.transmission import Differential
-from services.coordinator.tasks import make_task
-from services.physics.world import HandWorld
-from services.physics.world_spec import WorldSpec
 
 P = DEFAULT_PARAMS
 
@@ -45,38 +41,3 @@ def test_gravity_torque_is_the_gradient_of_the_potential(f, down):
     assert gravity_torque_nm(P.fingers[f], (0.3, 0.9)) == gravity_torque_nm(
         P.fingers[f], (0.3, 0.9), down_hand=(0.0, -1.0)
     )
-
-
-def test_hand_turned_palm_vertical_is_held_still_by_the_rotated_compensation():
-    """World gravity along -X (coin pick): the hand-frame model with down_hand (-1, 0) holds
-    both fingers still in PyBullet; the default (-Y) model lets them fall."""
-    diff = Differential.from_params(P)
-    start = [[-0.5, 1.3], [-0.47, 1.25]]
-    spec = WorldSpec.from_dict({"gravity_dir": [-1.0, 0.0, 0.0], "initial_joint_rad": start})
-    moved = {}
-    for down in [(-1.0, 0.0), (0.0, -1.0)]:
-        with HandWorld(P, spec, 1e-3) as w:
-            for _ in range(200):
-                taus = [
-                    tuple(
-                        diff.motor_torque_from_joint_torque(
-                            gravity_torque_nm(P.fingers[f], th, down_hand=down)
-                        )
-                    )
-                    for f, (th, _) in enumerate(w.joint_state())
-                ]
-                w.step(taus, w.tick * w.dt_s)
-            moved[down] = max(
-                abs(th[j] - start[f][j])
-                for f, (th, _) in enumerate(w.joint_state())
-                for j in (0, 1)
-            )
-    assert moved[(-1.0, 0.0)] < 2e-3  # drive-train friction free: only integration drift
-    assert moved[(0.0, -1.0)] > 0.05
-
-
-def test_task_gravity_direction_parameter():
-    assert make_task({"kind": "hold"}).down_hand == (0.0, -1.0)
-    assert make_task({"kind": "hold", "gravity_dir_hand": [-1, 0]}).down_hand == (-1.0, 0.0)
-    with pytest.raises(ValueError, match="gravity_dir_hand must not be longer than 1"):
-        make_task({"kind": "hold", "gravity_dir_hand": [2.0, 0.0]})

@@ -62,7 +62,7 @@ link1_m = 0.06
             {"motor.phase_resistance_ohm": -1.0},
             r"motor\.phase_resistance_ohm must be > 0 \(got -1\.0\)",
         ),
-        ({"n1": 0.0}, "n1 must be non-zero"),
+        ({"n1": 0.0}, r"n1 must be > 0 \(got 0\.0\)"),
         ({"n2": -1.0}, "n2 must be > 0"),
         ({"fingers.1.link2_m": 0.0}, r"fingers\[1\]\.link2_m must be > 0"),
         ({"motor.kvv": 1.0}, "unknown parameter 'motor.kvv'"),
@@ -82,9 +82,9 @@ link1_m = 0.06
             {"fingers.0.joint_lower_rad": (2.0, 0.0)},
             r"fingers\[0\]\.joint_lower_rad\[0\] must be <",
         ),
-        ({"fingers.1.base_xy_m": (0.0,)}, r"fingers\[1\]\.base_xy_m must be a sequence of 2"),
-        ({"base_size_m": (0.1, 0.1, 0.1)}, "base_size_m must be a sequence of 2"),
-        ({"press_reference_joint_rad": "ab"}, "press_reference_joint_rad must be a sequence"),
+        ({"fingers.1.base_xy_m": (0.0,)}, r"fingers\[1\]\.base_xy_m must be an array of 2 numbers"),
+        ({"base_size_m": (0.1, 0.1, 0.1)}, "base_size_m must be an array of 2 numbers"),
+        ({"press_reference_joint_rad": "ab"}, "press_reference_joint_rad must be an array"),
     ],
 )
 def test_invalid_overrides(overrides: dict, message: str) -> None:

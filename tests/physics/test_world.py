@@ -126,6 +126,31 @@ def test_backdrivable_under_gravity_and_held_by_torque():
             assert held.joint_state()[f][0] == pytest.approx(theta0[f], abs=2e-3)
 
 
+def test_hand_turned_palm_vertical_is_held_still_by_the_rotated_compensation():
+    """World gravity along -X (coin pick): the hand-frame model with down_hand (-1, 0) holds
+    both fingers still in PyBullet; the default (-Y) model lets them fall."""
+    start = [[-0.5, 1.3], [-0.47, 1.25]]
+    d = {"gravity_dir": [-1.0, 0.0, 0.0], "initial_joint_rad": start}
+    moved = {}
+    for down in [(-1.0, 0.0), (0.0, -1.0)]:
+        with world(d) as w:
+            for _ in range(200):
+                taus = motor_torques(
+                    [
+                        gravity_torque_nm(P.fingers[f], th, down_hand=down)
+                        for f, (th, _) in enumerate(w.joint_state())
+                    ]
+                )
+                w.step(taus, w.tick * w.dt_s)
+            moved[down] = max(
+                abs(th[j] - start[f][j])
+                for f, (th, _) in enumerate(w.joint_state())
+                for j in (0, 1)
+            )
+    assert moved[(-1.0, 0.0)] < 2e-3  # drive-train friction free: only integration drift
+    assert moved[(0.0, -1.0)] > 0.05
+
+
 @pytest.mark.parametrize("force_n", [1.0, 3.0, 6.0])
 def test_fingertip_force_reads_on_scale(force_n):
     theta0 = P.press_reference_joint_rad

@@ -45,7 +45,7 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "i_q_a": [1.5, -1.5],
         "i_d_a": [0.01, -0.02],
         "bus_current_a": 0.75,
-        "status": m.STATUS_CMD_CLAMPED | m.STATUS_VOLTAGE_SAT,
+        "status": (m.Status.CMD_CLAMPED | m.Status.VOLTAGE_SAT).value,
         "winding_temp_c": [25.0, 31.5],
     },
     m.TorqueCommand: {
@@ -83,7 +83,7 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "tick": 13,
         "t_ns": 13_000_000,
         "source": "coordinator",
-        "kind": "phase",
+        "kind": m.EventKind.PHASE.value,
         "finger": -1,
         "detail": "approach -> press",
     },

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import math
@@ -206,6 +207,34 @@ def test_numpy_arrays_encode_like_tuples() -> None:
     y = m.RotorState.decode(x.encode())
     assert y.angle_rad == (0.5, -0.5)
     assert y.velocity_rad_s == (1.0, 2.0)
+
+
+def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
+    assert {s.name: s.value for s in m.Status.__members__.values()} == {
+        "OK": 0,
+        "CMD_CLAMPED": 1,
+        "CMD_REJECTED": 2,
+        "WATCHDOG": 4,
+        "VOLTAGE_SAT": 8,
+        "DERATED": 16,
+    }
+    assert {k.name: k.value for k in m.EventKind} == {
+        "TASK_START": "task_start",
+        "PHASE": "phase",
+        "CONTROL": "control",
+        "FAULT": "fault",
+        "STOP": "stop",
+        "WATCHDOG": "watchdog",
+        "REARMED": "rearmed",
+    }
+    reading = example(m.EncoderReading)
+    flagged = dataclasses.replace(reading, status=m.Status.CMD_CLAMPED | m.Status.WATCHDOG)
+    assert flagged.encode() == dataclasses.replace(reading, status=5).encode()
+    event = dataclasses.replace(example(m.Event), kind=m.EventKind.WATCHDOG)
+    assert event.encode() == dataclasses.replace(event, kind="watchdog").encode()
+    decoded = m.Event.decode(event.encode())
+    assert type(decoded.kind) is str and decoded == event
+    assert type(m.EncoderReading.decode(flagged.encode()).status) is int
 
 
 def test_int_is_accepted_for_float_and_becomes_float() -> None:

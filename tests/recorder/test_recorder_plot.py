@@ -4,7 +4,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 from matplotlib.image import imread
 
 from proto import keys

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import standalone_router
+from helpers import standalone_router
 
 from proto import keys
 from qddhand.launcher import free_port

@@ -5,7 +5,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from hand_model.params import load_params
 from proto import keys

@@ -6,9 +6,10 @@ import stat
 import subprocess
 
 import pytest
-from conftest import REPO
 from cryptography import x509
+from helpers import REPO
 
+from proto import keys
 from qddhand.certs import init_certs
 from qddhand.topology import load_topology
 from services.errors import ConfigError
@@ -52,11 +53,12 @@ def test_who_may_publish_what():
         f"{h}/health/physics",
     }
     for n in (0, 1):
-        assert puts_allowed(ac, f"foc{n}") == {
+        foc = keys.foc_service(n)
+        assert puts_allowed(ac, foc) == {
             f"{h}/finger/{n}/encoder",
             f"{h}/finger/{n}/applied",
-            f"{h}/event/foc{n}",
-            f"{h}/health/foc{n}",
+            f"{h}/event/{foc}",
+            f"{h}/health/{foc}",
         }
     assert puts_allowed(ac, "recorder") == {f"{h}/health/recorder"}
     assert puts_allowed(ac, "operator") == set()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 
 import pytest
-from conftest import qddhand, standalone_router
+from helpers import qddhand, standalone_router
 
 from services.errors import ConfigError
 from services.shell.bus import open_session

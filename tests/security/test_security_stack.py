@@ -7,7 +7,7 @@ import threading
 import uuid
 
 import pytest
-from conftest import qddhand, run_scenario, start_run
+from helpers import qddhand, run_scenario, start_run
 
 from proto import keys
 from proto import messages as m

@@ -41,8 +41,8 @@ def test_commands_are_clamped_and_flagged_and_never_exceed_the_limit():
     assert all(abs(t) <= LIMIT * (1 + 1e-9) for pair in torques for t in pair)
     assert torques[-1] == pytest.approx((LIMIT, -LIMIT), rel=0.01)  # at stall K_t i_q = cmd
     reading = board.reading(0, 0)
-    assert reading.status & m.STATUS_CMD_CLAMPED
-    assert board.reading(1, 0).status == m.STATUS_OK  # status bits are per reading
+    assert reading.status & m.Status.CMD_CLAMPED
+    assert board.reading(1, 0).status == m.Status.OK  # status bits are per reading
 
 
 def test_a_refused_command_keeps_the_last_valid_one():
@@ -51,7 +51,7 @@ def test_a_refused_command_keeps_the_last_valid_one():
     board.command((0.01, 0.02))
     board.refuse()
     assert board.torque_cmd == (0.01, 0.02)
-    assert board.reading(0, 0).status & m.STATUS_CMD_REJECTED
+    assert board.reading(0, 0).status & m.Status.CMD_REJECTED
 
 
 def _encoders(board_pair, k):
@@ -93,7 +93,7 @@ def test_live_gains_are_validated_and_stop_means_zero_torque():
     out = c.step(5, _encoders(boards, 5))
     assert all(cmd.torque_nm == (0.0, 0.0) for cmd in out.commands)
     assert out.state.phase == "stopped"
-    assert [e.kind for e in out.events] == ["control", "control"]  # the two accepted requests
+    assert [e.kind for e in out.events] == [m.EventKind.CONTROL] * 2  # the two accepted requests
 
 
 class FakeInbox:
@@ -163,7 +163,7 @@ def test_a_hot_winding_derates_the_current_limit():
         board.run_tick((0.0, 0.0), (0.0, 0.0), DT)
         r = board.reading(k, k)
         temps.append(r.winding_temp_c[0])
-        derated |= bool(r.status & m.STATUS_DERATED)
+        derated |= bool(r.status & m.Status.DERATED)
     assert temps[0] < temps[-1] and r.winding_temp_c[1] == pytest.approx(motor.ambient_c, abs=0.1)
     assert derated
     # equilibrium between derate_start_c and max_winding_c, current well below the limit

@@ -107,4 +107,4 @@ def test_set_task_without_a_name_restarts_the_scenarios_own_task():
     assert out.state.task == "hold" and out.state.phase != "stopped"
     assert all(cmd.arm for cmd in out.commands)  # the boards' watchdogs are re-armed
     assert out.state.k[0] == (200.0, 300.0)  # the scenario's gains, not the defaults
-    assert [e.kind for e in out.events] == ["control", "task_start"]
+    assert [e.kind for e in out.events] == [m.EventKind.CONTROL, m.EventKind.TASK_START]

@@ -1,9 +1,10 @@
-"""Hold task with a pre-grasp: joint-space opening first, then the Cartesian closing ramp."""
+"""Coordinator tasks: the hold task's pre-grasp (joint-space opening first, then the Cartesian
+closing ramp) and the direction of gravity in the hand frame."""
 
 from __future__ import annotations
 
 import numpy as np
-from pytest import approx
+from pytest import approx, raises
 
 from services.coordinator.impedance import FingerEstimate
 from services.coordinator.tasks import make_task
@@ -36,3 +37,10 @@ def test_hold_opens_to_the_pregrasp_posture_then_closes_from_where_it_got():
     assert closing[1].target == (0.0395, -0.0919)
     task.goals(1.9, opened)
     assert task.phase == "hold" and task.goals(2.0, opened)[1].target == approx((0.019, -0.070))
+
+
+def test_task_gravity_direction_parameter():
+    assert make_task({"kind": "hold"}).down_hand == (0.0, -1.0)
+    assert make_task({"kind": "hold", "gravity_dir_hand": [-1, 0]}).down_hand == (-1.0, 0.0)
+    with raises(ValueError, match="gravity_dir_hand must not be longer than 1"):
+        make_task({"kind": "hold", "gravity_dir_hand": [2.0, 0.0]})

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from proto import keys
 from qddhand import topology as t
 from services.errors import ConfigError
 
@@ -40,7 +41,7 @@ def test_commands() -> None:
     assert topo["router"].command == ("qddhand", "service", "router")
     assert topo["physics"].command[2] == "physics"
     for n in (0, 1):
-        cmd = topo[f"foc{n}"].command
+        cmd = topo[keys.foc_service(n)].command
         assert cmd[2] == "foc"
         i = cmd.index("--finger")
         assert cmd[i + 1] == str(n)

@@ -1,11 +1,11 @@
-"""The closed loop over real Zenoh between real processes (DESIGN.md sections 1-3)."""
+"""The closed loop over real Zenoh between real processes (docs/design.md §1-3)."""
 
 from __future__ import annotations
 
 import math
 
 import pytest
-from conftest import run_scenario
+from helpers import run_scenario
 
 from proto import keys
 from recorder.reader import open_recording

@@ -10,7 +10,7 @@ import time
 import msgpack
 import pytest
 import zenoh
-from conftest import (
+from helpers import (
     client,
     client_when_up,
     processes_with_env,

@@ -1,4 +1,4 @@
-"""Realtime clock mode and the safety chain (DESIGN.md sections 3 and 8)."""
+"""Realtime clock mode and the safety chain (docs/design.md §3 and 8)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import (
+from helpers import (
     client_when_up,
     qddhand,
     realtime_run,
@@ -72,11 +72,10 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
         p.communicate(timeout=60)
     r = open_recording(rec)
     events = [
-        (e.source, e.kind, t)
-        for _, t, e in r.decoded([keys.event(hand_id, n) for n in ("foc0", "foc1")])
+        (e.source, e.kind, t) for _, t, e in r.decoded([keys.event(hand_id, n) for n in FOCS])
     ]
-    trips = [t for src, kind, t in events if kind == "watchdog"]
-    rearms = [t for src, kind, t in events if kind == "rearmed"]
+    trips = [t for src, kind, t in events if kind == m.EventKind.WATCHDOG]
+    rearms = [t for src, kind, t in events if kind == m.EventKind.REARMED]
     assert len(rearms) == 2, events
     # (at the very end the coordinator leaves before the boards do: they trip again, rightly)
     trips = [t for t in trips if t < min(rearms)]
@@ -130,7 +129,7 @@ BALL = "hold_ball"
 REST_Z_M = 0.18  # the ball's centre resting on its stand (scenarios/hold_ball.toml)
 RETRY_S = 4.0  # an operator retries a grasp not held after this long
 SAFE_NS = 100_000_000  # the issue's bound: the others in the safe state within 100 ms
-FOCS = ("foc0", "foc1")
+FOCS = tuple(map(keys.foc_service, range(2)))
 CURRENT_SETTLE_NS = 5_000_000  # the current loop takes a few ticks to reach zero torque
 
 
@@ -168,7 +167,7 @@ class Live:
         later = self.truth_t_ns() + round(dt_s * 1e9)
         wait_for(lambda: self.truth_t_ns() > later, 10 + 2 * dt_s, what)
 
-    def event(self, source: str, kind: str, finger: int | None = None, after_ns: int = 0):
+    def event(self, source: str, kind: m.EventKind, finger: int | None = None, after_ns: int = 0):
         """The first such event stamped after ``after_ns`` (None yet)."""
         return first_event(self.events, source, kind, finger, after_ns)
 
@@ -207,7 +206,11 @@ def hold_the_ball(
                 return answered
         else:
             held_from = None
-        trips = [e for e in live.events if e.kind in ("fault", "watchdog") and e.t_ns > since_ns]
+        trips = [
+            e
+            for e in live.events
+            if e.kind in (m.EventKind.FAULT, m.EventKind.WATCHDOG) and e.t_ns > since_ns
+        ]
         if len(trips) > answered or time.monotonic() > retry_at:
             # a trip, or a grasp that failed (a stalled loop closed one finger late and the
             # ball was knocked onto the tips): the operator starts the task again
@@ -224,7 +227,9 @@ def holds_ball(truth: m.GroundTruth) -> bool:
     return ball.position_m[2] - REST_Z_M > 0.001 and min(truth.finger_contact_force_n) > 0.5
 
 
-def first_event(events, source: str, kind: str, finger: int | None = None, after_ns: int = 0):
+def first_event(
+    events, source: str, kind: m.EventKind, finger: int | None = None, after_ns: int = 0
+):
     return next(
         (
             e
@@ -247,7 +252,8 @@ def stop_run(p) -> str:
 
 def wait_exited(hand_id: str, services, timeout_s: float = 10) -> None:
     for n in services:
-        needle = f"service foc --finger {n[3]}" if n.startswith("foc") else f"service {n}"
+        f = keys.foc_finger(n)
+        needle = f"service {n}" if f is None else f"service foc --finger {f}"
         wait_for(lambda x=needle: service_pid(hand_id, x) is None, timeout_s, f"{n} to exit")
 
 
@@ -282,7 +288,7 @@ def safe_after_coordinator(r, hand_id, kill: Kill, logs: Path) -> dict[str, floa
     events = [e for _, _, e in r.decoded([keys.event(hand_id, n) for n in FOCS])]
     out = {}
     for f, n in enumerate(FOCS):
-        trip = first_event(events, n, "watchdog", after_ns=kill.t_ns)
+        trip = first_event(events, n, m.EventKind.WATCHDOG, after_ns=kill.t_ns)
         assert trip is not None, events
         out[f"{n} watchdog"] = trip.t_ns - kill.t_ns
         late = [
@@ -303,11 +309,11 @@ def safe_after_foc(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
     events = [
         e for _, _, e in r.decoded([keys.event(hand_id, n) for n in ("coordinator", "physics")])
     ]
-    fault = first_event(events, "coordinator", "fault", after_ns=kill.t_ns)
-    assert fault is not None and f"foc{f}" in fault.detail, events
+    fault = first_event(events, "coordinator", m.EventKind.FAULT, after_ns=kill.t_ns)
+    assert fault is not None and keys.foc_service(f) in fault.detail, events
     zero = [c for _, _, c in r.decoded([keys.command(hand_id, other)]) if c.t_ns > fault.t_ns]
     assert zero and all(c.torque_nm == (0.0, 0.0) for c in zero)
-    expiry = first_event(events, "physics", "watchdog", finger=f, after_ns=kill.t_ns)
+    expiry = first_event(events, "physics", m.EventKind.WATCHDOG, finger=f, after_ns=kill.t_ns)
     assert expiry is not None, events
     return {"coordinator fault": fault.t_ns - kill.t_ns, "physics zero": expiry.t_ns - kill.t_ns}
 
@@ -317,7 +323,7 @@ def safe_after_physics(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
     ``stop`` event (it sees physics' token go, or the launcher's SIGTERM comes first); it
     and the foc boards end, as at the end of a session."""
     events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
-    stop = first_event(events, "coordinator", "stop", after_ns=kill.t_ns)
+    stop = first_event(events, "coordinator", m.EventKind.STOP, after_ns=kill.t_ns)
     assert stop is not None, events
     for f in range(2):
         last = [c for _, _, c in r.decoded([keys.command(hand_id, f)])][-1]
@@ -335,7 +341,7 @@ def safe_after_router(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
     lines = [
         ln
         for ln in (logs / "physics.log").read_text().splitlines()
-        if "kind=watchdog" in ln and log_wall_s(ln) >= kill_s
+        if f"kind={m.EventKind.WATCHDOG}" in ln and log_wall_s(ln) >= kill_s
     ]
     firsts = {f: next((ln for ln in lines if f"finger {f} " in ln), None) for f in range(2)}
     assert None not in firsts.values(), lines
@@ -355,13 +361,13 @@ SAFE_STATE = {
 def safe_live(live: Live, kill: Kill) -> bool:
     """The safe state as seen live (the recording is checked afterwards)."""
     if kill.victim == "coordinator":
-        return all(live.event(n, "watchdog", after_ns=kill.t_ns) for n in FOCS)
+        return all(live.event(n, m.EventKind.WATCHDOG, after_ns=kill.t_ns) for n in FOCS)
     if kill.victim.startswith("foc"):
         return bool(
-            live.event("coordinator", "fault", after_ns=kill.t_ns)
-            and live.event("physics", "watchdog", finger=kill.finger, after_ns=kill.t_ns)
+            live.event("coordinator", m.EventKind.FAULT, after_ns=kill.t_ns)
+            and live.event("physics", m.EventKind.WATCHDOG, finger=kill.finger, after_ns=kill.t_ns)
         )
-    return bool(live.event("coordinator", "stop", after_ns=kill.t_ns))  # physics
+    return bool(live.event("coordinator", m.EventKind.STOP, after_ns=kill.t_ns))  # physics
 
 
 def sigkill(hand_id: str, victim: str) -> Kill:
@@ -388,7 +394,9 @@ def test_sigkill_during_a_ball_grasp_leaves_the_safe_state_within_100ms(
             kill = sigkill(hand_id, victim)
             if victim == "recorder":  # the grasp goes on, untouched
                 live.wait_truth_s(0.5, "half a second more")
-                assert live.grasped() and not live.event("coordinator", "fault", after_ns=kill.t_ns)
+                assert live.grasped() and not live.event(
+                    "coordinator", m.EventKind.FAULT, after_ns=kill.t_ns
+                )
             elif victim != "router":  # (the router's kill cuts this session off too)
                 wait_for(lambda: safe_live(live, kill), 10, "the safe state")
         if victim in ("physics", "router"):  # the session is over for them: they end
@@ -420,7 +428,9 @@ def test_a_restarted_foc_rejoins_and_the_ball_is_grasped_again(hand_id, port, tm
         live = Live(s, hand_id)
         hold_the_ball(live, s, hand_id)
         kill = sigkill(hand_id, "foc --finger 0")
-        wait_for(lambda: live.event("coordinator", "fault", after_ns=kill.t_ns), 10, "a stop")
+        wait_for(
+            lambda: live.event("coordinator", m.EventKind.FAULT, after_ns=kill.t_ns), 10, "a stop"
+        )
         wait_for(lambda: not live.grasped(), 10, "the ball released")
         again = qddhand("service", "foc", "--finger", "0", env=env)
         try:
@@ -440,8 +450,9 @@ def test_a_restarted_foc_rejoins_and_the_ball_is_grasped_again(hand_id, port, tm
     r = open_recording(rec)
     events = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
     kinds = [e.kind for e in events if e.t_ns > kill.t_ns]
-    assert "fault" in kinds and kinds.index("fault") < kinds.index("control")
-    resumed = first_event(events, "coordinator", "control", after_ns=kill.t_ns).t_ns
+    assert m.EventKind.FAULT in kinds
+    assert kinds.index(m.EventKind.FAULT) < kinds.index(m.EventKind.CONTROL)
+    resumed = first_event(events, "coordinator", m.EventKind.CONTROL, after_ns=kill.t_ns).t_ns
     truth = [t for _, _, t in r.decoded([keys.truth(hand_id)])]
     assert not any(holds_ball(t) for t in truth if kill.t_ns + SAFE_NS < t.t_ns < resumed)
     assert holds_ball(truth[-1])
@@ -460,7 +471,11 @@ def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path
         out, _ = p.communicate(timeout=90)
     assert p.returncode in (0, 1), out  # a verdict, no crash (the task may have been stopped)
     r = open_recording(rec)
-    faults = [e for _, _, e in r.decoded([keys.event(hand_id, "coordinator")]) if e.kind == "fault"]
+    faults = [
+        e
+        for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])
+        if e.kind == m.EventKind.FAULT
+    ]
     if victim.startswith("foc"):
         assert faults and "foc1" in faults[0].detail  # stale readings stopped the task
         last = [s for _, _, s in r.decoded([keys.state(hand_id)])][-1]
@@ -575,7 +590,7 @@ def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, p
     assert not [
         e
         for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])
-        if e.kind == "fault" and e.t_ns > start
+        if e.kind == m.EventKind.FAULT and e.t_ns > start
     ]
     last = {}
     for _, _, h in r.decoded([keys.health(hand_id, n) for n in ("physics", *FOCS, "coordinator")]):

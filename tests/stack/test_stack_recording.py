@@ -10,7 +10,7 @@ import time
 import jsonschema
 import pytest
 import zenoh
-from conftest import client_when_up, qddhand, run_scenario, service_pid, wait_for
+from helpers import client_when_up, qddhand, run_scenario, service_pid, wait_for
 from mcap.reader import make_reader
 
 from proto import keys

@@ -19,7 +19,6 @@ A session that authenticates as anything else matches no subject and is denied e
 
 from __future__ import annotations
 
-import re
 from collections.abc import Iterable
 
 from hand_model.params import N_FINGERS
@@ -27,9 +26,14 @@ from proto import keys
 
 OPERATOR = "operator"
 # the services of compose.yaml (a test keeps the two equal) and the operator
-SERVICES = ("router", "recorder", "physics", *(f"foc{f}" for f in range(N_FINGERS)), "coordinator")
+SERVICES = (
+    "router",
+    "recorder",
+    "physics",
+    *map(keys.foc_service, range(N_FINGERS)),
+    "coordinator",
+)
 IDENTITIES = (*SERVICES, OPERATOR)
-_FOC = re.compile(r"foc([0-7])")
 _ANY_HAND = f"{keys.ROOT}/*"
 
 # publications beyond the own health, as key suffixes under hand/*/
@@ -46,9 +50,8 @@ def publishes(identity: str) -> tuple[str, ...]:
     if identity == OPERATOR:
         return ()
     own = (f"health/{identity}",)
-    foc = _FOC.fullmatch(identity)
-    if foc:
-        n = foc.group(1)
+    n = keys.foc_finger(identity)
+    if n is not None:
         return (*own, f"finger/{n}/encoder", f"finger/{n}/applied", f"event/{identity}")
     return own + _PUBLISHES.get(identity, ())
 

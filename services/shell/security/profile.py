@@ -2,7 +2,7 @@
 
 Every link is TLS (a ``tcp/host:port`` endpoint is served as ``tls/host:port``) and every
 service is a client of the router: peer-to-peer links would bypass the router's access
-control (DESIGN.md section 9). Authentication is ``mtls`` (the project CA signs one
+control (docs/design.md §9). Authentication is ``mtls`` (the project CA signs one
 certificate per identity; the common name is the identity) or ``userpass`` (TLS checks the
 router's certificate; the client proves its identity with a user name and password).
 The router enforces :func:`services.shell.security.acl.access_control`.

@@ -1,6 +1,6 @@
-"""Judge of the coin pick (DESIGN.md section 5, experiment 7), on ground truth.
+"""Judge kind ``coin_pick`` (docs/design.md §5, experiment 7), on ground truth.
 
-``[success] kind = "coin_pick"``: ``object`` (the coin), ``up`` (world vector against
+``[success]``: ``object`` (the coin), ``up`` (world vector against
 gravity), ``min_lift_m``, ``min_slide_m``, ``hold_window_s``, ``min_grip_n``. Passes when
 
 - the coin slid at least ``min_slide_m`` along the table (its displacement across ``up``
@@ -23,8 +23,10 @@ from typing import Any
 
 import numpy as np
 
+from hand_model.errors import TableError
+from hand_model.tables import entry, require, string, vector
 from proto import messages as m
-from services.physics.judge import Judge, outcome
+from services.physics.judges.base import Judge, outcome
 
 ON_TABLE_M = 0.0005  # the coin still rests on the table: height within 0.5 mm
 SLIDING_M_S = 0.01  # the coin slides: in-plane speed above 10 mm/s
@@ -32,16 +34,21 @@ COIN_HALF_WIDTH_M = 0.012
 
 
 class CoinPickJudge(Judge):
+    name = "coin_pick"
+
     def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
         super().__init__(spec, dt_s)
         self.dt_s = dt_s
-        self.obj = str(spec["object"])
-        up = np.asarray(spec.get("up", (0.0, 0.0, 1.0)), dtype=float)
+        require(spec, ("object", "min_lift_m", "min_slide_m"), "success")
+        self.obj = entry(spec, "success", "object", check=string)
+        up = np.asarray(entry(spec, "success", "up", (0.0, 0.0, 1.0), vector, n=3), dtype=float)
+        if not up.any():
+            raise TableError(f"success.up must not be the zero vector (got {list(up)})")
         self.up = up / np.linalg.norm(up)
-        self.min_lift = float(spec["min_lift_m"])
-        self.min_slide = float(spec["min_slide_m"])
-        self.hold_n = max(1, round(float(spec.get("hold_window_s", 0.2)) / dt_s))
-        self.min_grip = float(spec.get("min_grip_n", 0.3))
+        self.min_lift = entry(spec, "success", "min_lift_m")
+        self.min_slide = entry(spec, "success", "min_slide_m")
+        self.hold_n = max(1, round(entry(spec, "success", "hold_window_s", 0.2) / dt_s))
+        self.min_grip = entry(spec, "success", "min_grip_n", 0.3, minimum=0.0)
         self.p0: np.ndarray | None = None
         self.rows: list[tuple[float, float, float, float, float]] = []  # lift, slide, f, f0, f1
         self.last: m.GroundTruth | None = None

@@ -1,7 +1,8 @@
-"""Judge of the regrasp by palm push (DESIGN.md section 5, experiment 6), on ground truth.
+"""Judge kind ``palm_regrasp``: the regrasp by palm push (docs/design.md §5, experiment 6),
+on ground truth.
 
-``[success] kind = "palm_regrasp"`` with a ``palm_regrasp`` task (its schedule:
-:func:`services.coordinator.task_regrasp.palm_regrasp_schedule`): ``object``,
+``[success]`` with a ``palm_regrasp`` task (its schedule:
+:func:`scenarios.schedules.palm_regrasp_schedule`): ``object``,
 ``min_slide_m``, ``max_reset_m``, ``max_drift_m``. Hand frame throughout (object centre minus
 wrist); ``rel`` is the object's height above the fingertips (its y minus their mean y).
 Per repeat, from the push's start:
@@ -23,21 +24,26 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from hand_model.errors import TableError
+from hand_model.tables import entry, require, string
 from proto import messages as m
-from services.coordinator.task_regrasp import palm_regrasp_schedule
-from services.physics.judge import Judge, outcome
+from scenarios.schedules import palm_regrasp_schedule
+from services.physics.judges.base import Judge, outcome
 
 
 class PalmRegraspJudge(Judge):
-    def __init__(self, spec: Mapping[str, Any], dt_s: float, task=None, params=None) -> None:
+    name = "palm_regrasp"
+
+    def __init__(self, spec: Mapping[str, Any], dt_s: float, task=None, **_: Any) -> None:
         super().__init__(spec, dt_s)
         if task is None or task.get("kind") != "palm_regrasp":
-            raise ValueError("task: palm_regrasp needs a palm_regrasp task")
+            raise TableError("task.kind must be palm_regrasp for a palm_regrasp judge")
         self.dt_s = dt_s
-        self.obj = str(spec["object"])
-        self.min_slide = float(spec.get("min_slide_m", 0.005))
-        self.max_reset = float(spec.get("max_reset_m", 0.001))
-        self.max_drift = float(spec.get("max_drift_m", 0.015))
+        require(spec, ("object",), "success")
+        self.obj = entry(spec, "success", "object", check=string)
+        self.min_slide = entry(spec, "success", "min_slide_m", 0.005, minimum=0.0)
+        self.max_reset = entry(spec, "success", "max_reset_m", 0.001, minimum=0.0)
+        self.max_drift = entry(spec, "success", "max_drift_m", 0.015, minimum=0.0)
         self.schedule = palm_regrasp_schedule(task)
         n = len(self.schedule)
         self.start: list[tuple[float, float, float] | None] = [None] * n  # x, y, rel

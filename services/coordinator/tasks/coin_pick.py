@@ -1,4 +1,5 @@
-"""Coin pick at a table edge (DESIGN.md section 5, experiment 7; the paper's coin figure).
+"""Task kind ``coin_pick``: at a table edge (docs/design.md §5, experiment 7; the paper's
+coin figure).
 
 The arm holds the hand beside the table with hand X along the table's normal (up): finger 1
 above the table top, on the coin; finger 0 below the table top, under it. Cartesian
@@ -26,8 +27,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from services.coordinator.impedance import FingerEstimate, FingerGoal, pair
-from services.coordinator.tasks import N_FINGERS, Task, smoothstep
+from hand_model.maths import smoothstep
+from hand_model.params import N_FINGERS
+from hand_model.tables import entry, vector
+from services.coordinator.impedance import FingerEstimate, FingerGoal
+from services.coordinator.tasks.base import Task
 
 CLOSING = (1.0, -1.0)  # finger 0 (at -X) closes toward +X, finger 1 toward -X
 TABLE, COIN = 0, 1  # finger 0 stays on the table, finger 1 moves the coin
@@ -53,20 +57,18 @@ class CoinPickTask(Task):
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         super().__init__(spec)
-        self.close_speed = float(spec.get("close_speed_m_s", 0.05))
-        self.contact_m = float(spec.get("contact_m", 0.003))
-        self.normal_n = pair(spec.get("normal_force_n", (1.0, 1.0)), "normal_force_n")
-        self.slide_speed = float(spec.get("slide_speed_m_s", 0.04))
-        self.slide_max = float(spec.get("slide_max_m", 0.05))
-        self.edge_m = float(spec.get("edge_m", 0.0015))
-        self.hold_s = float(spec.get("hold_s", 0.1))
-        self.pinch_dy = float(spec.get("pinch_dy_m", 0.004))
-        self.pinch_n = float(spec.get("pinch_force_n", 1.5))
-        self.lift = pair(spec.get("lift_m", (0.015, 0.015)), "lift_m")
-        self.lift_s = float(spec.get("lift_s", 0.3))
-        for what, v in (("close_speed_m_s", self.close_speed), ("contact_m", self.contact_m)):
-            if v <= 0:
-                raise ValueError(f"task coin_pick: {what} must be > 0")
+
+        self.close_speed = entry(spec, "task", "close_speed_m_s", 0.05, positive=True)
+        self.contact_m = entry(spec, "task", "contact_m", 0.003, positive=True)
+        self.normal_n = entry(spec, "task", "normal_force_n", (1.0, 1.0), vector, n=2, minimum=0.0)
+        self.slide_speed = entry(spec, "task", "slide_speed_m_s", 0.04, minimum=0.0)
+        self.slide_max = entry(spec, "task", "slide_max_m", 0.05, minimum=0.0)
+        self.edge_m = entry(spec, "task", "edge_m", 0.0015, minimum=0.0)
+        self.hold_s = entry(spec, "task", "hold_s", 0.1, minimum=0.0)
+        self.pinch_dy = entry(spec, "task", "pinch_dy_m", 0.004, minimum=0.0)
+        self.pinch_n = entry(spec, "task", "pinch_force_n", 1.5, minimum=0.0)
+        self.lift = entry(spec, "task", "lift_m", (0.015, 0.015), vector, n=2)
+        self.lift_s = entry(spec, "task", "lift_s", 0.3, minimum=0.0)
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
         super().begin(t_s, est)

@@ -1,0 +1,100 @@
+"""One node lifecycle (docs/design.md §3.4): what a service process declares and steps.
+
+A node is the logic of one service: it declares its :class:`Input` streams, holds its
+output publishers, and ``step(tick)`` turns one :class:`Tick` (time and inputs) into
+outputs. It never waits, paces or decodes: a driver in :mod:`services.shell.drivers` does,
+the lockstep one by collecting exactly the messages a tick needs, the realtime one by
+pacing on the monotonic clock and keeping the newest valid message per stream. The same
+node runs under either clock.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
+
+
+@dataclasses.dataclass(frozen=True)
+class Input:
+    """One subscribed stream, one message per finger and tick (``msg.finger``, ``msg.tick``).
+
+    Lockstep: at tick k the node needs every finger's message of tick ``k - lag`` when
+    ``k >= lag`` and ``(k - lag) % every == 0``. ``sampled``: the node reads only some of
+    the stream's ticks (older ones are dropped silently, not counted as rejected).
+    ``after_barrier``: the first message may take as long as physics' start barrier.
+    ``collect=False``: not a tick input but an observation: every valid message is handed
+    over at the next step in arrival order (no waiting, no freshness rule).
+    ``on_refuse`` is called for each realtime message refused (stale, future, wrong finger).
+    """
+
+    name: str
+    key: str
+    msg_type: type
+    fingers: tuple[int, ...]
+    sources: Mapping[int, str] = dataclasses.field(default_factory=dict)
+    lag: int = 0
+    every: int = 1
+    sampled: bool = False
+    after_barrier: bool = False
+    collect: bool = True
+    capacity: int = 1024
+    on_refuse: Callable[[], None] | None = None
+
+    def tick_needed(self, k: int) -> int | None:
+        """The tick whose messages the node needs at lockstep tick ``k``, or None."""
+        t = k - self.lag
+        return t if t >= 0 and t % self.every == 0 else None
+
+
+@dataclasses.dataclass
+class Tick:
+    """What one step sees. ``fresh[name]``: the messages received for this step (lockstep:
+    the tick's, in finger order; realtime: every admitted one since the last step, in
+    arrival order). ``t_next_ns`` stamps what the step produces about the end of its
+    period (lockstep: the next tick's control time; realtime: the clock now, as ``t_ns``).
+    ``latest[name]``: per finger, the newest message (None before the
+    first) and ``received_s[name]`` when it arrived (monotonic s). ``ending``: realtime, why
+    the session ends after this step ('' while it runs). ``lost``: services whose
+    liveliness token vanished."""
+
+    k: int
+    t_ns: int
+    t_next_ns: int
+    now_s: float
+    realtime: bool
+    fresh: dict[str, list[Any]]
+    latest: dict[str, list[Any]]
+    received_s: dict[str, list[float]]
+    lost: frozenset[str] = frozenset()
+    ending: str = ""
+    used: Callable[[int], None] = lambda t_ns: None  # an input stamped t_ns is in use
+
+    def one(self, name: str) -> Any:
+        """The single finger's newest message of input ``name`` (None before the first)."""
+        (msg,) = self.latest[name]
+        return msg
+
+
+class Node(Protocol):
+    """A service's logic; see the module docstring. ``period_ticks``: it steps every so many
+    physics ticks. ``steps``: realtime, how many steps the run lasts (None: until
+    ``ends_with`` ends the session). ``stop_ends_session``: a stop signal ends the session
+    through one last step (``Tick.ending``) instead of stopping the process at once."""
+
+    name: str
+    inputs: tuple[Input, ...]
+    period_ticks: int
+    steps: int | None
+    ends_with: str
+    stop_ends_session: bool
+
+    def start(self, tick: Tick) -> None:
+        """Before the first step (after physics' start barrier)."""
+
+    def step(self, tick: Tick) -> str:
+        """One step; returns the state health reports (``running``, ``fault``)."""
+        ...
+
+    def finish(self, tick: Tick) -> None:
+        """After the last step (``tick.fresh``: what the observation inputs still held)."""

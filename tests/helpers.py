@@ -1,0 +1,231 @@
+"""Helpers shared by the tests (import them from here, never from conftest): starting and
+finding the processes of a test, running scenarios and CLI commands, Zenoh clients."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from proto import messages as m
+from qddhand.launcher import RunOptions, free_port, run
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def processes_with_env(var: str, value: str) -> list[int]:
+    """PIDs whose environment has ``var=value`` (how a test finds every process it started)."""
+    needle = f"{var}={value}".encode()
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit() or int(d.name) == os.getpid():
+            continue
+        try:
+            if needle in (d / "environ").read_bytes().split(b"\0"):
+                out.append(int(d.name))
+        except OSError:
+            continue
+    return out
+
+
+def cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def wait_for(pred, timeout_s: float, what: str, interval_s: float = 0.05):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(interval_s)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
+    """Start ``qddhand ARGS`` (the venv's interpreter) in the background."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "qddhand", *args],
+        cwd=REPO,
+        env={**os.environ, **(env or {})},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kw,
+    )
+
+
+def start_run(
+    hand_id: str, port: int, log_dir: Path, *args: str, scenario: str = "press"
+) -> subprocess.Popen:
+    """``qddhand run SCENARIO`` on its own hand id and port, in the background; returns once
+    physics runs its loop."""
+    p = qddhand(
+        "run",
+        scenario,
+        "--hand-id",
+        hand_id,
+        "--port",
+        str(port),
+        "--log-dir",
+        str(log_dir),
+        *args,
+    )
+    log = log_dir / "physics.log"
+    wait_for(lambda: log.exists() and "running" in log.read_text(), 30, "the run to start")
+    return p
+
+
+@contextlib.contextmanager
+def realtime_run(
+    hand_id: str,
+    port: int,
+    log_dir: Path,
+    duration_s: float,
+    record: str = "",
+    *,
+    scenario: str = "press",
+):
+    """A realtime ``qddhand run SCENARIO`` in the background, killed at the end whatever
+    happens; yields (process, recording path or None)."""
+    rec = log_dir / record if record else None
+    out = ["--record-path", str(rec)] if rec else ["--no-record"]
+    p = start_run(
+        hand_id,
+        port,
+        log_dir,
+        "--clock",
+        "realtime",
+        "--set",
+        f"duration_s={duration_s}",
+        *out,
+        scenario=scenario,
+    )
+    try:
+        yield p, rec
+    finally:
+        p.kill()
+        p.wait()
+
+
+def client(port: int) -> zenoh.Session:
+    """A test's own Zenoh client session to the stack's router."""
+    conf = zenoh.Config.from_json5(
+        '{mode: "client", scouting: {multicast: {enabled: false}, gossip: {enabled: false}}}'
+    )
+    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
+    return zenoh.open(conf)
+
+
+def client_when_up(port: int, timeout_s: float = 20) -> zenoh.Session:
+    def attempt():
+        try:
+            return client(port)
+        except zenoh.ZError:
+            return None
+
+    return wait_for(attempt, timeout_s, f"a router on port {port}")
+
+
+def service_pid(hand_id: str, needle: str) -> int | None:
+    """The PID of the test's process whose command line contains ``needle``."""
+    for pid in processes_with_env("QDD_HAND_ID", hand_id):
+        if needle in cmdline(pid):
+            return pid
+    return None
+
+
+def run_scenario(
+    name: str,
+    hand_id: str,
+    tmp_path: Path,
+    *sets: str,
+    tag: str = "run",
+    record: bool = True,
+    clock: str = "lockstep",
+    **opts,
+):
+    """Run a scenario on a local stack in-process (the launcher); recorded under tmp_path.
+    ``opts``: more RunOptions (e.g. profile, certs)."""
+    res = run(
+        RunOptions(
+            scenario=name,
+            hand_id=hand_id,
+            sets=sets,
+            clock=clock,
+            record=record,
+            record_path=str(tmp_path / f"{tag}.mcap") if record else "",
+            log_dir=str(tmp_path / f"logs-{tag}"),
+            quiet=True,
+            **opts,
+        ),
+        out=lambda s: None,
+    )
+    assert res.failed == "", f"run failed: {res.failed} (logs {res.log_dir})"
+    assert res.verdict is not None
+    return res
+
+
+def run_cli(argv):
+    """Run one of the recording subcommands (recorder.cli) in-process; its exit code."""
+    import argparse
+
+    from recorder.cli import add_commands
+
+    p = argparse.ArgumentParser(prog="qddhand")
+    add_commands(p.add_subparsers(dest="command", required=True))
+    a = p.parse_args([str(x) for x in argv])
+    return a.fn(a)
+
+
+@contextlib.contextmanager
+def standalone_router(log_path: Path, *args: str, env: dict | None = None):
+    """``qddhand service router ARGS`` on a free loopback port, stopped at the end whatever
+    happens; yields its port once it listens."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "qddhand", "service", "router", "--connect", endpoint, *args],
+            cwd=REPO,
+            env={**os.environ, **(env or {})},
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    try:
+
+        def listening() -> bool:
+            assert proc.poll() is None, f"router exited with {proc.returncode}"
+            with socket.socket() as s:
+                s.settimeout(0.2)
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        wait_for(listening, 15, "the router to listen")
+        wait_for(lambda: "listening" in log_path.read_text(errors="replace"), 15, "router up")
+        yield port
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=5)
+
+
+def phase_changes(res) -> list[str]:
+    """The coordinator's phase changes (``old -> new``) of a run, in order."""
+    return [e.detail for e in res.events if e.kind == m.EventKind.PHASE]

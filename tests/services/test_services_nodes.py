@@ -1,0 +1,173 @@
+"""The service nodes (services/*/service.py) stepped by hand with synthetic ticks: the logic
+both drivers run, without Zenoh (a recording stand-in for the bus's publishers)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from hand_model.params import DEFAULT_PARAMS as P
+from proto import keys
+from proto import messages as m
+from scenarios.loader import load_scenario
+from services.coordinator.controller import Coordinator
+from services.coordinator.service import CoordinatorNode
+from services.foc.board import FocBoard
+from services.foc.service import BoardNode
+from services.shell.node import Input, Tick
+
+MS = 1_000_000
+SCENARIO = load_scenario("press")
+
+
+class _Pub:
+    def __init__(self, key: str) -> None:
+        self.key, self.sent = key, []
+
+    def put(self, msg) -> None:
+        self.sent.append(msg)
+
+
+class _Bus:
+    """What a node's constructor uses of the bus: publishers, a queryable, names."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.cfg = SimpleNamespace(hand_id="hn")
+        self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
+        self.pubs: dict[str, _Pub] = {}
+
+    def publisher(self, key: str) -> _Pub:
+        return self.pubs.setdefault(key, _Pub(key))
+
+    def queryable(self, key: str):
+        return SimpleNamespace(key=key, drain=list)
+
+
+def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, **kw) -> Tick:
+    received = {i.name: [now_s] * len(i.fingers) for i in node.inputs}
+    return Tick(
+        k=k,
+        t_ns=round(now_s * 1e9),
+        t_next_ns=round(now_s * 1e9),
+        now_s=now_s,
+        realtime=True,
+        fresh=fresh,
+        latest=latest,
+        received_s=received,
+        **kw,
+    )
+
+
+def _rotor(k: int, t_s: float) -> m.RotorState:
+    return m.RotorState(
+        tick=k, t_ns=round(t_s * 1e9), finger=0, angle_rad=(0.0, 0.0), velocity_rad_s=(0.0, 0.0)
+    )
+
+
+def _command(t_s: float, arm: bool = False) -> m.TorqueCommand:
+    return m.TorqueCommand(tick=0, t_ns=round(t_s * 1e9), finger=0, torque_nm=(0.05, 0.0), arm=arm)
+
+
+def test_inputs_say_which_tick_a_lockstep_step_needs():
+    cmd = Input("command", "k", m.TorqueCommand, (0,), lag=1, every=5)
+    assert [cmd.tick_needed(k) for k in range(8)] == [None, 0, None, None, None, None, 5, None]
+    assert [Input("rotor", "k", m.RotorState, (0,)).tick_needed(k) for k in (0, 3)] == [0, 3]
+
+
+def test_board_watchdog_latches_zero_torque_until_an_armed_command():
+    bus = _Bus("foc0")
+    board = FocBoard(P, 0)
+    node = BoardNode(bus, bus.log, board, SCENARIO, watchdog_s=0.05)
+    events = bus.pubs[keys.event("hn", "foc0")].sent
+    encoder = bus.pubs[keys.encoder("hn", 0)].sent
+
+    def step(t_s: float, commands=()):
+        latest = {"rotor": [_rotor(0, t_s)], "command": [None]}
+        node.step(_tick(node, round(t_s * 1e3), t_s, {"command": list(commands)}, latest))
+
+    step(1.000, [_command(1.000, arm=True)])
+    assert board.torque_cmd == (0.05, 0.0)
+    step(1.040)  # 40 ms without a command: still within the 50 ms watchdog
+    assert not node.tripped and not events
+    step(1.060)  # 60 ms: trips, zero torque, one event
+    assert node.tripped and board.torque_cmd == (0.0, 0.0)
+    assert [e.kind for e in events] == [m.EventKind.WATCHDOG]
+    step(1.061, [_command(1.061)])  # not armed: the fault stays latched
+    assert board.torque_cmd == (0.0, 0.0)
+    assert encoder[-1].status & m.Status.WATCHDOG
+    step(1.062, [_command(1.062, arm=True)])  # the coordinator re-arms
+    assert not node.tripped and board.torque_cmd == (0.05, 0.0)
+    assert [e.kind for e in events] == [m.EventKind.WATCHDOG, m.EventKind.REARMED]
+
+
+def test_board_without_a_watchdog_never_trips_lockstep():
+    bus = _Bus("foc0")
+    node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=None)
+    for t_s in (0.0, 10.0):  # a 10 s gap between commands (a slow machine in lockstep)
+        latest = {"rotor": [_rotor(0, t_s)], "command": [None]}
+        node.step(_tick(node, 0, t_s, {"command": [_command(t_s)] if t_s == 0 else []}, latest))
+    assert not node.tripped
+
+
+def test_board_waits_for_the_first_rotor_state_and_ends_with_the_session():
+    bus = _Bus("foc0")
+    node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=0.05)
+    latest = {"rotor": [None], "command": [None]}
+    assert node.step(_tick(node, 0, 1.0, {"command": []}, latest)) == "running"
+    assert node.step(_tick(node, 1, 1.001, {}, latest, ending="physics ended")) == "done"
+    assert not bus.pubs[keys.applied("hn", 0)].sent  # nothing without a rotor state
+
+
+def _encoders(t_s: float) -> list[m.EncoderReading]:
+    return [
+        m.EncoderReading(
+            tick=0,
+            t_ns=round(t_s * 1e9),
+            finger=f,
+            counts=(0, 0),
+            velocity_rad_s=(0.0, 0.0),
+            i_q_a=(0.0, 0.0),
+            i_d_a=(0.0, 0.0),
+            bus_current_a=0.0,
+            winding_temp_c=(25.0, 25.0),
+            status=0,
+        )
+        for f in range(2)
+    ]
+
+
+def _coordinator_node():
+    bus = _Bus("coordinator")
+    ctl = Coordinator(P, SCENARIO.task, SCENARIO.dt_s)
+    node = CoordinatorNode(bus, bus.log, ctl, SCENARIO, stale_s=0.1)
+    return node, bus
+
+
+def test_coordinator_stops_the_task_on_stale_readings_and_a_vanished_board():
+    node, bus = _coordinator_node()
+    events = bus.pubs[keys.event("hn", "coordinator")].sent
+    cmds = bus.pubs[keys.command("hn", 0)].sent
+    old = _encoders(1.0)
+    assert node.step(_tick(node, 0, 1.05, {}, {"encoder": old})) == "running"
+    assert not node.ctl.stopped
+    assert node.step(_tick(node, 5, 1.2, {}, {"encoder": old})) == "fault"  # 200 ms old
+    assert node.ctl.stopped and cmds[-1].torque_nm == (0.0, 0.0)
+    faults = [e.detail for e in events if e.kind == m.EventKind.FAULT]
+    assert len(faults) == 1 and "foc0 readings 200 ms old" in faults[0]
+    node2, bus2 = _coordinator_node()
+    gone = _tick(node2, 0, 1.0, {}, {"encoder": _encoders(1.0)}, lost=frozenset({"foc1"}))
+    assert node2.step(gone) == "fault"
+    details = [e.detail for e in bus2.pubs[keys.event("hn", "coordinator")].sent]
+    assert any("foc1 vanished" in d for d in details)
+
+
+def test_coordinator_ends_a_session_at_zero_torque_with_a_stop_event():
+    node, bus = _coordinator_node()
+    node.step(_tick(node, 0, 1.0, {}, {"encoder": _encoders(1.0)}, ending="SIGTERM received"))
+    assert all(bus.pubs[keys.command("hn", f)].sent[-1].torque_nm == (0.0, 0.0) for f in range(2))
+    stops = [e for e in bus.pubs[keys.event("hn", "coordinator")].sent if e.kind == "stop"]
+    assert len(stops) == 1 and "SIGTERM received" in stops[0].detail
+    # before every finger has reported there is nothing to command, even at the end
+    node2, bus2 = _coordinator_node()
+    assert node2.step(_tick(node2, 0, 1.0, {}, {"encoder": [None, None]})) == "running"
+    assert not bus2.pubs[keys.command("hn", 0)].sent
