@@ -5,7 +5,9 @@ Runs, in one invocation on this machine:
      settings (client mode, packaged JSON5 config) — the baseline: median round trip;
   2. the full stack (router, physics, foc x2, coordinator, recorder) in lockstep on a 5 s
      scenario, ``--repeat`` times — the real-time factor (simulated s per wall s) and, from
-     physics' log, where a tick's wall time goes.
+     physics' log, where a tick's wall time goes, and from the recorded health messages
+     (``cpu_s``: user + system of the whole process, Zenoh's threads included) the CPU
+     each service burns per simulated second.
 Prints medians and the ratios: tick period / round trip (the best RTF a stack that needs one
 physics<->foc round trip per tick could reach) and the achieved RTF against it.
 
@@ -108,8 +110,31 @@ def pingpong(n: int, env: dict[str, str]) -> list[float]:
     return [float(x) for x in ping.stdout.split()]
 
 
+def cpu_per_sim_s(path: Path, rtf: float) -> dict[str, float]:
+    """Core-seconds of CPU per simulated second of each service while physics ran: the
+    slope of its recorded ``cpu_s`` over wall time within physics' loop, divided by RTF."""
+    from proto import messages as m
+    from recorder.reader import open_recording
+
+    rec = open_recording(path)
+    keys = [k for k, ch in rec.channels.items() if ch.msg_type is m.Health]
+    by: dict[str, list[m.Health]] = {}
+    for _, _, h in rec.decoded(keys):
+        by.setdefault(h.service, []).append(h)
+    run = [h.wall_ns for h in by["physics"] if h.tick > 0]
+    w0, w1 = min(run), max(run)
+    out = {}
+    for name, hs in sorted(by.items()):
+        inside = [h for h in hs if w0 <= h.wall_ns <= w1]
+        if len(inside) >= 2:
+            a, b = inside[0], inside[-1]
+            out[name] = (b.cpu_s - a.cpu_s) / ((b.wall_ns - a.wall_ns) * 1e-9) / rtf
+    return out
+
+
 def stack_run(duration_s: float, tmp: Path, i: int, **opts) -> dict[str, float]:
-    """One recorded lockstep press; physics' final figures. ``opts``: more RunOptions."""
+    """One recorded lockstep press; physics' final figures and each service's CPU per
+    simulated second (``cpu_NAME``). ``opts``: more RunOptions."""
     log_dir = tmp / f"logs{i}"
     res = run(
         RunOptions(
@@ -128,7 +153,11 @@ def stack_run(duration_s: float, tmp: Path, i: int, **opts) -> dict[str, float]:
     done = [ln for ln in (log_dir / "physics.log").read_text().splitlines() if 'msg="done"' in ln][
         -1
     ]
-    return {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
+    out = {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
+    cpu = cpu_per_sim_s(tmp / f"bench{i}.mcap", out["real_time_factor"])
+    out |= {f"cpu_{k}": v for k, v in cpu.items()}
+    out["cpu_total"] = sum(cpu.values())
+    return out
 
 
 def main() -> None:
@@ -180,6 +209,12 @@ def main() -> None:
     )
     print(f"                              + step {step:.0f} + publish {pub:.0f} us)")
     print(f"target RTF >= 2 at 1 kHz FOC / 200 Hz impedance: {'met' if rtf >= 2 else 'NOT met'}")
+    print()
+    print("CPU per simulated second (core-s / s, medians)")
+    for k in sorted(k for k in med if k.startswith("cpu_") and k != "cpu_total"):
+        print(f"  {k[4:]:<14}{med[k]:7.2f}")
+    total = med["cpu_total"]
+    print(f"  {'total':<14}{total:7.2f}   target <= 0.8: {'met' if total <= 0.8 else 'NOT met'}")
 
 
 if __name__ == "__main__":

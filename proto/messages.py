@@ -142,9 +142,9 @@ class Event:
     detail: str = field(Str(1024), "human-readable detail")
 
 
-@message("health", version=2)
+@message("health", version=3)
 class Health:
-    """Any service, a few times a second: how its loop is doing.
+    """Any service, a few times a second: how its loop is doing and what it costs.
 
     Input ages (realtime; zeros in lockstep, where every input is the tick's own) are the
     time an input is used minus its t_ns: foc's command, the coordinator's encoder
@@ -167,6 +167,8 @@ class Health:
     rejected_stale: int = field(Int(0), "well-formed, refused: stale or future t_ns (in rejected)")
     sent: dict = field(StrMap(Int(0)), "messages published per stream (total)")
     wall_ns: int = field(T_NS, "wall clock at publication")
+    cpu_s: float = field(Float(PHYS), "process CPU time, user + system, all threads (total)")
+    cpu_pct: float = field(Float(PHYS), "CPU use since the last health message, % of one core")
 
 
 @message("verdict", version=1)

@@ -36,6 +36,7 @@ COLUMNS = (
     ("IN P99 ms", 9),
     ("IN MAX ms", 9),
     ("STALE", 6),
+    ("CPU %", 6),
     ("AGE s", 6),
     ("LAST FAULT", 0),
 )
@@ -86,6 +87,7 @@ class StackView:
                         f"{h.input_age_p99_us / 1e3:.1f}",
                         f"{h.input_age_max_us / 1e3:.1f}",
                         str(h.rejected_stale),
+                        f"{h.cpu_pct:.0f}",
                         f"{now - seen:.1f}",
                     ]
                 else:

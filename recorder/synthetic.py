@@ -88,6 +88,8 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
                     0,
                     {},
                     time.time_ns(),
+                    0.5,
+                    20.0,
                 ),
             )
     t = ticks * DT_NS

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -14,6 +15,12 @@ from proto import messages as m
 #: message stamped after the receiver read its clock. It also bounds how long a forged
 #: future stamp can shadow a stream (later real messages are not newer than it).
 FUTURE_S = 0.01
+
+
+def process_cpu_s() -> float:
+    """This process's CPU time so far (user + system, every thread: Zenoh's too), s."""
+    t = os.times()
+    return t.user + t.system
 
 
 def percentiles_us(values_s) -> tuple[float, float, float]:
@@ -117,6 +124,7 @@ class HealthReporter:
         self.next_s = 0.0
         self.last_count = 0
         self.last_s = time.monotonic()
+        self.last_cpu_s = process_cpu_s()
         self.queue_drops = 0
 
     def poll(self, tick: int, t_ns: int, state: str = "running", force: bool = False) -> None:
@@ -124,8 +132,11 @@ class HealthReporter:
         if now < self.next_s and not force:
             return
         self.next_s = now + self.period_s
-        rate = (self.stats.count - self.last_count) / max(now - self.last_s, 1e-9)
-        self.last_count, self.last_s = self.stats.count, now
+        elapsed = max(now - self.last_s, 1e-9)
+        rate = (self.stats.count - self.last_count) / elapsed
+        cpu_s = process_cpu_s()
+        cpu_pct = (cpu_s - self.last_cpu_s) / elapsed * 100.0
+        self.last_count, self.last_s, self.last_cpu_s = self.stats.count, now, cpu_s
         p50, p99, pmax = self.stats.percentiles_us()
         a50, a99, amax = self.inputs.percentiles_us()
         prefix = len(keys.hand(self.bus.cfg.hand_id)) + 1
@@ -151,5 +162,7 @@ class HealthReporter:
                 rejected_stale=self.inputs.refused,
                 sent=sent,
                 wall_ns=time.time_ns(),
+                cpu_s=cpu_s,
+                cpu_pct=cpu_pct,
             )
         )

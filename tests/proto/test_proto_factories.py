@@ -105,6 +105,8 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "rejected_stale": 1,
         "sent": {"encoder": 14, "health": 1},
         "wall_ns": 1_700_000_000_000_000_000,
+        "cpu_s": 1.25,
+        "cpu_pct": 31.5,
     },
     m.Verdict: {
         "tick": 2500,

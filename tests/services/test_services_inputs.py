@@ -78,6 +78,8 @@ def _health(**kw) -> m.Health:
         rejected_stale=3,
         sent={},
         wall_ns=1,
+        cpu_s=2.0,
+        cpu_pct=28.6,
     )
     return m.Health(**{**base, **kw})
 
@@ -87,10 +89,10 @@ def test_status_table_shows_input_age_and_stale_refusals():
     view.health["foc0"] = (_health(), time.monotonic())
     view.alive.add("foc0")
     header, row = view.table().splitlines()
-    assert all(n in header for n in ("IN P99 ms", "IN MAX ms", "STALE"))
+    assert all(n in header for n in ("IN P99 ms", "IN MAX ms", "STALE", "CPU %"))
     fields = row.split()
     assert fields[:3] == ["foc0", "running", "yes"]
-    assert fields[10:13] == ["4.2", "12.3", "3"]
+    assert fields[10:14] == ["4.2", "12.3", "3", "29"]
 
 
 def test_set_task_without_a_name_restarts_the_scenarios_own_task():
