@@ -37,7 +37,9 @@ def test_changed_payload_changes_digest(tmp_path):
 def test_health_and_wall_fields_do_not_count(tmp_path):
     msgs = list(synthetic.messages(ticks=20))
     no_health = [(k, x) for k, x in msgs if not isinstance(x, m.Health)]
-    extra = m.Health(3, 3, "foc0", "running", 9.0, 1, 1, 1, 5, 0, 0, 7, 8, 9, 0, {"x": 1}, 123, 1.0, 5.0)
+    extra = m.Health(
+        3, 3, "foc0", "running", 9.0, 1, 1, 1, 5, 0, 0, 7, 8, 9, 0, {"x": 1}, 123, 1.0, 5.0
+    )
     more = [*msgs, (keys.health("h0", "foc0"), extra)]
     d = digest(_write(tmp_path / "a.mcap", msgs))
     assert digest(_write(tmp_path / "b.mcap", no_health)) == d
