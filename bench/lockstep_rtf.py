@@ -11,7 +11,7 @@ Runs, in one invocation on this machine:
 Prints medians and the ratios: tick period / round trip (the best RTF a stack that needs one
 physics<->foc round trip per tick could reach) and the achieved RTF against it.
 
-    ./dev bench lockstep_rtf [--repeat 3] [--duration 5] [--mode client|peer]
+    ./dev bench lockstep_rtf [--repeat 3] [--duration 5] [--mode auto|client|peer]
 """
 
 from __future__ import annotations
@@ -168,7 +168,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--pings", type=int, default=3000, help="ping-pong round trips")
     ap.add_argument(
-        "--mode", choices=("client", "peer"), default="client", help="Zenoh session mode"
+        "--mode",
+        choices=("auto", "client", "peer"),
+        default="auto",
+        help="Zenoh session mode of the stack (auto: peers in the open profile)",
     )
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)

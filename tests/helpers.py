@@ -66,10 +66,15 @@ def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
 
 
 def start_run(
-    hand_id: str, port: int, log_dir: Path, *args: str, scenario: str = "press"
+    hand_id: str,
+    port: int,
+    log_dir: Path,
+    *args: str,
+    scenario: str = "press",
+    env: dict | None = None,
 ) -> subprocess.Popen:
     """``qddhand run SCENARIO`` on its own hand id and port, in the background; returns once
-    physics runs its loop."""
+    physics runs its loop. ``env``: more environment (e.g. ``QDD_MODE``)."""
     p = qddhand(
         "run",
         scenario,
@@ -80,6 +85,7 @@ def start_run(
         "--log-dir",
         str(log_dir),
         *args,
+        env=env,
     )
     log = log_dir / "physics.log"
     wait_for(lambda: log.exists() and "running" in log.read_text(), 30, "the run to start")
@@ -95,6 +101,7 @@ def realtime_run(
     record: str = "",
     *,
     scenario: str = "press",
+    env: dict | None = None,
 ):
     """A realtime ``qddhand run SCENARIO`` in the background, killed at the end whatever
     happens; yields (process, recording path or None)."""
@@ -110,6 +117,7 @@ def realtime_run(
         f"duration_s={duration_s}",
         *out,
         scenario=scenario,
+        env=env,
     )
     try:
         yield p, rec

@@ -23,7 +23,9 @@ from services.errors import ConfigError
 
 ENV_PREFIX = "QDD_"
 CLOCKS = ("lockstep", "realtime")
-MODES = ("client", "peer")
+MODES = ("auto", "client", "peer")
+#: The loop services, which auto mode runs as peers (direct links) in the open profile.
+PEER_SERVICES = ("physics", "foc", "coordinator", "recorder")
 
 
 def _endpoints(s: str) -> tuple[str, ...]:
@@ -88,7 +90,13 @@ class Option:
 OPTIONS: tuple[Option, ...] = (
     Option("hand_id", _hand_id, "h0", "hand id: every stream lives under hand/{id}/"),
     Option("connect", _endpoints, ("tcp/127.0.0.1:7447",), "Zenoh endpoint(s), comma-separated"),
-    Option("mode", _choice(*MODES), "client", "Zenoh session mode (client: via the router)"),
+    Option(
+        "mode",
+        _choice(*MODES),
+        "auto",
+        "Zenoh session mode: client (via the router), peer (direct links, found through the "
+        "router), auto (peer for the loop services in the open profile, else client)",
+    ),
     Option("zenoh_config", str, "", "extra Zenoh JSON5 config file (default: the packaged one)"),
     Option("profile", _choice("open", "secure"), "open", "open, or secure: TLS, auth and ACL"),
     Option("certs", str, "certs", "secure: credentials directory (`qddhand certs init DIR`)"),
@@ -219,6 +227,9 @@ def resolve(
             raise ConfigError(f"invalid {o.name} from {src}: {e}") from None
     if service == "foc" and (finger is None or not 0 <= finger <= 7):
         raise ConfigError("foc needs --finger N (0 or 1 for this hand)")
+    if values["mode"] == "auto":
+        peer = values["profile"] == "open" and service in PEER_SERVICES
+        values["mode"] = "peer" if peer else "client"
     sources = {o.name: raw[o.name][1] for o in OPTIONS}
     return ServiceConfig(service=service, finger=finger, sources=sources, **values)
 

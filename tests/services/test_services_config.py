@@ -35,10 +35,20 @@ def _error(
     return msg
 
 
+def test_auto_mode_links_the_loop_services_directly_in_the_open_profile_only() -> None:
+    for service in c.PEER_SERVICES:
+        assert c.resolve(service, env={}, finger=0).mode == "peer"
+    assert c.resolve("operator", env={}).mode == "client"  # tools go through the router
+    secure = {"QDD_PROFILE": "secure"}
+    assert c.resolve("physics", env=secure).mode == "client"  # the ACL sees every link
+    assert c.resolve("physics", env={"QDD_MODE": "client"}).mode == "client"
+
+
 def test_defaults() -> None:
     cfg = c.resolve("physics", env={})
     for o in c.OPTIONS:
-        assert getattr(cfg, o.name) == o.default, o.name
+        if o.name != "mode":
+            assert getattr(cfg, o.name) == o.default, o.name
         assert cfg.sources[o.name] == "default"
     assert cfg.name == "physics"
     assert cfg.finger is None
@@ -145,7 +155,7 @@ def test_foc_finger() -> None:
         ("connect", "tcp/", "Zenoh endpoint"),
         ("connect", "127.0.0.1:7447", "Zenoh endpoint"),
         ("clock", "warp", "lockstep, realtime"),
-        ("mode", "router", "client, peer"),
+        ("mode", "router", "auto, client, peer"),
         ("log_level", "loud", "debug"),
         ("timeout_s", "-1", "> 0"),
         ("timeout_s", "0", "> 0"),

@@ -333,7 +333,8 @@ def safe_after_physics(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
 
 
 def safe_after_router(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
-    """Nothing crosses the bus any more, so nothing after the kill can be recorded: each
+    """Client mode (the secure profile's; run here with ``QDD_MODE=client``): nothing
+    crosses the bus any more, so nothing after the kill can be recorded: each
     foc and the coordinator see the session end (physics' token goes) and end; physics sees
     the boards vanish and zeroes their torques, measured from physics' log (wall clock, ms);
     the recorder still finishes its file (without a verdict)."""
@@ -385,7 +386,11 @@ def test_sigkill_during_a_ball_grasp_leaves_the_safe_state_within_100ms(
     state (SAFE_STATE's docstrings) within 100 ms of the kill, on the senders' monotonic
     clocks as recorded; nobody hangs. A killed recorder changes nothing but the file:
     recover salvages it, grasp included."""
-    with realtime_run(hand_id, port, tmp_path, 60, "kill.mcap", scenario=BALL) as (p, rec):
+    env = {"QDD_MODE": "client"} if victim == "router" else None
+    with realtime_run(hand_id, port, tmp_path, 60, "kill.mcap", scenario=BALL, env=env) as (
+        p,
+        rec,
+    ):
         with client_when_up(port) as s:
             live = Live(s, hand_id)
             restarts = hold_the_ball(live, s, hand_id)
@@ -412,6 +417,26 @@ def test_sigkill_during_a_ball_grasp_leaves_the_safe_state_within_100ms(
     delays = SAFE_STATE[victim](open_recording(rec), hand_id, kill, tmp_path)
     print(victim, {k: f"{v / 1e6:.1f} ms" for k, v in delays.items()}, f"{restarts=}")
     assert all(0 < d < SAFE_NS for d in delays.values()), delays
+
+
+def test_killed_router_leaves_the_peers_linked_and_the_grasp_untouched(hand_id, port, tmp_path):
+    """Open profile, realtime, the hand holding a ball: the loop services are peers with
+    direct links, so a SIGKILL of the router cuts off the tools only. The grasp goes on and
+    is recorded (the recorder is a peer too) with no fault or watchdog after the kill."""
+    with realtime_run(hand_id, port, tmp_path, 60, "router.mcap", scenario=BALL) as (p, rec):
+        with client_when_up(port) as s:
+            live = Live(s, hand_id)
+            hold_the_ball(live, s, hand_id)
+            kill = sigkill(hand_id, "router")
+        time.sleep(1.5)  # the run goes on without the router
+        stop_run(p)
+    r = open_recording(rec)
+    truth = [t for _, _, t in r.decoded([keys.truth(hand_id)]) if t.t_ns > kill.t_ns]
+    assert truth and truth[-1].t_ns - kill.t_ns > 1e9, "recorded well past the kill"
+    assert all(holds_ball(t) for t in truth[::50])
+    events = [e for _, _, e in r.decoded([k for k in r.channels if "/event/" in k])]
+    trips = (m.EventKind.FAULT, m.EventKind.WATCHDOG)
+    assert not [e for e in events if e.kind in trips and e.t_ns > kill.t_ns], events
 
 
 def test_a_restarted_foc_rejoins_and_the_ball_is_grasped_again(hand_id, port, tmp_path):
