@@ -24,8 +24,8 @@ from services.shell.params import hand_params
 
 
 class CoordinatorNode:
-    """The control loop under either clock. A finger whose newest reading is older than
-    ``stale_s`` or whose foc vanished stops the task: zero torque on every finger and an
+    """The control loop under either clock. A finger with no new reading for ``stale_s``
+    or whose foc vanished stops the task: zero torque on every finger and an
     event saying why; ``set_task`` restarts it. When the session is over (physics ended or
     vanished, or a stop signal) a last step commands zero torque with a ``stop`` event, so
     the boards are left at rest rather than to their watchdogs."""
@@ -86,15 +86,16 @@ class CoordinatorNode:
             self.events.put(e)
             self.log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
 
-    def _faults(self, tick: Tick, latest: list[m.EncoderReading]) -> list[str]:
-        """Why the task must stop: a finger's foc vanished or its readings are stale."""
+    def _faults(self, tick: Tick) -> list[str]:
+        """Why the task must stop: a finger's foc vanished, or no new reading of it came in
+        for ``stale_s`` of this loop's own running time (a stall of the machine is not a
+        silent board: :class:`~services.shell.pacer.ScheduledClock`)."""
         why = []
-        for foc, e in zip(self.focs, latest, strict=True):
-            age_s = (tick.t_ns - e.t_ns) * 1e-9
+        for foc, got_s in zip(self.focs, tick.received_s["encoder"], strict=True):
             if foc in tick.lost:
                 why.append(f"{foc} vanished")
-            elif age_s > self.stale_s:
-                why.append(f"{foc} readings {age_s * 1e3:.0f} ms old")
+            elif tick.now_s - got_s > self.stale_s:
+                why.append(f"{foc}: no new reading for {(tick.now_s - got_s) * 1e3:.0f} ms")
         return why
 
     def step(self, tick: Tick) -> str:
@@ -106,7 +107,7 @@ class CoordinatorNode:
             return "running"
         for e in latest:
             tick.used(e.t_ns)
-        why = self._faults(tick, latest)
+        why = self._faults(tick)
         if why and not self.ctl.stopped:
             self.ctl.halt(tick.k, "; ".join(why), tick.t_ns)
         self._publish(self.ctl.step(tick.k, latest, tick.t_ns))

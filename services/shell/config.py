@@ -118,7 +118,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
     Option("watchdog_s", _positive(float), 0.05, "realtime: foc's command watchdog"),
     # 100 ms: twice the worst loop stall seen on a loaded 2-core VM (bench/realtime_jitter)
-    Option("stale_s", _positive(float), 0.1, "realtime: encoder age the coordinator accepts"),
+    Option("stale_s", _positive(float), 0.1, "realtime: longest gap in a finger's readings the coordinator accepts"),
     Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
 )
 _BY_NAME = {o.name: o for o in OPTIONS}

@@ -24,7 +24,11 @@ from services.shell.health import HealthReporter, InputStats, LoopStats, admit_i
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.node import Input, Node, Tick
-from services.shell.pacer import Pacer, apply_realtime_policy
+from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy
+
+#: Realtime: a gap between two iterations longer than this many periods (and 5 ms) is time
+#: the loop was not scheduled, not time its peers were silent (:class:`ScheduledClock`).
+MAX_GAP_PERIODS = 5
 
 
 class Driver:
@@ -155,13 +159,14 @@ class Driver:
     def _realtime(self) -> dict[str, str]:
         node, bus, cfg = self.node, self.bus, self.bus.cfg
         pacer = Pacer(self.period_s, self.stats)
+        clock = ScheduledClock(max(MAX_GAP_PERIODS * self.period_s, 0.005))
         apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)
         now_ns = time.monotonic_ns()
-        node.start(self._tick(0, now_ns, {}, t_next_ns=now_ns))
+        node.start(self._tick(0, now_ns, {}, t_next_ns=now_ns, now_s=0.0))
         used = self.inputs.used
         step = 0
         while node.steps is None or step < node.steps:
-            now = pacer.wait()
+            now = clock.advance(pacer.wait())
             ending = self._ending()
             drained = {i.name: self.boxes[i.name].drain() for i in node.inputs}
             now_ns = time.monotonic_ns()  # after the drains: nothing drained is newer than it

@@ -54,7 +54,9 @@ class Tick:
     arrival order). ``t_next_ns`` stamps what the step produces about the end of its
     period (lockstep: the next tick's control time; realtime: the clock now, as ``t_ns``).
     ``latest[name]``: per finger, the newest message (None before the
-    first) and ``received_s[name]`` when it arrived (monotonic s). ``ending``: realtime, why
+    first) and ``received_s[name]`` when it arrived on ``now_s``'s clock: realtime, the
+    loop's own :class:`~services.shell.pacer.ScheduledClock` (a stall of this process does
+    not age its inputs); lockstep, the monotonic clock. ``ending``: realtime, why
     the session ends after this step ('' while it runs). ``lost``: services whose
     liveliness token vanished."""
 

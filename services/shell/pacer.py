@@ -43,6 +43,30 @@ class Pacer:
         return now
 
 
+class ScheduledClock:
+    """A loop's own clock: monotonic time less the gaps in which the loop did not run.
+
+    Each ``advance(now_s)`` (one per loop iteration) adds the time since the last one, but
+    at most ``max_gap_s``: a longer gap means this process was not scheduled (the machine
+    stalled, or the process was stopped), and that time did not pass for the loop. Timeouts
+    on it (foc's command watchdog, the coordinator's stale readings, physics' torque hold)
+    then measure how long a peer was silent while this loop was running to hear it, so a
+    stall of the whole machine trips nothing, while a peer that is really gone still trips
+    them on time (docs/design.md §8)."""
+
+    def __init__(self, max_gap_s: float) -> None:
+        self.max_gap_s = max_gap_s
+        self.now_s = 0.0
+        self._last: float | None = None
+
+    def advance(self, monotonic_s: float) -> float:
+        """The clock at this iteration, s."""
+        if self._last is not None:
+            self.now_s += min(monotonic_s - self._last, self.max_gap_s)
+        self._last = monotonic_s
+        return self.now_s
+
+
 def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
     """SCHED_FIFO at ``priority`` (0: leave the scheduler alone) and CPU affinity."""
     if cpus:

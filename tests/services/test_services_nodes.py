@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import pytest
+
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import keys
 from proto import messages as m
@@ -14,6 +16,7 @@ from services.coordinator.service import CoordinatorNode
 from services.foc.board import FocBoard
 from services.foc.service import BoardNode
 from services.shell.node import Input, Tick
+from services.shell.pacer import ScheduledClock
 
 MS = 1_000_000
 SCENARIO = load_scenario("press")
@@ -43,8 +46,8 @@ class _Bus:
         return SimpleNamespace(key=key, drain=list)
 
 
-def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, **kw) -> Tick:
-    received = {i.name: [now_s] * len(i.fingers) for i in node.inputs}
+def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received_s=None, **kw):
+    received = {i.name: [received_s or now_s] * len(i.fingers) for i in node.inputs}
     return Tick(
         k=k,
         t_ns=round(now_s * 1e9),
@@ -66,6 +69,13 @@ def _rotor(k: int, t_s: float) -> m.RotorState:
 
 def _command(t_s: float, arm: bool = False) -> m.TorqueCommand:
     return m.TorqueCommand(tick=0, t_ns=round(t_s * 1e9), finger=0, torque_nm=(0.05, 0.0), arm=arm)
+
+
+def test_the_scheduled_clock_skips_the_gaps_in_which_the_loop_did_not_run():
+    c = ScheduledClock(max_gap_s=0.005)
+    assert [c.advance(t) for t in (10.0, 10.001, 10.002)] == pytest.approx([0, 0.001, 0.002])
+    assert c.advance(10.102) == pytest.approx(0.007)  # a 100 ms stall counts 5 ms
+    assert c.advance(10.103) == pytest.approx(0.008)
 
 
 def test_inputs_say_which_tick_a_lockstep_step_needs():
@@ -148,12 +158,13 @@ def test_coordinator_stops_the_task_on_stale_readings_and_a_vanished_board():
     events = bus.pubs[keys.event("hn", "coordinator")].sent
     cmds = bus.pubs[keys.command("hn", 0)].sent
     old = _encoders(1.0)
-    assert node.step(_tick(node, 0, 1.05, {}, {"encoder": old})) == "running"
+    assert node.step(_tick(node, 0, 1.05, {}, {"encoder": old}, received_s=1.0)) == "running"
     assert not node.ctl.stopped
-    assert node.step(_tick(node, 5, 1.2, {}, {"encoder": old})) == "fault"  # 200 ms old
+    # 200 ms of the loop's own running time without a new reading
+    assert node.step(_tick(node, 5, 1.2, {}, {"encoder": old}, received_s=1.0)) == "fault"
     assert node.ctl.stopped and cmds[-1].torque_nm == (0.0, 0.0)
     faults = [e.detail for e in events if e.kind == m.EventKind.FAULT]
-    assert len(faults) == 1 and "foc0 readings 200 ms old" in faults[0]
+    assert len(faults) == 1 and "foc0: no new reading for 200 ms" in faults[0]
     node2, bus2 = _coordinator_node()
     gone = _tick(node2, 0, 1.0, {}, {"encoder": _encoders(1.0)}, lost=frozenset({"foc1"}))
     assert node2.step(gone) == "fault"

@@ -483,10 +483,34 @@ def test_a_restarted_foc_rejoins_and_the_ball_is_grasped_again(hand_id, port, tm
     assert holds_ball(truth[-1])
 
 
+def test_a_stall_of_every_service_trips_nothing_and_the_ball_stays_held(hand_id, port, tmp_path):
+    """The whole machine stalls: SIGSTOP every process of a realtime ball grasp at once for
+    100 ms, then SIGCONT. No loop reads the gap as a silent peer (each times out on its own
+    running time): no watchdog, no fault, and the ball is still held a second later."""
+    with realtime_run(hand_id, port, tmp_path, 60, "stall.mcap", scenario=BALL) as (p, _):
+        with client_when_up(port) as s:
+            live = Live(s, hand_id)
+            hold_the_ball(live, s, hand_id)
+            names = ("router", "physics", "coordinator", "recorder", "foc --finger 0")
+            pids = [service_pid(hand_id, f"service {n}") for n in (*names, "foc --finger 1")]
+            stalled_ns = time.monotonic_ns()
+            for pid in pids:
+                os.kill(pid, signal.SIGSTOP)
+            time.sleep(0.1)
+            for pid in pids:
+                os.kill(pid, signal.SIGCONT)
+            live.wait_truth_s(1.0, "a second after the stall")
+            trips = (m.EventKind.FAULT, m.EventKind.WATCHDOG)
+            assert not [e for e in live.events if e.kind in trips and e.t_ns > stalled_ns]
+            assert live.grasped()
+        stop_run(p)
+
+
 @pytest.mark.parametrize("victim", ["foc --finger 1", "physics", "recorder"])
 def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path, victim):
     """SIGSTOP for 2 s, then SIGCONT: nothing crashes, the safety chain ends in a defined
-    state (a stalled foc stops the task; physics and the recorder just catch up)."""
+    state: a stalled foc stops the task (the verdict fails: the press was let go); physics
+    and the recorder just catch up, and the press passes."""
     with realtime_run(hand_id, port, tmp_path, 7, "stop.mcap") as (p, rec):
         time.sleep(1.5)
         pid = service_pid(hand_id, f"service {victim}")
@@ -494,7 +518,7 @@ def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path
         time.sleep(2.0)
         os.kill(pid, signal.SIGCONT)
         out, _ = p.communicate(timeout=90)
-    assert p.returncode in (0, 1), out  # a verdict, no crash (the task may have been stopped)
+    assert p.returncode == (1 if victim.startswith("foc") else 0), out
     r = open_recording(rec)
     faults = [
         e
