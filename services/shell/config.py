@@ -62,6 +62,15 @@ def _positive(kind: type) -> Callable[[str], Any]:
     return parse
 
 
+def _spin(s: str) -> str:
+    """``auto`` or a number of µs in [0, 1000]."""
+    if s != "auto":
+        v = float(s)
+        if not 0 <= v <= 1000:
+            raise ValueError("must be auto or a number of µs in [0, 1000]")
+    return s
+
+
 def _sets(s: str) -> tuple[str, ...]:
     items = tuple(x.strip() for x in s.split(";") if x.strip())
     for x in items:
@@ -116,9 +125,21 @@ OPTIONS: tuple[Option, ...] = (
     Option("health_hz", _positive(float), 4.0, "health messages per second"),
     Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
     Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
+    Option(
+        "spin_us",
+        _spin,
+        "auto",
+        "realtime: busy-wait before each deadline, µs (auto: none on fewer cores than the "
+        "stack's 1 kHz loops plus one, else 150)",
+    ),
     Option("watchdog_s", _positive(float), 0.05, "realtime: foc's command watchdog"),
     # 100 ms: twice the worst loop stall seen on a loaded 2-core VM (bench/realtime_jitter)
-    Option("stale_s", _positive(float), 0.1, "realtime: longest gap in a finger's readings the coordinator accepts"),
+    Option(
+        "stale_s",
+        _positive(float),
+        0.1,
+        "realtime: longest gap in a finger's readings the coordinator accepts",
+    ),
     Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
 )
 _BY_NAME = {o.name: o for o in OPTIONS}
@@ -152,6 +173,7 @@ class ServiceConfig:
     health_hz: float
     rt_priority: int
     cpus: str
+    spin_us: str
     watchdog_s: float
     stale_s: float
     log_level: str

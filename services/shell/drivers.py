@@ -24,7 +24,7 @@ from services.shell.health import HealthReporter, InputStats, LoopStats, admit_i
 from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.node import Input, Node, Tick
-from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy
+from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy, spin_s
 
 #: Realtime: a gap between two iterations longer than this many periods (and 5 ms) is time
 #: the loop was not scheduled, not time its peers were silent (:class:`ScheduledClock`).
@@ -158,7 +158,7 @@ class Driver:
 
     def _realtime(self) -> dict[str, str]:
         node, bus, cfg = self.node, self.bus, self.bus.cfg
-        pacer = Pacer(self.period_s, self.stats)
+        pacer = Pacer(self.period_s, self.stats, spin_s(cfg.spin_us))
         clock = ScheduledClock(max(MAX_GAP_PERIODS * self.period_s, 0.005))
         apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)
         now_ns = time.monotonic_ns()

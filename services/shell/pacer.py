@@ -1,9 +1,11 @@
 """Realtime pacing: a loop at a fixed period on the monotonic clock (sleep, then spin).
 
 ``Pacer.wait()`` sleeps until shortly before the next deadline and spins the rest, so the
-wake-up jitter is the spin's, not the scheduler's. A loop that overran its deadline is a
-*miss*: the schedule skips ahead instead of bursting to catch up (each loop uses the newest
-input it has). Optional SCHED_FIFO priority and CPU affinity, with one log line and a quiet
+wake-up jitter is the spin's, not the scheduler's; with no spin it sleeps to the deadline
+(on fewer cores than busy loops a spin only takes the CPU another loop needs: docs/design.md
+§3.3). A loop that overran its deadline skips ahead instead of bursting to catch up (each
+loop uses the newest input it has); :class:`LoopStats` counts a period over 1.5 nominal as a
+deadline miss. Optional SCHED_FIFO priority and CPU affinity, with one log line and a quiet
 fallback when the process is not allowed.
 """
 
@@ -16,6 +18,16 @@ from services.shell.health import LoopStats
 from services.shell.log import ServiceLog
 
 SPIN_S = 150e-6
+#: The stack's loops at 1 kHz (physics and two boards) plus the coordinator's.
+BUSY_LOOPS = 4
+
+
+def spin_s(setting: str, cpus: int | None = None) -> float:
+    """The spin of a ``spin_us`` setting, s: ``auto`` spins only with a core to spare for
+    every busy loop (``cpus``: the machine's, by default)."""
+    if setting != "auto":
+        return float(setting) * 1e-6
+    return SPIN_S if (cpus or os.cpu_count() or 1) > BUSY_LOOPS else 0.0
 
 
 class Pacer:
@@ -29,8 +41,7 @@ class Pacer:
         """Block until the next deadline; returns the monotonic time it woke (s)."""
         target = self.next_s
         now = time.monotonic()
-        if now > target:  # this iteration overran its deadline
-            self.stats.misses += 1
+        if now > target:  # this iteration overran its deadline: skip ahead
             self.next_s = now + self.period_s
             self.stats.mark(now)
             return now

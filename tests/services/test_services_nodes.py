@@ -16,7 +16,7 @@ from services.coordinator.service import CoordinatorNode
 from services.foc.board import FocBoard
 from services.foc.service import BoardNode
 from services.shell.node import Input, Tick
-from services.shell.pacer import ScheduledClock
+from services.shell.pacer import ScheduledClock, spin_s
 
 MS = 1_000_000
 SCENARIO = load_scenario("press")
@@ -182,3 +182,9 @@ def test_coordinator_ends_a_session_at_zero_torque_with_a_stop_event():
     node2, bus2 = _coordinator_node()
     assert node2.step(_tick(node2, 0, 1.0, {}, {"encoder": [None, None]})) == "running"
     assert not bus2.pubs[keys.command("hn", 0)].sent
+
+
+def test_the_pacer_spins_only_with_a_core_to_spare_for_every_busy_loop():
+    assert spin_s("auto", cpus=2) == 0.0  # this 2-core machine: a spin starves a loop
+    assert spin_s("auto", cpus=8) == pytest.approx(150e-6)
+    assert spin_s("40", cpus=2) == pytest.approx(40e-6)

@@ -542,7 +542,8 @@ def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path
 
 def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     """Garbage at high rate on every subscribed key during a press: all of it refused and
-    counted, no service dies, no motor exceeds its limit, the press still gives 1 N."""
+    counted, no service dies, no motor exceeds its limit, the press passes (1 N within the
+    scenario's own 5%)."""
     from test_stack_faults import GARBAGE
 
     keys_in = [
@@ -561,12 +562,10 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
                 sent += len(pubs)
                 time.sleep(0.002)
         out, _ = p.communicate(timeout=60)
-    assert p.returncode in (0, 1), out  # a verdict: nobody crashed
+    assert p.returncode == 0, out  # the scenario's own verdict: passed
     assert sent > 1000
     r = open_recording(rec)
-    # the press still presses: 1 N within 10% (realtime timing on this VM alone moves the
-    # static force by a few percent, 1.058 N seen under the flood; lockstep gives 1.027 N)
-    assert abs(r.outcome["metrics"]["force_mean_n"] - 1.0) < 0.1, r.outcome
+    assert r.outcome["passed"], r.outcome
     last = {}
     for _, _, h in r.decoded(
         [keys.health(hand_id, n) for n in ("physics", "foc0", "foc1", "coordinator")]
