@@ -37,7 +37,7 @@ FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder lose
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone
 DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
 BATCH = 4096  # samples handled between two checks of the loop conditions
-IDLE_S = 0.001
+IDLE_S = 0.01  # wall s asleep when the queue is empty: the loop drains it in batches
 
 
 def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = None) -> Path:
