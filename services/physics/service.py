@@ -70,6 +70,7 @@ class PhysicsNode:
         self, bus: Bus, world: HandWorld, judge: Judge, scenario: Scenario, hold_s: float
     ) -> None:
         h = bus.cfg.hand_id
+        self.truth_every = bus.cfg.truth_every
         self.log, self.world, self.judge, self.scenario = bus.log, world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
@@ -92,13 +93,15 @@ class PhysicsNode:
         self.verdict: m.Verdict | None = None
 
     def _publish(self, k: int, t_ns: int) -> None:
-        """rotor(k) of every finger (first: foc waits for it), then truth(k)."""
+        """rotor(k) of every finger (first: foc waits for it), then truth(k) every
+        ``truth_every`` ticks (the judge observes every tick's)."""
         for f, (angle, vel) in enumerate(self.world.rotor_state()):
             self.rotors[f].put(
                 m.RotorState(tick=k, t_ns=t_ns, finger=f, angle_rad=angle, velocity_rad_s=vel)
             )
         truth = truth_message(k, t_ns, self.world.truth())
-        self.truth.put(truth)
+        if k % self.truth_every == 0:
+            self.truth.put(truth)
         self.judge.observe(truth)
 
     def _observe(self, tick: Tick) -> None:

@@ -123,6 +123,12 @@ OPTIONS: tuple[Option, ...] = (
     Option("connect_timeout_s", _positive(float), 10.0, "longest wait for the router to answer"),
     Option("startup_timeout_s", _positive(float), 30.0, "longest wait for every participant"),
     Option("health_hz", _positive(float), 4.0, "health messages per second"),
+    Option(
+        "truth_every",
+        _positive(int),
+        1,
+        "physics publishes (and so records) ground truth every N ticks; its judge sees all",
+    ),
     Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
     Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
     Option(
@@ -171,6 +177,7 @@ class ServiceConfig:
     connect_timeout_s: float
     startup_timeout_s: float
     health_hz: float
+    truth_every: int
     rt_priority: int
     cpus: str
     spin_us: str

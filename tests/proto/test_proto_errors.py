@@ -8,7 +8,7 @@ from typing import Any
 
 import msgpack
 import pytest
-from test_proto_factories import example, wire
+from proto_factories import example, wire
 
 from proto import messages as m
 from proto.errors import ProtoError

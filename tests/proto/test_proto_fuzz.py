@@ -8,7 +8,7 @@ from typing import Any
 import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_proto_factories import EXAMPLES, example, wire
+from proto_factories import EXAMPLES, example, wire
 
 from proto import messages as m
 from proto.errors import ProtoError

@@ -12,7 +12,7 @@ import msgpack
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from test_proto_factories import example, strategy_for, wire
+from proto_factories import example, strategy_for, wire
 
 from proto import messages as m
 from proto.message import VERSION_KEY

@@ -10,6 +10,7 @@ from helpers import run_scenario
 from proto import keys
 from recorder.reader import open_recording
 from recorder.tools import digest
+from scenarios.loader import load_scenario
 
 pytestmark = pytest.mark.stack
 
@@ -58,3 +59,14 @@ def test_same_scenario_twice_gives_identical_streams(hand_id, tmp_path):
     assert len(pa) == 2 * 1000 + 2 * 200
     assert pa == pb
     assert digest(a.record_path) == digest(b.record_path)
+
+
+def test_ground_truth_at_a_lower_rate_keeps_the_verdict(hand_id, tmp_path, monkeypatch):
+    """QDD_TRUTH_EVERY=10: physics records truth at 100 Hz (on ticks 0, 10, ...) while its
+    judge still sees every tick, so the verdict is the full-rate one."""
+    monkeypatch.setenv("QDD_TRUTH_EVERY", "10")
+    res = run_scenario("press", hand_id, tmp_path)
+    assert res.code == 0, res.verdict
+    ticks = [t.tick for t in truth(res.record_path, hand_id)]
+    assert ticks == list(range(0, load_scenario("press").n_ticks + 1, 10))
+    assert res.verdict.metrics["force_mean_n"] == pytest.approx(1.02711, rel=1e-5)
