@@ -15,7 +15,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from test_compose_topology import ENV as TOPOLOGY_ENV
+from compose_env import TOPOLOGY_ENV
 
 from qddhand.topology import load_topology
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from compose_env import TOPOLOGY_ENV
 
 from qddhand import cli
 from qddhand.topology import default_compose_path, interpolate, load_topology
@@ -21,16 +22,6 @@ from services.shell import config as cfgmod
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"
 SERVICES = {"router", "recorder", "physics", "foc0", "foc1", "coordinator"}
-ENV = {
-    "QDD_SCENARIO": "hold",
-    "QDD_CLOCK": "realtime",
-    "QDD_HAND_ID": "h7",
-    "QDD_PORT": "9123",
-    "QDD_SEED": "5",
-    "QDD_SET": "task.k_n_m=[200,200]",
-    "QDD_UID": "1234",
-    "QDD_GID": "2345",
-}
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +33,7 @@ def test_the_launcher_reads_this_file() -> None:
     assert default_compose_path() == COMPOSE
 
 
-@pytest.mark.parametrize("env", [{}, ENV], ids=["defaults", "env"])
+@pytest.mark.parametrize("env", [{}, TOPOLOGY_ENV], ids=["defaults", "env"])
 def test_same_services_commands_environment(doc: dict, env: dict) -> None:
     topo = load_topology(env)
     assert set(doc["services"]) == SERVICES
@@ -62,7 +53,7 @@ def test_same_services_commands_environment(doc: dict, env: dict) -> None:
 def test_every_service_shares_one_environment(doc: dict) -> None:
     envs = [s["environment"] for s in doc["services"].values()]
     assert all(e == envs[0] for e in envs)
-    topo = load_topology(ENV)
+    topo = load_topology(TOPOLOGY_ENV)
     for spec in topo.values():
         e = spec.environment
         assert e["QDD_SCENARIO"] == "hold"

@@ -8,14 +8,13 @@ from types import SimpleNamespace
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from service_cores import DT, encoder_readings, hold_coordinator
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import messages as m
-from services.coordinator.controller import Coordinator
 from services.foc.board import FocBoard
 from services.shell.lockstep import TickCollector
 
-DT = 1e-3
 LIMIT = P.motor.torque_limit_nm
 
 
@@ -54,34 +53,26 @@ def test_a_refused_command_keeps_the_last_valid_one():
     assert board.reading(0, 0).status & m.Status.CMD_REJECTED
 
 
-def _encoders(board_pair, k):
-    return [b.reading(k, k * 1_000_000) for b in board_pair]
-
-
-def _coordinator(**task):
-    spec = {"kind": "hold", "x_d_m": [[-0.0104, -0.0989], [0.0104, -0.0989]], **task}
-    return Coordinator(P, spec, DT)
-
-
 def test_coordinator_step_is_deterministic_and_tick_stamped():
     boards = [FocBoard(P, f) for f in range(2)]
     for b, q in zip(boards, ((0.5, 0.6), (0.7, 0.4)), strict=True):
         b.read_encoders(q, DT)
-    a, b = _coordinator(), _coordinator()
+    a, b = hold_coordinator(), hold_coordinator()
     for k in (0, 5, 10):
-        out_a, out_b = a.step(k, _encoders(boards, k)), b.step(k, _encoders(boards, k))
+        out_a = a.step(k, encoder_readings(boards, k))
+        out_b = b.step(k, encoder_readings(boards, k))
         assert out_a.commands == out_b.commands
         assert [c.tick for c in out_a.commands] == [k, k]
         assert all(abs(t) <= LIMIT for c in out_a.commands for t in c.torque_nm)
-    assert [e.kind for e in a.step(15, _encoders(boards, 15)).events] == []
+    assert [e.kind for e in a.step(15, encoder_readings(boards, 15)).events] == []
 
 
 def test_live_gains_are_validated_and_stop_means_zero_torque():
     boards = [FocBoard(P, f) for f in range(2)]
     for b in boards:
         b.read_encoders((0.5, 0.6), DT)
-    c = _coordinator()
-    c.step(0, _encoders(boards, 0))
+    c = hold_coordinator()
+    c.step(0, encoder_readings(boards, 0))
     req = m.ControlRequest(tick=0, t_ns=0, op="set_gains", task="", finger=0, params={"k_x": 50.0})
     assert c.request(5, req).accepted
     assert c.task.k[0] == (50.0, c.task.k[1][1])
@@ -90,7 +81,7 @@ def test_live_gains_are_validated_and_stop_means_zero_torque():
     assert not reply.accepted and "k1" in reply.reason
     stop = m.ControlRequest(tick=0, t_ns=0, op="stop", task="", finger=-1, params={})
     assert c.request(5, stop).accepted
-    out = c.step(5, _encoders(boards, 5))
+    out = c.step(5, encoder_readings(boards, 5))
     assert all(cmd.torque_nm == (0.0, 0.0) for cmd in out.commands)
     assert out.state.phase == "stopped"
     assert [e.kind for e in out.events] == [m.EventKind.CONTROL] * 2  # the two accepted requests

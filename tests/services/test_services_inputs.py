@@ -7,7 +7,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
-from test_services_cores import DT, _coordinator, _encoders
+from service_cores import DT, encoder_readings, hold_coordinator
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import messages as m
@@ -99,13 +99,13 @@ def test_set_task_without_a_name_restarts_the_scenarios_own_task():
     boards = [FocBoard(P, f) for f in range(2)]
     for b in boards:
         b.read_encoders((0.5, 0.6), DT)
-    c = _coordinator(k_n_m=[200.0, 300.0])
-    c.step(0, _encoders(boards, 0))
+    c = hold_coordinator(k_n_m=[200.0, 300.0])
+    c.step(0, encoder_readings(boards, 0))
     c.halt(5, "foc0 vanished")
-    assert c.step(5, _encoders(boards, 5)).state.phase == "stopped"
+    assert c.step(5, encoder_readings(boards, 5)).state.phase == "stopped"
     req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="", finger=-1, params={})
     assert c.request(10, req).accepted
-    out = c.step(10, _encoders(boards, 10))
+    out = c.step(10, encoder_readings(boards, 10))
     assert out.state.task == "hold" and out.state.phase != "stopped"
     assert all(cmd.arm for cmd in out.commands)  # the boards' watchdogs are re-armed
     assert out.state.k[0] == (200.0, 300.0)  # the scenario's gains, not the defaults

@@ -7,10 +7,10 @@ import random
 import signal
 import time
 
-import msgpack
 import pytest
 import zenoh
 from helpers import (
+    GARBAGE,
     client,
     client_when_up,
     processes_with_env,
@@ -50,19 +50,6 @@ def test_killed_service_ends_run_with_clear_error(hand_id, port, tmp_path, victi
     assert p.returncode == 2, out
     assert "error: service" in out
     assert took < 10, f"took {took:.1f} s to end the run"
-
-
-GARBAGE = [
-    b"\xc1",  # never valid msgpack
-    b"\x00\x01\x02 not msgpack at all",
-    msgpack.packb([1, 2, 3]),
-    msgpack.packb({"v": 1, "tick": "zero"}),
-    msgpack.packb({"v": 99, "tick": 1, "t_ns": 1}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [float("nan"), 0.0]}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [1e30, 0.0]}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [0.0]}),
-    b"\x92" * 70000,  # oversized
-]
 
 
 def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, port, tmp_path):

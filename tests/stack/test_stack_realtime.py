@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from helpers import (
+    GARBAGE,
     client_when_up,
     qddhand,
     realtime_run,
@@ -544,8 +545,6 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     """Garbage at high rate on every subscribed key during a press: all of it refused and
     counted, no service dies, no motor exceeds its limit, the press passes (1 N within the
     scenario's own 5%)."""
-    from test_stack_faults import GARBAGE
-
     keys_in = [
         k(hand_id, f)
         for f in range(2)
