@@ -8,6 +8,8 @@ the stale-input stop and the zero-torque end of session (docs/design.md §8).
 
 from __future__ import annotations
 
+import math
+
 from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
@@ -19,11 +21,14 @@ from services.shell.bus import Bus, Queryable
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Tick
+from services.shell.node import Input, Node, Tick
 from services.shell.params import hand_params
 
+#: A reading stamped this many ``stale_s`` ago is stale however recently it arrived.
+BACKLOG_STALE = 5
 
-class CoordinatorNode:
+
+class CoordinatorNode(Node):
     """The control loop under either clock. A finger with no new reading for ``stale_s``
     or whose foc vanished stops the task: zero torque on every finger and an
     event saying why; ``set_task`` restarts it. When the session is over (physics ended or
@@ -38,7 +43,7 @@ class CoordinatorNode:
         self, bus: Bus, log: ServiceLog, ctl: Coordinator, scenario: Scenario, stale_s: float
     ) -> None:
         h = bus.cfg.hand_id
-        self.name, self.log, self.bus, self.ctl, self.stale_s = bus.name, log, bus, ctl, stale_s
+        self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
         self.period_ticks = scenario.impedance_every
         self.focs = tuple(keys.foc_service(f) for f in range(N_FINGERS))
         self.inputs = (
@@ -58,12 +63,6 @@ class CoordinatorNode:
         self.commands = [bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)]
         self.state = bus.publisher(keys.state(h))
         self.events = bus.publisher(keys.event(h, "coordinator"))
-
-    def start(self, tick: Tick) -> None:
-        pass
-
-    def finish(self, tick: Tick) -> None:
-        pass
 
     def _answer_queries(self, tick: Tick) -> None:
         """Reply to pending control queries (applied at this step)."""
@@ -87,15 +86,20 @@ class CoordinatorNode:
             self.log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
 
     def _faults(self, tick: Tick) -> list[str]:
-        """Why the task must stop: a finger's foc vanished, or no new reading of it came in
-        for ``stale_s`` of this loop's own running time (a stall of the machine is not a
-        silent board: :class:`~services.shell.pacer.ScheduledClock`)."""
+        """Why the task must stop: a finger's foc vanished, no new reading of it came in for
+        ``stale_s`` of this loop's own running time (a stall of the machine is not a silent
+        board: :class:`~services.shell.pacer.ScheduledClock`), or its newest reading is
+        stamped more than ``BACKLOG_STALE`` x ``stale_s`` ago (a backlogged link)."""
         why = []
-        for foc, got_s in zip(self.focs, tick.received_s["encoder"], strict=True):
+        latest, got = tick.latest["encoder"], tick.received_s["encoder"]
+        for foc, e, got_s in zip(self.focs, latest, got, strict=True):
+            age_s = (tick.t_ns - e.t_ns) * 1e-9
             if foc in tick.lost:
                 why.append(f"{foc} vanished")
             elif tick.now_s - got_s > self.stale_s:
                 why.append(f"{foc}: no new reading for {(tick.now_s - got_s) * 1e3:.0f} ms")
+            elif age_s > BACKLOG_STALE * self.stale_s:
+                why.append(f"{foc} readings {age_s * 1e3:.0f} ms old")
         return why
 
     def step(self, tick: Tick) -> str:
@@ -120,7 +124,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s)
     except ValueError as e:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
-    node = CoordinatorNode(bus, log, ctl, scenario, cfg.stale_s)
+    # lockstep: every reading is the tick's own, nothing can be stale
+    stale_s = cfg.stale_s if cfg.clock == "realtime" else math.inf
+    node = CoordinatorNode(bus, log, ctl, scenario, stale_s)
     driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
     bus.declare_token()
     log.info("running", task=ctl.task.name, clock=cfg.clock, period_s=driver.period_s)

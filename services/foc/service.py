@@ -1,7 +1,7 @@
 """foc service (``--finger N``): the stand-in for one finger's motor board, as a node.
 
-Each step (every tick): sample encoder(k) from rotor(k), take the torque commands received
-(lockstep: command(k-1) after an impedance tick), run the electrical sub-steps over
+Each step (every tick): take the torque commands received (lockstep: command(k-1) after an
+impedance tick), sample encoder(k) from rotor(k), run the electrical sub-steps over
 [k, k+1), publish applied(k), then encoder(k) (docs/design.md §3: applied first shortens
 physics' critical path). Realtime adds the command watchdog (docs/design.md §8).
 """
@@ -18,11 +18,11 @@ from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Tick
+from services.shell.node import Input, Node, Tick
 from services.shell.params import hand_params
 
 
-class BoardNode:
+class BoardNode(Node):
     """One board under either clock. ``watchdog_s`` (realtime): no accepted command for
     that long drops both motors to zero torque and latches a fault until a command with
     ``arm`` set; a trip and a re-arm are events. None (lockstep) disables it."""
@@ -64,12 +64,7 @@ class BoardNode:
         self.last_cmd_s: float | None = None
         self.cmd_t_ns = 0
         self.tripped = False
-
-    def start(self, tick: Tick) -> None:
-        pass
-
-    def finish(self, tick: Tick) -> None:
-        pass
+        self.published = 0
 
     def _event(self, tick: Tick, kind: m.EventKind, detail: str) -> None:
         self.events.put(
@@ -112,20 +107,17 @@ class BoardNode:
     def step(self, tick: Tick) -> str:
         if tick.ending:
             return "done"
+        self._take_commands(tick)  # their clamp and the watchdog show in this reading
         rotor = tick.one("rotor")
-        reading = None
-        if rotor is not None:  # realtime: none before physics' first state
-            self.board.read_encoders(rotor.angle_rad, self.dt_s)
-            reading = self.board.reading(tick.k, tick.t_ns)  # what the board measured at k
-        self._take_commands(tick)
-        if reading is not None:
-            torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
-            self.applied.put(
-                m.AppliedTorque(
-                    tick=tick.k, t_ns=tick.t_ns, finger=self.board.finger, torque_nm=torques
-                )
-            )
-            self.encoder.put(reading)
+        if rotor is None:  # realtime: none before physics' first state
+            return "fault" if self.tripped else "running"
+        k, f = self.published, self.board.finger
+        self.board.read_encoders(rotor.angle_rad, self.dt_s)
+        reading = self.board.reading(k, tick.t_ns)  # what the board measured at k
+        torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
+        self.applied.put(m.AppliedTorque(tick=k, t_ns=tick.t_ns, finger=f, torque_nm=torques))
+        self.encoder.put(reading)
+        self.published += 1  # lockstep: the tick; realtime: ticks since physics' first state
         return "fault" if self.tripped else "running"
 
 

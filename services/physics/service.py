@@ -24,7 +24,7 @@ from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Tick
+from services.shell.node import Input, Node, Tick
 from services.shell.params import hand_params
 
 
@@ -58,7 +58,7 @@ def participants(cfg: ServiceConfig) -> list[str]:
     )
 
 
-class PhysicsNode:
+class PhysicsNode(Node):
     """The world under either clock; ``hold_s``: how long a finger's newest torque stays
     in force (realtime; lockstep gets a fresh one every tick)."""
 
@@ -159,6 +159,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     try:
         spec = WorldSpec.from_dict(scenario.world)
+        spec.check_joint_limits(params)
     except WorldSpecError as e:
         raise ConfigError(f"scenario {scenario.name}: {e}") from None
     judge = make_judge(scenario.success, scenario.dt_s, task=scenario.task, params=params)

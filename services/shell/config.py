@@ -135,8 +135,8 @@ OPTIONS: tuple[Option, ...] = (
         "spin_us",
         _spin,
         "auto",
-        "realtime: busy-wait before each deadline, µs (auto: none on fewer cores than the "
-        "stack's 1 kHz loops plus one, else 150)",
+        "realtime: busy-wait before each deadline, µs (auto: 150 with more usable cores "
+        "than the stack's 4 busy loops, else none)",
     ),
     Option("watchdog_s", _positive(float), 0.05, "realtime: foc's command watchdog"),
     # 100 ms: twice the worst loop stall seen on a loaded 2-core VM (bench/realtime_jitter)

@@ -54,7 +54,8 @@ class Driver:
     def run(self) -> dict[str, str]:
         """Drive the node to the end of the session; the loop's timing figures."""
         summary = self._realtime() if self.realtime else self._lockstep()
-        self.node.finish(self._tick(self.n_ticks, self.n_ticks * self.dt_ns, self._observe()))
+        t_ns, now_s = self._end
+        self.node.finish(self._tick(self.n_ticks, t_ns, self._observe(), now_s=now_s))
         self.health.poll(self.n_ticks, self.n_ticks * self.dt_ns, state="done", force=True)
         return summary
 
@@ -70,7 +71,6 @@ class Driver:
         return Tick(
             k=k,
             t_ns=t_ns,
-            realtime=self.realtime,
             fresh=fresh,
             latest=self.latest,
             received_s=self.received_s,
@@ -78,7 +78,8 @@ class Driver:
         )
 
     def _publish_s(self) -> float:
-        return sum(p.busy_s for p in self.bus.publishers)
+        """Wall time the node's publishers spent publishing so far, s (health excluded)."""
+        return sum(p.busy_s for p in self.bus.publishers if p is not self.health.pub)
 
     # -- lockstep -----------------------------------------------------------------------
     def _lockstep(self) -> dict[str, str]:
@@ -90,7 +91,7 @@ class Driver:
                 self.boxes[i.name],
                 i.fingers,
                 count_stale=not i.sampled,
-                source_of=i.sources,
+                source_of=i.sources or None,
                 first_timeout_s=first if i.after_barrier else None,
             )
             for i in ticked
@@ -118,6 +119,7 @@ class Driver:
             steps += 1
             self.stats.mark(time.monotonic())
             self.health.poll(k, t_ns)
+        self._end = (self.n_ticks * self.dt_ns, time.monotonic())
         n = max(steps, 1)
         publish_s = self._publish_s() - publish0
         return {
@@ -193,6 +195,7 @@ class Driver:
                 self.log.info("session over", reason=ending)
                 break
             step += 1
+        self._end = (time.monotonic_ns(), clock.now_s)
         p50, p99, pmax = self.stats.percentiles_us()
         return {
             "period_p50_us": f"{p50:.0f}",

@@ -4,8 +4,9 @@ A node is the logic of one service: it declares its :class:`Input` streams, hold
 output publishers, and ``step(tick)`` turns one :class:`Tick` (time and inputs) into
 outputs. It never waits, paces or decodes: a driver in :mod:`services.shell.drivers` does,
 the lockstep one by collecting exactly the messages a tick needs, the realtime one by
-pacing on the monotonic clock and keeping the newest valid message per stream. The same
-node runs under either clock.
+pacing on the monotonic clock and keeping the newest valid message per stream. (A node may
+still serve queries on a port it holds: the coordinator's control queryable.) The same node
+runs under either clock.
 """
 
 from __future__ import annotations
@@ -58,13 +59,14 @@ class Tick:
     loop's own :class:`~services.shell.pacer.ScheduledClock` (a stall of this process does
     not age its inputs); lockstep, the monotonic clock. ``ending``: realtime, why
     the session ends after this step ('' while it runs). ``lost``: services whose
-    liveliness token vanished."""
+    liveliness token vanished. ``k``: lockstep, the tick; realtime, the node's own steps
+    times ``period_ticks`` (a stall pauses it, as it pauses physics). The dicts are the
+    driver's: views valid during the step only (copy what must outlive it)."""
 
     k: int
     t_ns: int
     t_next_ns: int
     now_s: float
-    realtime: bool
     fresh: dict[str, list[Any]]
     latest: dict[str, list[Any]]
     received_s: dict[str, list[float]]
@@ -82,9 +84,9 @@ class Node(Protocol):
     """A service's logic; see the module docstring. ``period_ticks``: it steps every so many
     physics ticks. ``steps``: realtime, how many steps the run lasts (None: until
     ``ends_with`` ends the session). ``stop_ends_session``: a stop signal ends the session
-    through one last step (``Tick.ending``) instead of stopping the process at once."""
+    through one last step (``Tick.ending``) instead of stopping the process at once. Nodes
+    subclass it for the no-op ``start`` and ``finish``."""
 
-    name: str
     inputs: tuple[Input, ...]
     period_ticks: int
     steps: int | None
@@ -92,10 +94,10 @@ class Node(Protocol):
     stop_ends_session: bool
 
     def start(self, tick: Tick) -> None:
-        """Before the first step (after physics' start barrier)."""
+        """Before the first step (physics: after its start barrier)."""
 
     def step(self, tick: Tick) -> str:
-        """One step; returns the state health reports (``running``, ``fault``)."""
+        """One step; returns the state health reports (``running``, ``fault``, ``done``)."""
         ...
 
     def finish(self, tick: Tick) -> None:

@@ -23,11 +23,11 @@ BUSY_LOOPS = 4
 
 
 def spin_s(setting: str, cpus: int | None = None) -> float:
-    """The spin of a ``spin_us`` setting, s: ``auto`` spins only with a core to spare for
-    every busy loop (``cpus``: the machine's, by default)."""
+    """The spin of a ``spin_us`` setting, s: ``auto`` spins only with more cores than busy
+    loops (``cpus``: default, the CPUs this process may run on)."""
     if setting != "auto":
         return float(setting) * 1e-6
-    return SPIN_S if (cpus or os.cpu_count() or 1) > BUSY_LOOPS else 0.0
+    return SPIN_S if (cpus or len(os.sched_getaffinity(0))) > BUSY_LOOPS else 0.0
 
 
 class Pacer:

@@ -53,7 +53,6 @@ def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received_s=N
         t_ns=round(now_s * 1e9),
         t_next_ns=round(now_s * 1e9),
         now_s=now_s,
-        realtime=True,
         fresh=fresh,
         latest=latest,
         received_s=received,
