@@ -101,6 +101,11 @@ def foc_service(finger: int) -> str:
     return f"foc{int(finger)}"
 
 
+def foc_services(n_fingers: int) -> tuple[str, ...]:
+    """Every board's service name of an ``n_fingers`` hand, in finger order."""
+    return tuple(foc_service(f) for f in range(n_fingers))
+
+
 def foc_finger(name: str) -> int | None:
     """The finger of a motor board's service name (``foc1`` -> 1); None for another name."""
     match = _FOC.fullmatch(name)

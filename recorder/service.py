@@ -31,7 +31,7 @@ from services.shell.health import HealthReporter, LoopStats
 from services.shell.log import ServiceLog
 from services.shell.params import hand_params
 
-WATCHED = frozenset({"physics", *map(keys.foc_service, range(N_FINGERS)), "coordinator"})
+WATCHED = frozenset({"physics", *keys.foc_services(N_FINGERS), "coordinator"})
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone

@@ -13,13 +13,19 @@ from typing import Any
 from hand_model.tables import array, entry, integer, number, require
 
 
+def ramp_s(task: Mapping[str, Any]) -> float:
+    """The approach ramp of any task table (``ramp_s``, default 0.5 s): the time its first
+    target is reached, for the task that commands it and the judge that measures after it."""
+    return entry(task, "task", "ramp_s", 0.5, minimum=0.0)
+
+
 def press_sweep_schedule(task: Mapping[str, Any]) -> list[tuple[float, float, float]]:
     """(t_begin_s, t_end_s, y_d_m) of every stage of a ``press_sweep`` task table.
 
     Stage 0 is reached by the approach ramp (``ramp_s``) and held ``stage_s``; each further
     stage starts with a ``step_s`` smooth step from the previous y_d (``y_d_m``, m).
     """
-    ramp = entry(task, "task", "ramp_s", 0.5, minimum=0.0)
+    ramp = ramp_s(task)
     stage = entry(task, "task", "stage_s", 0.3, positive=True)
     require(task, ("y_d_m",), "task")
     ys = entry(task, "task", "y_d_m", check=array, of="numbers", non_empty=True)

@@ -45,7 +45,7 @@ class CoordinatorNode(Node):
         h = bus.cfg.hand_id
         self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
         self.period_ticks = scenario.impedance_every
-        self.focs = tuple(keys.foc_service(f) for f in range(N_FINGERS))
+        self.focs = keys.foc_services(N_FINGERS)
         self.inputs = (
             Input(
                 "encoder",

@@ -51,11 +51,7 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
 
 def participants(cfg: ServiceConfig) -> list[str]:
     """Who physics waits for before tick 0."""
-    return (
-        [keys.foc_service(f) for f in range(N_FINGERS)]
-        + ["coordinator"]
-        + (["recorder"] if cfg.record else [])
-    )
+    return [*keys.foc_services(N_FINGERS)] + ["coordinator"] + (["recorder"] if cfg.record else [])
 
 
 class PhysicsNode(Node):
@@ -74,7 +70,7 @@ class PhysicsNode(Node):
         self.log, self.world, self.judge, self.scenario = bus.log, world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
-        self.focs = tuple(keys.foc_service(f) for f in range(N_FINGERS))
+        self.focs = keys.foc_services(N_FINGERS)
         fingers = tuple(range(N_FINGERS))
         applied = Input(
             "applied", keys.applied_all(h), m.AppliedTorque, fingers, dict(enumerate(self.focs))

@@ -106,6 +106,7 @@ def test_service_names_are_checked(bad: str) -> None:
 
 def test_foc_service_names() -> None:
     assert [keys.foc_service(f) for f in (0, 1, 7)] == ["foc0", "foc1", "foc7"]
+    assert keys.foc_services(2) == ("foc0", "foc1")
     assert [keys.foc_finger(keys.foc_service(f)) for f in range(8)] == list(range(8))
     for other in ("foc", "foc8", "foc01", "xfoc0", "physics"):
         assert keys.foc_finger(other) is None, other

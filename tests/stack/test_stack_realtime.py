@@ -130,7 +130,7 @@ BALL = "hold_ball"
 REST_Z_M = 0.18  # the ball's centre resting on its stand (scenarios/hold_ball.toml)
 RETRY_S = 4.0  # an operator retries a grasp not held after this long
 SAFE_NS = 100_000_000  # the bound: the others in the safe state within 100 ms
-FOCS = tuple(map(keys.foc_service, range(2)))
+FOCS = keys.foc_services(2)
 CURRENT_SETTLE_NS = 5_000_000  # the current loop takes a few ticks to reach zero torque
 
 

@@ -23,6 +23,7 @@ from hand_model.gravity import DOWN_HAND
 from hand_model.maths import smoothstep
 from hand_model.params import N_FINGERS
 from hand_model.tables import boolean, choice, entry, is_array, reject_unknown, vector
+from scenarios.schedules import ramp_s
 from services.coordinator.impedance import FingerEstimate, FingerGoal
 
 GAIN_KEYS = {  # stiffness, damping and target keys of each impedance space
@@ -62,7 +63,7 @@ class Task:
         k0, b0 = DEFAULT_GAINS[self.space]
         self.k = entry(spec, "task", self.k_key, k0, per_finger, minimum=0.0)
         self.b = entry(spec, "task", self.b_key, b0, per_finger, minimum=0.0)
-        self.ramp_s = entry(spec, "task", "ramp_s", 0.5, minimum=0.0)
+        self.ramp_s = ramp_s(spec)
         self.gravity_comp = entry(spec, "task", "gravity_comp", True, boolean)
         self.down_hand = entry(spec, "task", "gravity_dir_hand", DOWN_HAND, vector, n=2)
         if math.hypot(*self.down_hand) > 1.0 + 1e-9:

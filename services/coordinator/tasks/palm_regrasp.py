@@ -22,7 +22,7 @@ from typing import Any
 
 from hand_model.errors import TableError
 from hand_model.tables import entry, require
-from scenarios.schedules import palm_regrasp_schedule
+from scenarios.schedules import palm_regrasp_schedule, ramp_s
 from services.coordinator.tasks.base import DEFAULT_GAINS, per_finger
 from services.coordinator.tasks.trajectory import TrajectoryTask
 
@@ -41,7 +41,7 @@ def palm_regrasp_waypoints(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
     soft = [(kx * scale, ky) for kx, ky in k]
     dy = entry(spec, "task", "push_dy_m")
     pushed = [(x, y + dy) for x, y in rest]
-    ramp = entry(spec, "task", "ramp_s", 0.5, minimum=0.0)
+    ramp = ramp_s(spec)
     schedule = palm_regrasp_schedule(spec)
     if schedule[0][0] <= ramp:
         raise TableError(

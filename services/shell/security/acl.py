@@ -30,7 +30,7 @@ SERVICES = (
     "router",
     "recorder",
     "physics",
-    *map(keys.foc_service, range(N_FINGERS)),
+    *keys.foc_services(N_FINGERS),
     "coordinator",
 )
 IDENTITIES = (*SERVICES, OPERATOR)
