@@ -23,24 +23,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-import msgpack  # noqa: E402
 import zenoh  # noqa: E402
 
 from proto import keys  # noqa: E402
 from proto import messages as m  # noqa: E402
+from proto.malformed import MALFORMED  # noqa: E402
 from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
-
-#: Payloads every decoder must refuse (broken msgpack, wrong shapes, NaN, out of range).
-GARBAGE = [
-    b"\xc1",
-    b"\x00\x01\x02 not msgpack",
-    msgpack.packb([1, 2, 3]),
-    msgpack.packb({"v": 1, "tick": "zero"}),
-    msgpack.packb({"v": 99, "tick": 1, "t_ns": 1}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [float("nan"), 0.0]}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [1e30, 0.0]}),
-]
 
 
 def flood(port: int, hand_id: str, rate_hz: float, stop: threading.Event) -> int:
@@ -65,7 +54,7 @@ def flood(port: int, hand_id: str, rate_hz: float, stop: threading.Event) -> int
         pubs = [session.declare_publisher(k) for k in targets]
         period = 1.0 / rate_hz
         next_t = time.monotonic()
-        for pub, payload in zip(itertools.cycle(pubs), itertools.cycle(GARBAGE), strict=False):
+        for pub, payload in zip(itertools.cycle(pubs), itertools.cycle(MALFORMED), strict=False):
             if stop.is_set():
                 break
             pub.put(payload)

@@ -13,26 +13,12 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import zenoh
 
 from proto import messages as m
 from qddhand.launcher import RunOptions, free_port, run
 
 REPO = Path(__file__).resolve().parents[1]
-
-#: Payloads every subscriber must refuse: not msgpack, not a message, invalid fields, too big.
-GARBAGE = [
-    b"\xc1",  # never valid msgpack
-    b"\x00\x01\x02 not msgpack at all",
-    msgpack.packb([1, 2, 3]),
-    msgpack.packb({"v": 1, "tick": "zero"}),
-    msgpack.packb({"v": 99, "tick": 1, "t_ns": 1}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [float("nan"), 0.0]}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [1e30, 0.0]}),
-    msgpack.packb({"v": 1, "tick": 1, "t_ns": 1, "finger": 0, "torque_nm": [0.0]}),
-    b"\x92" * 70000,  # oversized
-]
 
 
 def processes_with_env(var: str, value: str) -> list[int]:

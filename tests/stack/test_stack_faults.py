@@ -10,7 +10,6 @@ import time
 import pytest
 import zenoh
 from helpers import (
-    GARBAGE,
     client,
     client_when_up,
     processes_with_env,
@@ -22,6 +21,7 @@ from helpers import (
 
 from proto import keys
 from proto import messages as m
+from proto.malformed import MALFORMED
 from recorder.reader import is_complete, open_recording
 
 pytestmark = pytest.mark.stack
@@ -67,7 +67,7 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
             replies = []
             for _ in range(30):
                 for key in subscribed:
-                    session.put(key, rng.choice(GARBAGE))
+                    session.put(key, rng.choice(MALFORMED))
                 session.put(keys.rotor(hand_id, 0), rng.randbytes(64))
                 time.sleep(0.01)
             # the control queryable answers, accepted or with a reason

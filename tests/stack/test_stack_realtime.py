@@ -11,7 +11,6 @@ from pathlib import Path
 
 import pytest
 from helpers import (
-    GARBAGE,
     client_when_up,
     qddhand,
     realtime_run,
@@ -24,6 +23,7 @@ from helpers import (
 
 from proto import keys
 from proto import messages as m
+from proto.malformed import MALFORMED
 from recorder.reader import open_recording
 
 pytestmark = [pytest.mark.stack, pytest.mark.serial]
@@ -557,7 +557,7 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
             end = time.monotonic() + 2.0
             while time.monotonic() < end:
                 for i, pub in enumerate(pubs):
-                    pub.put(GARBAGE[(sent + i) % len(GARBAGE)])
+                    pub.put(MALFORMED[(sent + i) % len(MALFORMED)])
                 sent += len(pubs)
                 time.sleep(0.002)
         out, _ = p.communicate(timeout=60)
