@@ -103,12 +103,21 @@ def check_channel(channel: Channel, schema: Schema | None) -> type:
         version = json.loads(schema.data)["properties"]["v"]["const"]
     except (ValueError, KeyError, TypeError):
         version = None
+    if type(version) is int and 0 < version < cls.VERSION:
+        raise OlderSchema(
+            f"channel {topic!r}: schema version {version} (this reader: {cls.VERSION}), skipped"
+        )
     if version != cls.VERSION:
         raise RecordingError(
             f"channel {topic!r} was recorded with schema version {version!r}; "
             f"this reader understands version {cls.VERSION}"
         )
     return cls
+
+
+class OlderSchema(RecordingError):
+    """A channel written with an older schema version of its message type: the reader skips
+    it (listed in :attr:`Recording.skipped`) and reads the rest of the file."""
 
 
 class Recording:
@@ -128,9 +137,14 @@ class Recording:
         stats = summary.statistics
         self.channels: dict[str, ChannelInfo] = {}
         self.schemas: dict[str, dict] = {}
+        self.skipped: list[str] = []  # why each skipped channel is not read
         for cid, ch in sorted(summary.channels.items()):
             schema = summary.schemas.get(ch.schema_id)
-            cls = check_channel(ch, schema)
+            try:
+                cls = check_channel(ch, schema)
+            except OlderSchema as e:
+                self.skipped.append(str(e))
+                continue
             count = stats.channel_message_counts.get(cid, 0)
             self.channels[ch.topic] = ChannelInfo(ch.topic, cls, schema.name, count)
             self.schemas[schema.name] = json.loads(schema.data)  # checked by check_channel
@@ -161,8 +175,9 @@ class Recording:
     def messages(
         self, topics: Iterable[str] | None = None
     ) -> Iterator[tuple[str, int, int, bytes]]:
-        """(key, log_time_ns, publish_time_ns, payload) in log-time order."""
-        wanted = list(topics) if topics is not None else None
+        """(key, log_time_ns, publish_time_ns, payload) in log-time order (default: every
+        channel read, the skipped ones left out)."""
+        wanted = list(self.channels if topics is None else topics)
         with open(self.path, "rb") as f:
             try:
                 for _, ch, msg in make_reader(f).iter_messages(wanted, log_time_order=True):

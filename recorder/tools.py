@@ -49,6 +49,7 @@ def info(path: str | os.PathLike[str]) -> str:
     for key, ch in rec.channels.items():
         rate = f"{ch.count / dur_s:10.1f} Hz" if dur_s > 0 else "         - Hz"
         lines.append(f"  {key:<{width}}  {ch.schema_name:<20} {ch.count:>9}  {rate}")
+    lines += [f"  {why}" for why in rec.skipped]
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))
     return "\n".join(lines)

@@ -1,6 +1,9 @@
 import pytest
+from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from proto import keys
+from proto import messages as m
 from recorder import synthetic
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
@@ -78,6 +81,41 @@ def test_foreign_schema_version(tmp_path):
         w.finish()
     with pytest.raises(RecordingError, match="schema version 9"):
         open_recording(p)
+
+
+def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_path):
+    """A recording made before a message type's version bump (e.g. Health v2) still opens:
+    that channel is skipped with a note, the others read as usual."""
+    p = tmp_path / "s.mcap"
+    synthetic.write_session(p, ticks=20)
+    d = digest(p)
+    old = tmp_path / "old.mcap"
+    with open(p, "rb") as src, open(old, "wb") as f:
+        r = make_reader(src)
+        w = Writer(f)
+        w.start()
+        summary = r.get_summary()
+        ids = {}
+        for sid, sch in summary.schemas.items():
+            data = sch.data
+            if sch.name == "qddhand.health":
+                data = data.replace(b'"const": 3', b'"const": 2')
+            ids[sid] = w.register_schema(sch.name, sch.encoding, data)
+        chans = {
+            cid: w.register_channel(ch.topic, ch.message_encoding, ids[ch.schema_id])
+            for cid, ch in summary.channels.items()
+        }
+        for md in r.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        for _, ch, msg in r.iter_messages():
+            w.add_message(chans[ch.id], msg.log_time, msg.data, msg.publish_time)
+        w.finish()
+    rec = open_recording(old)
+    health = keys.health("h0", "physics")
+    assert health not in rec.channels and any(health in why for why in rec.skipped)
+    assert all(c.msg_type is not m.Health for c in rec.channels.values())
+    assert digest(old) == d  # health never counts
+    assert "schema version 2 (this reader: 3), skipped" in info(old)
 
 
 def test_mcap_without_session_metadata(tmp_path):
