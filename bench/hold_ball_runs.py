@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import os
 import sys
 import tempfile
 import threading
@@ -23,29 +24,29 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-import zenoh  # noqa: E402
 
 from proto import keys  # noqa: E402
 from proto import messages as m  # noqa: E402
 from proto.malformed import MALFORMED  # noqa: E402
 from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
+from services.errors import ServiceError  # noqa: E402
+from services.shell.bus import open_session  # noqa: E402
+from services.shell.config import resolve  # noqa: E402
 
 
 def flood(port: int, hand_id: str, rate_hz: float, stop: threading.Event) -> int:
     """Publish garbage at ``rate_hz`` over every subscribed key until ``stop``; the count."""
     kinds = (keys.rotor, keys.command, keys.applied, keys.encoder)
     targets = [k(hand_id, f) for f in range(2) for k in kinds]
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    env = {**os.environ, "QDD_CONNECT": f"tcp/127.0.0.1:{port}", "QDD_HAND_ID": hand_id}
+    cfg = resolve("bench", env=env)  # a tool's session: a client of the stack's router
     deadline = time.monotonic() + 30
     while True:
         try:
-            session = zenoh.open(conf)
+            session = open_session(cfg)
             break
-        except zenoh.ZError:
+        except ServiceError:  # the launcher has not started the router yet
             if time.monotonic() > deadline or stop.is_set():
                 return 0
             time.sleep(0.2)

@@ -18,7 +18,7 @@ from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Node, Tick
+from services.shell.node import EventPort, Input, Node, Tick
 from services.shell.params import hand_params
 
 
@@ -30,6 +30,7 @@ class BoardNode(Node):
     period_ticks = 1
     steps = None
     ends_with = "physics"
+    linger_for = "coordinator"  # its last step commands zero torque; then the board goes
     stop_ends_session = False
 
     def __init__(
@@ -41,7 +42,7 @@ class BoardNode(Node):
         watchdog_s: float | None,
     ) -> None:
         f, h = board.finger, bus.cfg.hand_id
-        self.name, self.log, self.board, self.dt_s = bus.name, log, board, scenario.dt_s
+        self.name, self.board, self.dt_s = bus.name, board, scenario.dt_s
         self.watchdog_s = watchdog_s
         self.inputs = (
             Input(
@@ -60,36 +61,22 @@ class BoardNode(Node):
         )
         self.applied: Publisher = bus.publisher(keys.applied(h, f))
         self.encoder: Publisher = bus.publisher(keys.encoder(h, f))
-        self.events: Publisher = bus.publisher(keys.event(h, bus.name))
+        self.events = EventPort(bus, log, bus.name)
         self.last_cmd_s: float | None = None
         self.cmd_t_ns = 0
         self.tripped = False
         self.published = 0
 
-    def _event(self, tick: Tick, kind: m.EventKind, detail: str) -> None:
-        self.events.put(
-            m.Event(
-                tick=tick.k,
-                t_ns=tick.t_ns,
-                source=self.name,
-                kind=kind,
-                finger=self.board.finger,
-                detail=detail,
-            )
-        )
-        self.log.warning(detail, kind=kind)
-
     def _take_commands(self, tick: Tick) -> None:
         """Apply the commands received, then the watchdog."""
-        foc = self.name
+        foc, f = self.name, self.board.finger
         for c in tick.fresh.get("command", ()):
             if self.tripped and not c.arm:
                 continue  # latched: only an explicit re-arm clears the fault
             if self.tripped:
                 self.tripped = False
-                self._event(
-                    tick, m.EventKind.REARMED, f"{foc}: watchdog re-armed by the coordinator"
-                )
+                why = f"{foc}: watchdog re-armed by the coordinator"
+                self.events.warn(tick, m.EventKind.REARMED, f, why)
             self.board.command(c.torque_nm)
             self.last_cmd_s, self.cmd_t_ns = tick.now_s, c.t_ns
         w = self.watchdog_s
@@ -98,7 +85,7 @@ class BoardNode(Node):
             self.tripped = True
             self.board.command((0.0, 0.0))
             why = f"{foc}: no command for {w * 1e3:.0f} ms, zero torque"
-            self._event(tick, m.EventKind.WATCHDOG, why)
+            self.events.warn(tick, m.EventKind.WATCHDOG, f, why)
         if self.tripped:
             self.board.status |= m.Status.WATCHDOG
         elif self.last_cmd_s is not None:

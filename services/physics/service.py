@@ -24,7 +24,7 @@ from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Node, Tick
+from services.shell.node import EventPort, Input, Node, Tick
 from services.shell.params import hand_params
 
 
@@ -67,7 +67,7 @@ class PhysicsNode(Node):
     ) -> None:
         h = bus.cfg.hand_id
         self.truth_every = bus.cfg.truth_every
-        self.log, self.world, self.judge, self.scenario = bus.log, world, judge, scenario
+        self.world, self.judge, self.scenario = world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
         self.focs = keys.foc_services(N_FINGERS)
@@ -83,7 +83,7 @@ class PhysicsNode(Node):
         self.rotors = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
         self.truth = bus.publisher(keys.truth(h))
         self.verdict_pub = bus.publisher(keys.verdict(h))
-        self.events = bus.publisher(keys.event(h, bus.name))
+        self.events = EventPort(bus, bus.log, bus.name)
         self.expired = [True] * N_FINGERS
         self.zeroed = 0  # finger-ticks at zero torque for lack of a fresh one
         self.verdict: m.Verdict | None = None
@@ -117,17 +117,7 @@ class PhysicsNode(Node):
             elif not self.expired[f]:
                 why = "vanished" if gone else f"older than {self.hold_s * 1e3:.0f} ms"
                 detail = f"physics: finger {f} torque {why}, zero"
-                self.events.put(
-                    m.Event(
-                        tick=tick.k,
-                        t_ns=tick.t_ns,
-                        source="physics",
-                        kind=m.EventKind.WATCHDOG,
-                        finger=f,
-                        detail=detail,
-                    )
-                )
-                self.log.warning(detail, kind=m.EventKind.WATCHDOG)
+                self.events.warn(tick, m.EventKind.WATCHDOG, f, detail)
             self.expired[f] = not fresh
             self.zeroed += not fresh
             out.append(a.torque_nm if fresh else (0.0, 0.0))

@@ -29,6 +29,8 @@ from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy, s
 #: Realtime: a gap between two iterations longer than this many periods (and 5 ms) is time
 #: the loop was not scheduled, not time its peers were silent (:class:`ScheduledClock`).
 MAX_GAP_PERIODS = 5
+#: Realtime: how long a node waits, after ``ends_with`` has gone, for ``linger_for`` to go.
+LINGER_S = 1.0
 
 
 class Driver:
@@ -50,6 +52,7 @@ class Driver:
         self.latest = {i.name: [None] * len(i.fingers) for i in node.inputs}
         self.received_s = {i.name: [-math.inf] * len(i.fingers) for i in node.inputs}
         self._index = {i.name: {f: n for n, f in enumerate(i.fingers)} for i in node.inputs}
+        self._ended_s: float | None = None  # realtime: when ends_with was seen gone
 
     def run(self) -> dict[str, str]:
         """Drive the node to the end of the session; the loop's timing figures."""
@@ -138,6 +141,11 @@ class Driver:
                 bus.check_stop([])
             return bus.stop_reason or "stop requested"
         if node.ends_with and bus.ended_by(node.ends_with):
+            now = time.monotonic()
+            self._ended_s = self._ended_s or now
+            waiting = node.linger_for and not bus.ended_by(node.linger_for)
+            if waiting and now - self._ended_s < LINGER_S:
+                return ""
             return f"{node.ends_with} ended the session"
         return ""
 

@@ -15,6 +15,9 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
+from proto import keys
+from proto import messages as m
+
 
 @dataclasses.dataclass(frozen=True)
 class Input:
@@ -80,10 +83,36 @@ class Tick:
         return msg
 
 
+class EventPort:
+    """A node's event stream: each event published on ``hand/{id}/event/{source}`` and
+    logged as a warning (safety trips are events: docs/design.md §8)."""
+
+    def __init__(self, bus: Any, log: Any, source: str) -> None:
+        """``bus``: the service's :class:`~services.shell.bus.Bus`."""
+        self.pub = bus.publisher(keys.event(bus.cfg.hand_id, source))
+        self.log, self.source = log, source
+
+    def warn(self, tick: Tick, kind: str, finger: int, detail: str) -> None:
+        self.pub.put(
+            m.Event(
+                tick=tick.k,
+                t_ns=tick.t_ns,
+                source=self.source,
+                kind=kind,
+                finger=finger,
+                detail=detail,
+            )
+        )
+        self.log.warning(detail, kind=kind)
+
+
 class Node(Protocol):
     """A service's logic; see the module docstring. ``period_ticks``: it steps every so many
     physics ticks. ``steps``: realtime, how many steps the run lasts (None: until
-    ``ends_with`` ends the session). ``stop_ends_session``: a stop signal ends the session
+    ``ends_with`` ends the session). ``linger_for``: once ``ends_with`` has gone, keep
+    stepping until this service has gone too (at most ``LINGER_S``), so it ends first and
+    does not read this one's exit as a fault. ``stop_ends_session``: a stop signal ends the
+    session
     through one last step (``Tick.ending``) instead of stopping the process at once. Nodes
     subclass it for the no-op ``start`` and ``finish``."""
 
@@ -91,6 +120,7 @@ class Node(Protocol):
     period_ticks: int
     steps: int | None
     ends_with: str
+    linger_for: str = ""
     stop_ends_session: bool
 
     def start(self, tick: Tick) -> None:
