@@ -29,7 +29,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
+from qddhand.launcher import free_port  # noqa: E402
 
 
 def pingpong_role(port: int, role: str, n: int) -> None:
@@ -132,41 +132,90 @@ def cpu_per_sim_s(path: Path, rtf: float) -> dict[str, float]:
     return out
 
 
-def stack_run(duration_s: float, tmp: Path, i: int, **opts) -> dict[str, float]:
-    """One recorded lockstep press; physics' final figures and each service's CPU per
-    simulated second (``cpu_NAME``). ``opts``: more RunOptions."""
-    log_dir = tmp / f"logs{i}"
-    res = run(
-        RunOptions(
-            scenario="press",
-            hand_id=f"bench{i}",
-            sets=(f"duration_s={duration_s}",),
-            record_path=str(tmp / f"bench{i}.mcap"),
-            log_dir=str(log_dir),
-            quiet=True,
-            **opts,
-        ),
-        out=lambda s: None,
+def stack_run(
+    tree: Path, duration_s: float, tmp: Path, tag: str, *, cli: str, mode: str
+) -> dict[str, float]:
+    """One recorded lockstep press of the source tree ``tree`` (``python -m CLI run``);
+    physics' final figures, the whole stack's CPU (``cpu_s``: user + system of every process
+    it started, from ``wait4``) and, where health carries it, each service's CPU per
+    simulated second (``cpu_NAME``)."""
+    log_dir = tmp / f"logs_{tag}"
+    rec = tmp / f"{tag}.mcap"
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    if tree == REPO:
+        env["QDD_MODE"] = mode  # an older tree runs its own default (client)
+    argv = [sys.executable, "-m", cli, "run", "press", "--hand-id", f"b{abs(hash(tag)) % 10**6}"]
+    argv += ["--set", f"duration_s={duration_s:g}", "--record-path", str(rec)]
+    argv += ["--log-dir", str(log_dir)]
+    proc = subprocess.Popen(
+        argv, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
-    if res.code != 0:
-        raise SystemExit(f"stack run failed ({res.failed or res.verdict}); logs in {log_dir}")
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode not in (0, 1) or (proc.returncode and duration_s > 1):  # 1: failed verdict
+        raise SystemExit(f"stack run of {tree} failed (exit {proc.returncode}); logs in {log_dir}")
     done = [ln for ln in (log_dir / "physics.log").read_text().splitlines() if 'msg="done"' in ln][
         -1
     ]
     out = {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
-    cpu = cpu_per_sim_s(tmp / f"bench{i}.mcap", out["real_time_factor"])
+    out["cpu_s"] = usage.ru_utime + usage.ru_stime
+    try:
+        cpu = cpu_per_sim_s(rec, out["real_time_factor"])
+    except (KeyError, AttributeError, ValueError):
+        cpu = {}  # an older tree: its health has no cpu_s
     out |= {f"cpu_{k}": v for k, v in cpu.items()}
-    out["cpu_total"] = sum(cpu.values())
     return out
+
+
+def per_sim_s(
+    tree: Path, duration_s: float, tmp: Path, tag: str, *, cli: str, mode: str
+) -> dict[str, float]:
+    """:func:`stack_run`, with ``cpu_total``: the stack's CPU per simulated second, net of
+    start-up and shutdown (the CPU of a 0.2 s run of the same tree subtracted)."""
+    short = stack_run(tree, 0.2, tmp, f"{tag}_short", cli=cli, mode=mode)
+    out = stack_run(tree, duration_s, tmp, tag, cli=cli, mode=mode)
+    out["cpu_total"] = (out["cpu_s"] - short["cpu_s"]) / (duration_s - 0.2)
+    return out
+
+
+def baseline_tree(rev: str, tmp: Path) -> tuple[Path, str]:
+    """A checkout of ``rev`` (git worktree) and the module its CLI runs as."""
+    where = tmp / "baseline"
+    try:
+        subprocess.run(
+            ["git", "-C", str(REPO), "worktree", "add", "--detach", str(where), rev],
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+    except (OSError, subprocess.CalledProcessError) as e:
+        why = getattr(e, "stderr", "") or e
+        raise SystemExit(f"error: cannot check out baseline {rev}: {why}".strip()) from None
+    cli = "qddhand" if (where / "qddhand" / "__main__.py").exists() else "services"
+    return where, cli
+
+
+def remove_tree(where: Path) -> None:
+    subprocess.run(
+        ["git", "-C", str(REPO), "worktree", "remove", "--force", str(where)],
+        capture_output=True,
+        check=False,
+    )
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("--repeat", type=int, default=3, help="stack runs (median reported)")
+    ap.add_argument("--repeat", type=int, default=3, help="stack runs per tree (medians)")
     ap.add_argument("--duration", type=float, default=5.0, help="simulated seconds per run")
     ap.add_argument("--pings", type=int, default=3000, help="ping-pong round trips")
+    ap.add_argument(
+        "--baseline",
+        default="9f60379",
+        help="git revision run alongside, interleaved, as the baseline ('none': skip; "
+        "default: 9f60379, the tree the headroom issue measured)",
+    )
     ap.add_argument(
         "--mode",
         choices=("auto", "client", "peer"),
@@ -180,7 +229,8 @@ def main() -> None:
     if a.role:
         pingpong_role(a.port, a.role, a.n)
         return
-    os.environ["QDD_MODE"] = a.mode
+    if a.duration <= 0.2:
+        raise SystemExit("error: --duration must be more than 0.2 s")
     print(
         f"baseline: {a.pings} ping-pong round trips through a router ({a.mode} mode) ...",
         flush=True,
@@ -189,35 +239,68 @@ def main() -> None:
     rtt = statistics.median(rtts)
     p90 = sorted(rtts)[int(0.9 * len(rtts))]
     with tempfile.TemporaryDirectory() as d:
-        runs = []
-        for i in range(a.repeat):
-            print(
-                f"stack run {i + 1}/{a.repeat}: press, {a.duration:g} s lockstep, recorded ...",
-                flush=True,
-            )
-            runs.append(stack_run(a.duration, Path(d), i))
-    med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-    rtf = med["real_time_factor"]
+        tmp = Path(d)
+        trees = {"this tree": (REPO, "qddhand")}
+        if a.baseline != "none":
+            trees[a.baseline] = baseline_tree(a.baseline, tmp)
+        runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
+        try:
+            for i in range(a.repeat):
+                for name, (tree, cli) in trees.items():
+                    print(
+                        f"run {i + 1}/{a.repeat} of {name}: press, {a.duration:g} s lockstep, "
+                        "recorded (and a 0.2 s run for the start-up CPU) ...",
+                        flush=True,
+                    )
+                    tag = f"{i}_{name.replace(' ', '')}"
+                    runs[name].append(per_sim_s(tree, a.duration, tmp, tag, cli=cli, mode=a.mode))
+        finally:
+            if a.baseline != "none":
+                remove_tree(trees[a.baseline][0])
+    report(runs, rtt, p90)
+
+
+def report(runs: dict[str, list[dict[str, float]]], rtt: float, p90: float) -> None:
+    med = {
+        name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()
+    }
+    cur = med["this tree"]
+    base = next((v for k, v in med.items() if k != "this tree"), None)
     tick_us = 1000.0
     bound = tick_us / rtt
-    each = ", ".join(f"{r['real_time_factor']:.2f}" for r in runs)
-    wait, step, pub = (med[f"{k}_us_per_tick"] for k in ("wait", "step", "publish"))
     print()
-    print(f"zenoh round trip (baseline)   median {rtt:7.0f} us   p90 {p90:7.0f} us")
-    print(f"tick period / round trip      {bound:7.2f}   (RTF bound at one round trip per tick)")
-    print(f"stack real-time factor        median {rtf:7.2f}   runs {each}")
-    print(f"RTF / bound                   {rtf / bound:7.2f}")
+    print(f"zenoh round trip               median {rtt:7.0f} us   p90 {p90:7.0f} us")
+    print(f"tick period / round trip       {bound:7.2f}   (RTF bound at one round trip per tick)")
+    for name, rs in runs.items():
+        each = ", ".join(f"{r['real_time_factor']:.2f}" for r in rs)
+        rtf = med[name]["real_time_factor"]
+        print(
+            f"real-time factor {name:>12}  median {rtf:5.2f}   runs {each}   "
+            f"{rtf / bound:.2f} of the bound"
+        )
+    wait, step, pub = (cur[f"{k}_us_per_tick"] for k in ("wait", "step", "publish"))
     print(
-        f"tick wall time                {tick_us / rtf:7.0f} us (physics: wait for foc {wait:.0f}"
+        f"tick wall time (this tree)     {tick_us / cur['real_time_factor']:7.0f} us "
+        f"(physics: wait for foc {wait:.0f} + step {step:.0f} + publish {pub:.0f} us)"
     )
-    print(f"                              + step {step:.0f} + publish {pub:.0f} us)")
-    print(f"target RTF >= 2 at 1 kHz FOC / 200 Hz impedance: {'met' if rtf >= 2 else 'NOT met'}")
     print()
-    print("CPU per simulated second (core-s / s, medians)")
-    for k in sorted(k for k in med if k.startswith("cpu_") and k != "cpu_total"):
-        print(f"  {k[4:]:<14}{med[k]:7.2f}")
-    total = med["cpu_total"]
-    print(f"  {'total':<14}{total:7.2f}   target <= 0.8: {'met' if total <= 0.8 else 'NOT met'}")
+    print("CPU per simulated second, core-s / s (medians; per service from recorded health)")
+    for k in sorted(k for k in cur if k.startswith("cpu_") and k not in ("cpu_total", "cpu_s")):
+        print(f"  {k[4:]:<14}{cur[k]:7.2f}")
+    for name in runs:
+        print(f"  {'total ' + name:<22}{med[name]['cpu_total']:7.2f}   (whole stack, wait4)")
+    rtf = cur["real_time_factor"]
+    total = cur["cpu_total"]
+    if base:
+        print()
+        print(
+            f"vs baseline: CPU per simulated s / {base['cpu_total'] / total:.2f}, "
+            f"real-time factor x {rtf / base['real_time_factor']:.2f}"
+        )
+    print(
+        f"targets: RTF >= 2: {'met' if rtf >= 2 else 'NOT met'}; "
+        f"total CPU <= 0.8 core-s per simulated s: {'met' if total <= 0.8 else 'NOT met'}"
+    )
 
 
 if __name__ == "__main__":
