@@ -5,7 +5,7 @@ In one run on this machine:
      sleep, then spin to the deadline) at 1 kHz for ``--duration`` s, alone;
   2. the full stack in realtime mode (1 kHz FOC and physics, 200 Hz impedance) with the
      recorder for ``--duration`` s; each loop's periods are taken from the publish
-     timestamps it put in its messages (monotonic ns): physics rotor(k), foc applied(k),
+     timestamps it put in its messages (monotonic ns): physics rotor(k), foc encoder(k),
      coordinator command(k).
 Jitter = |period - nominal|; a miss = a period over 1.5 x nominal. Prints p50/p99/max per
 loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
@@ -85,8 +85,8 @@ def stack(duration_s: float, tmp: Path) -> dict[str, dict[str, float]]:
     h = "rtbench"
     loops = {
         "physics (1 kHz)": (keys.rotor(h, 0), 1e-3),
-        "foc0 (1 kHz)": (keys.applied(h, 0), 1e-3),
-        "foc1 (1 kHz)": (keys.applied(h, 1), 1e-3),
+        "foc0 (1 kHz)": (keys.encoder(h, 0), 1e-3),
+        "foc1 (1 kHz)": (keys.encoder(h, 1), 1e-3),
         "coordinator (200 Hz)": (keys.command(h, 0), 5e-3),
     }
     out = {}

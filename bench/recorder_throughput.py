@@ -52,6 +52,7 @@ def payload(finger: int, i: int) -> bytes:
         bus_current_a=0.3,
         winding_temp_c=(25.0, 25.0),
         status=0,
+        applied_torque_nm=(0.0, 0.0),
     ).encode()
 
 

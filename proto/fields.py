@@ -1,9 +1,11 @@
-"""Field kinds of the wire contract: each validates a decoded msgpack value and describes itself
-as JSON Schema.
+"""Field kinds of the wire contract: each validates a decoded msgpack value, describes itself
+as JSON Schema and as the msgspec type that validates it in C.
 
 A field kind is a small object with ``check(value, where) -> value`` (raises ``ProtoError``
-naming ``where``) and ``schema() -> dict``. Validation converts to the canonical Python type
-(tuples for arrays) so decoded messages are immutable and hashable.
+naming ``where``), ``schema() -> dict`` and ``annotation()`` (the ``msgspec`` type with the
+same constraints: :mod:`proto.message` decodes with it and falls back to ``check`` only to
+word a refusal). Validation converts to the canonical Python type (tuples for arrays) so
+decoded messages are immutable.
 """
 
 from __future__ import annotations
@@ -11,7 +13,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from msgspec import Meta
 
 from proto.errors import ProtoError
 
@@ -42,6 +46,9 @@ class Int:
     def schema(self) -> dict:
         return {"type": "integer", "minimum": self.lo, "maximum": self.hi}
 
+    def annotation(self) -> Any:
+        return Annotated[int, Meta(ge=self.lo, le=self.hi)]
+
 
 @dataclass(frozen=True)
 class Float:
@@ -69,6 +76,9 @@ class Float:
             "description": "finite (NaN/inf refused)",
         }
 
+    def annotation(self) -> Any:
+        return Annotated[float, Meta(ge=-self.bound, le=self.bound)]  # NaN fails both
+
 
 @dataclass(frozen=True)
 class Bool:
@@ -79,6 +89,9 @@ class Bool:
 
     def schema(self) -> dict:
         return {"type": "boolean"}
+
+    def annotation(self) -> Any:
+        return bool
 
 
 @dataclass(frozen=True)
@@ -102,6 +115,11 @@ class Str:
         if self.choices:
             s["enum"] = list(self.choices)
         return s
+
+    def annotation(self) -> Any:
+        if self.choices:
+            return Literal[self.choices]
+        return Annotated[str, Meta(max_length=self.max_len)]
 
 
 @dataclass(frozen=True)
@@ -138,6 +156,12 @@ class Array:
             s["maxItems"] = self.max_len
         return s
 
+    def annotation(self) -> Any:
+        item = self.item.annotation()
+        if self.length is not None:
+            return tuple[(item,) * self.length]
+        return Annotated[tuple[item, ...], Meta(max_length=self.max_len)]
+
 
 @dataclass(frozen=True)
 class StrMap:
@@ -168,6 +192,10 @@ class StrMap:
             "maxProperties": self.max_len,
         }
 
+    def annotation(self) -> Any:
+        key = Annotated[str, Meta(max_length=self.key_max_len)]
+        return Annotated[dict[key, self.value.annotation()], Meta(max_length=self.max_len)]
+
 
 @dataclass(frozen=True)
 class Nested:
@@ -182,6 +210,9 @@ class Nested:
 
     def schema(self) -> dict:
         return self.cls.json_schema(top=False)
+
+    def annotation(self) -> Any:
+        return self.cls
 
 
 def vec(n: int, bound: float = 1e12) -> Array:

@@ -44,15 +44,6 @@ def command(hand_id: str, finger: int) -> str:
     return f"{hand(hand_id)}/finger/{int(finger)}/command"
 
 
-def applied(hand_id: str, finger: int) -> str:
-    return f"{hand(hand_id)}/finger/{int(finger)}/applied"
-
-
-def applied_all(hand_id: str) -> str:
-    """Applied torque of every finger (physics waits on this one subscription)."""
-    return f"{hand(hand_id)}/finger/*/applied"
-
-
 def encoder_all(hand_id: str) -> str:
     """Encoder readings of every finger (the coordinator waits on this one subscription)."""
     return f"{hand(hand_id)}/finger/*/encoder"
@@ -123,7 +114,6 @@ _PATTERNS = (
     (re.compile(r"^finger/[0-7]/rotor$"), m.RotorState),
     (re.compile(r"^finger/[0-7]/encoder$"), m.EncoderReading),
     (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
-    (re.compile(r"^finger/[0-7]/applied$"), m.AppliedTorque),
     (re.compile(r"^truth$"), m.GroundTruth),
     (re.compile(r"^coordinator/state$"), m.CoordinatorState),
     (re.compile(r"^event/[a-z][a-z0-9_]*$"), m.Event),

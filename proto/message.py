@@ -9,23 +9,28 @@ Usage::
         t_ns: int = field(T_NS)
         angle_rad: tuple[float, float] = field(vec(2), "rotor angles")
 
-The decorator turns the class into a frozen, slotted dataclass and adds ``encode()``,
+The decorator turns the class into a frozen ``msgspec.Struct`` and adds ``encode()``,
 ``decode(payload)``, ``to_dict()``, ``from_mapping(m)`` and ``json_schema()``. On the wire a
-message is a msgpack map of its fields plus ``v`` (the schema version); a decoder refuses
-another version, a missing or unknown field, a wrong type, NaN/inf where a finite number is
-required, a wrong array length, a payload over ``max_bytes`` and bytes that are not msgpack —
-always with :class:`~proto.errors.ProtoError`, never anything else.
+message is a msgpack map of its fields plus ``v`` (the schema version), last; a decoder
+refuses another version, a missing or unknown field, a wrong type, NaN/inf where a finite
+number is required, a wrong array length, a payload over ``max_bytes`` and bytes that are
+not msgpack — always with :class:`~proto.errors.ProtoError`, never anything else.
+
+Two validators come from the one declaration: msgspec decodes and validates a payload in C
+(the hot path, docs/design.md §2); only a payload it refuses goes through the field
+kinds' own ``check`` (:mod:`proto.fields`), which words the refusal, naming the field.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Literal
 
 import msgpack
+import msgspec
 
 from proto.errors import ProtoError
-from proto.fields import Bool, Float, Int, Str
+from proto.fields import Int
 
 #: Schema-version key present in every top-level message.
 VERSION_KEY = "v"
@@ -33,7 +38,22 @@ TICK = Int(0, 2**62)
 T_NS = Int(0, 2**63 - 1)
 
 _unpackb = msgpack.unpackb
-_packb = msgpack.packb
+
+
+def _numpy_to_wire(obj: Any) -> Any:
+    """msgspec's hook for what it cannot encode itself: numpy arrays and scalars."""
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+_encode = msgspec.msgpack.Encoder(enc_hook=_numpy_to_wire).encode
+_plain = msgspec.msgpack.Decoder().decode  # untyped: maps and lists
+
+
+def _map_header(n: int) -> bytes:
+    """The msgpack header of a map of ``n`` entries."""
+    return bytes([0x80 | n]) if n < 16 else b"\xde" + n.to_bytes(2, "big")
 
 
 def field(kind: Any, doc: str = "") -> Any:
@@ -41,30 +61,40 @@ def field(kind: Any, doc: str = "") -> Any:
     return dataclasses.field(metadata={"kind": kind, "doc": doc})
 
 
-def _to_wire(v: Any) -> Any:
-    if hasattr(v, "to_wire"):
-        return v.to_wire()
-    if hasattr(v, "tolist"):  # numpy arrays and scalars
-        return v.tolist()
-    if type(v) is tuple or type(v) is list:
-        return [_to_wire(x) for x in v]
-    return v
-
-
 def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     doc = (cls.__doc__ or "").strip()
-    cls = dataclasses.dataclass(frozen=True, slots=True)(cls)
-    kinds = tuple((f.name, f.metadata["kind"]) for f in dataclasses.fields(cls))
+    specs = [(n, cls.__dict__[n].metadata) for n in cls.__annotations__]
+    kinds = tuple((n, meta["kind"]) for n, meta in specs)
     if version is not None and [n for n, _ in kinds[:2]] != ["tick", "t_ns"]:
         raise TypeError(f"message {name}: the first fields must be tick and t_ns")
     names = frozenset(n for n, _ in kinds)
-    # Scalars pack as they are; only arrays (maybe numpy) and records need converting.
-    convert = tuple((n, not isinstance(k, (Int, Float, Bool, Str))) for n, k in kinds)
-    qual = cls.__name__
-
     allowed = names | {VERSION_KEY} if version is not None else names
+    qual = cls.__name__
+    struct = msgspec.defstruct(
+        qual,
+        [(n, k.annotation()) for n, k in kinds],
+        module=cls.__module__,
+        frozen=True,
+        forbid_unknown_fields=True,
+    )
+    struct.__doc__ = cls.__doc__
+    # what msgspec decodes: the fields plus the version, required, last (as on the wire)
+    wire = msgspec.defstruct(
+        f"{qual}Wire",
+        [*((n, k.annotation()) for n, k in kinds), (VERSION_KEY, Literal[version])],
+        module=cls.__module__,
+        frozen=True,
+        forbid_unknown_fields=True,
+    )
+    fast_decode = msgspec.msgpack.Decoder(wire).decode  # records: only inside a message
+    astuple = msgspec.structs.astuple
+    # encode(): msgspec writes the map of the fields; the version is appended as a last entry
+    n = len(kinds)
+    head, head_v = _map_header(n), _map_header(n + 1)
+    tail_v = msgpack.packb(VERSION_KEY) + msgpack.packb(version)
 
     def from_mapping(klass: type, m: Any, where: str = qual) -> Any:
+        """Validate a decoded map field by field (the wording of every refusal)."""
         if len(m) != len(allowed) or not allowed.issuperset(m):
             extra = sorted(str(k) for k in m if k not in allowed)
             if extra:
@@ -74,9 +104,9 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
         vals = [kind.check(m[n], f"{where}.{n}") for n, kind in kinds]
         return klass(*vals)
 
-    def decode(klass: type, payload: bytes | bytearray | memoryview) -> Any:
-        if len(payload) > max_bytes:
-            raise ProtoError(f"{qual}: payload of {len(payload)} bytes exceeds {max_bytes}")
+    def decode_by_fields(klass: type, payload: bytes | bytearray | memoryview) -> Any:
+        """The field kinds' decoder: what msgspec refused is worded here (and the tests
+        check that the two agree on everything else)."""
         try:
             m = _unpackb(payload, raw=False, strict_map_key=True, use_list=True)
         except Exception as e:  # msgpack raises several unrelated types
@@ -88,30 +118,40 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
             raise ProtoError(f"{qual}: unsupported schema version {v!r} (this reader: {version})")
         return from_mapping(klass, m)
 
+    def decode(klass: type, payload: bytes | bytearray | memoryview) -> Any:
+        if len(payload) > max_bytes:
+            raise ProtoError(f"{qual}: payload of {len(payload)} bytes exceeds {max_bytes}")
+        try:
+            return klass(*astuple(fast_decode(payload))[:-1])
+        except Exception as e:  # msgspec.ValidationError, DecodeError, or deeper trouble
+            why = str(e)
+        decode_by_fields(klass, payload)
+        raise ProtoError(f"{qual}: {why}")  # the kinds accepted what msgspec did not
+
     def to_wire(self: Any) -> dict:
-        d = {n: _to_wire(getattr(self, n)) if c else getattr(self, n) for n, c in convert}
-        if version is not None:
-            d[VERSION_KEY] = version
-        return d
+        """The map on the wire, as plain dicts and lists."""
+        return _plain(self.encode())
 
     def encode(self: Any) -> bytes:
-        return _packb(self.to_wire())
+        if version is None:
+            return _encode(self)
+        return head_v + _encode(self)[len(head) :] + tail_v
 
     def to_dict(self: Any) -> dict:
         """Plain nested dict/list form (JSON-able), without the version key."""
-        d = self.to_wire()
+        d = _plain(self.encode())
         d.pop(VERSION_KEY, None)
         return d
 
     def json_schema(klass: type, top: bool = True) -> dict:
         props = {}
-        for f in dataclasses.fields(klass):
-            s = dict(f.metadata["kind"].schema())
-            if f.metadata["doc"]:
-                s["description"] = f.metadata["doc"] + (
+        for n, meta in specs:
+            s = dict(meta["kind"].schema())
+            if meta["doc"]:
+                s["description"] = meta["doc"] + (
                     f" ({s['description']})" if "description" in s else ""
                 )
-            props[f.name] = s
+            props[n] = s
         required = [n for n, _ in kinds]
         if version is not None and top:
             props[VERSION_KEY] = {"const": version, "description": "schema version"}
@@ -128,12 +168,14 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
             out["description"] = doc
         return out
 
+    cls = struct
     cls.NAME = name
     cls.VERSION = version
     cls.MAX_BYTES = max_bytes
     cls.KINDS = kinds
     cls.from_mapping = classmethod(from_mapping)
     cls.decode = classmethod(decode)
+    cls.decode_by_fields = classmethod(decode_by_fields)
     cls.to_wire = to_wire
     cls.encode = encode
     cls.to_dict = to_dict

@@ -52,9 +52,13 @@ class RotorState:
     velocity_rad_s: tuple[float, float] = field(vec(2, PHYS), "rotor velocities")
 
 
-@message("encoder", version=1)
+@message("encoder", version=2)
 class EncoderReading:
-    """foc -> coordinator: what the motor board measures at tick k (all the coordinator sees)."""
+    """foc -> coordinator and physics: the board's report of tick k. The coordinator reads
+    what the board measures (counts, velocity, currents, temperature, status), all it sees;
+    physics reads ``applied_torque_nm``, the torque the motors produce over [k, k+1) (a real
+    board's bridge reports its estimate kt * i_q there). One message per finger and tick
+    (v2; v1 had the torque in a separate ``applied`` message)."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)
@@ -66,6 +70,9 @@ class EncoderReading:
     bus_current_a: float = field(Float(PHYS), "board's mean DC bus current over the last tick")
     winding_temp_c: tuple[float, float] = field(vec(2, PHYS), "thermal-model winding estimate")
     status: int = field(Int(0, 2**31), "STATUS_* bits")
+    applied_torque_nm: tuple[float, float] = field(
+        vec(2, PHYS), "mean electromagnetic torque of both motors over [k, k+1), physics' input"
+    )
 
 
 @message("command", version=1)
@@ -77,16 +84,6 @@ class TorqueCommand:
     finger: int = field(FINGER, "finger index")
     torque_nm: tuple[float, float] = field(vec(2, PHYS), "motor torque setpoints")
     arm: bool = field(Bool(), "clears a latched watchdog fault (first command of a task)")
-
-
-@message("applied", version=1)
-class AppliedTorque:
-    """foc -> physics: mean electromagnetic torque of both motors over [k, k+1)."""
-
-    tick: int = field(TICK)
-    t_ns: int = field(T_NS)
-    finger: int = field(FINGER, "finger index")
-    torque_nm: tuple[float, float] = field(vec(2, PHYS), "electromagnetic torques")
 
 
 @record
@@ -210,11 +207,14 @@ class ControlReply:
     reason: str = field(Str(1024))
 
 
+#: Message names of earlier contracts that no key carries any more, and where their content
+#: went (a recording reader skips their channels with this note).
+RETIRED = {"applied": "encoder v2 carries the applied torque (applied_torque_nm)"}
+
 ALL_MESSAGES = (
     RotorState,
     EncoderReading,
     TorqueCommand,
-    AppliedTorque,
     GroundTruth,
     CoordinatorState,
     Event,

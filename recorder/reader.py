@@ -20,6 +20,7 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 
 from proto import keys
+from proto import messages as m
 from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
@@ -94,6 +95,11 @@ def check_channel(channel: Channel, schema: Schema | None) -> type:
     try:
         cls = keys.message_type(topic)
     except ProtoError as e:
+        retired = m.RETIRED.get(schema.name.removeprefix(fmt.SCHEMA_PREFIX))
+        if retired:
+            raise OlderSchema(
+                f"channel {topic!r}: a retired message ({retired}), skipped"
+            ) from None
         raise RecordingError(f"channel {topic!r}: {e}") from None
     if schema.name != fmt.schema_name(cls):
         raise RecordingError(

@@ -1,6 +1,6 @@
 """A small deterministic fake session (no zenoh, no physics) for tests and demos.
 
-Per 1 ms tick: rotor, encoder, applied per finger and truth; every 5 ticks command per
+Per 1 ms tick: rotor and encoder per finger and truth; every 5 ticks command per
 finger and coordinator state; every 50 ticks a health message (wall-clock ``wall_ns``,
 publish time = now); a verdict at the end.
 """
@@ -40,9 +40,9 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
                     0.5,
                     (25.0, 25.0),
                     m.Status.OK,
+                    (0.01, -0.01),
                 ),
             )
-            yield keys.applied(h, f), m.AppliedTorque(k, t, f, (0.01, -0.01))
         obj = m.ObjectState("ball", (0.0, 0.0, 0.03), (0.0, 0.0, 0.0, 1.0), 0.2)
         yield (
             keys.truth(h),

@@ -107,21 +107,40 @@ class FocBoard:
             self._apply()  # the limit moves with the temperature
         return (out[0], out[1])
 
-    def reading(self, tick: int, t_ns: int) -> m.EncoderReading:
-        """The encoder message for this tick (currents as measured at the end of the last)."""
-        assert self.counts is not None, "read_encoders first"
+    def measurement(self) -> tuple:
+        """The currents, temperatures and status bits as of now (the end of the last tick);
+        the status bits start afresh."""
         d0, d1 = self.drives
-        msg = m.EncoderReading(
+        status, self.status = self.status, m.Status.OK
+        return (
+            (d0.i_q_a, d1.i_q_a),
+            (d0.i_d_a, d1.i_d_a),
+            d0.bus_current_a + d1.bus_current_a,
+            (self.thermal[0].temperature_c, self.thermal[1].temperature_c),
+            status,
+        )
+
+    def reading(
+        self,
+        tick: int,
+        t_ns: int,
+        applied_torque_nm: tuple[float, float] = (0.0, 0.0),
+        measured: tuple | None = None,
+    ) -> m.EncoderReading:
+        """The board's report of this tick: the counts, ``measured`` (a :meth:`measurement`
+        taken before :meth:`run_tick`; default: one now) and the torque the tick applied."""
+        assert self.counts is not None, "read_encoders first"
+        i_q, i_d, bus, temp, status = measured or self.measurement()
+        return m.EncoderReading(
             tick=tick,
             t_ns=t_ns,
             finger=self.finger,
             counts=(self.counts[0], self.counts[1]),
             velocity_rad_s=(self.velocity[0], self.velocity[1]),
-            i_q_a=(d0.i_q_a, d1.i_q_a),
-            i_d_a=(d0.i_d_a, d1.i_d_a),
-            bus_current_a=d0.bus_current_a + d1.bus_current_a,
-            winding_temp_c=(self.thermal[0].temperature_c, self.thermal[1].temperature_c),
-            status=self.status,
+            i_q_a=i_q,
+            i_d_a=i_d,
+            bus_current_a=bus,
+            winding_temp_c=temp,
+            status=status,
+            applied_torque_nm=applied_torque_nm,
         )
-        self.status = m.Status.OK
-        return msg

@@ -1,9 +1,10 @@
 """foc service (``--finger N``): the stand-in for one finger's motor board, as a node.
 
 Each step (every tick): take the torque commands received (lockstep: command(k-1) after an
-impedance tick), sample encoder(k) from rotor(k), run the electrical sub-steps over
-[k, k+1), publish applied(k), then encoder(k) (docs/design.md §3: applied first shortens
-physics' critical path). Realtime adds the command watchdog (docs/design.md §8).
+impedance tick), sample the encoders at k from rotor(k), run the electrical sub-steps over
+[k, k+1), publish encoder(k): the reading and the torque applied over the tick, one
+message for physics and the coordinator (docs/design.md §3). Realtime adds the command
+watchdog (docs/design.md §8).
 """
 
 from __future__ import annotations
@@ -59,7 +60,6 @@ class BoardNode(Node):
                 on_refuse=board.refuse,
             ),
         )
-        self.applied: Publisher = bus.publisher(keys.applied(h, f))
         self.encoder: Publisher = bus.publisher(keys.encoder(h, f))
         self.events = EventPort(bus, log, bus.name)
         self.last_cmd_s: float | None = None
@@ -98,12 +98,11 @@ class BoardNode(Node):
         rotor = tick.one("rotor")
         if rotor is None:  # realtime: none before physics' first state
             return "fault" if self.tripped else "running"
-        k, f = self.published, self.board.finger
+        k = self.published
         self.board.read_encoders(rotor.angle_rad, self.dt_s)
-        reading = self.board.reading(k, tick.t_ns)  # what the board measured at k
+        measured = self.board.measurement()  # what the board measured at k
         torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
-        self.applied.put(m.AppliedTorque(tick=k, t_ns=tick.t_ns, finger=f, torque_nm=torques))
-        self.encoder.put(reading)
+        self.encoder.put(self.board.reading(k, tick.t_ns, torques, measured))
         self.published += 1  # lockstep: the tick; realtime: ticks since physics' first state
         return "fault" if self.tripped else "running"
 

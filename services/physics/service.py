@@ -1,7 +1,8 @@
 """physics service: the PyBullet stand-in for the hand, as a node; the clock in lockstep.
 
-Start: after the start barrier publish rotor(0). Each step k, from every finger's applied
-torque(k): step the world, publish rotor(k+1) and truth(k+1) (docs/design.md §3).
+Start: after the start barrier publish rotor(0). Each step k, from every finger's
+encoder(k) (the board's report, with the torque it applies over the tick): step the world,
+publish rotor(k+1) and truth(k+1) (docs/design.md §3).
 Realtime: the newest torque per finger, held for at most ``watchdog_s`` (not at all once
 its foc has vanished) and then zero, with an event (docs/design.md §8). At the end the
 scenario's success criterion is judged on the ground truth and published as a Verdict.
@@ -72,14 +73,15 @@ class PhysicsNode(Node):
         self.hold_s = hold_s
         self.focs = keys.foc_services(N_FINGERS)
         fingers = tuple(range(N_FINGERS))
-        applied = Input(
-            "applied", keys.applied_all(h), m.AppliedTorque, fingers, dict(enumerate(self.focs))
+        self.inputs = (
+            Input(
+                "encoder",
+                keys.encoder_all(h),
+                m.EncoderReading,
+                fingers,
+                dict(enumerate(self.focs)),
+            ),
         )
-        # only a judge that needs motor currents (efficiency) listens to the encoders
-        encoders = Input(
-            "encoder", keys.encoder_all(h), m.EncoderReading, fingers, collect=False, capacity=8192
-        )
-        self.inputs = (applied, encoders) if judge.needs_encoders else (applied,)
         self.rotors = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
         self.truth = bus.publisher(keys.truth(h))
         self.verdict_pub = bus.publisher(keys.verdict(h))
@@ -101,13 +103,14 @@ class PhysicsNode(Node):
         self.judge.observe(truth)
 
     def _observe(self, tick: Tick) -> None:
-        for enc in tick.fresh.get("encoder", ()):
-            self.judge.observe_encoder(enc)
+        if self.judge.needs_encoders:  # motor currents (efficiency)
+            for enc in tick.fresh.get("encoder", ()):
+                self.judge.observe_encoder(enc)
 
     def _torques(self, tick: Tick) -> list[tuple[float, float]]:
         """Each finger's newest torque while it is fresh, else zero (an event when it lapses)."""
         out = []
-        held, since = tick.latest["applied"], tick.received_s["applied"]
+        held, since = tick.latest["encoder"], tick.received_s["encoder"]
         for f, (a, received_s) in enumerate(zip(held, since, strict=True)):
             # a vanished board drives nothing (its driver is off): no hold for it
             gone = self.focs[f] in tick.lost
@@ -120,7 +123,7 @@ class PhysicsNode(Node):
                 self.events.warn(tick, m.EventKind.WATCHDOG, f, detail)
             self.expired[f] = not fresh
             self.zeroed += not fresh
-            out.append(a.torque_nm if fresh else (0.0, 0.0))
+            out.append(a.applied_torque_nm if fresh else (0.0, 0.0))
         return out
 
     def start(self, tick: Tick) -> None:
@@ -134,7 +137,6 @@ class PhysicsNode(Node):
         return "running"
 
     def finish(self, tick: Tick) -> None:
-        self._observe(tick)
         n = self.scenario.n_ticks
         self.verdict = self.judge.verdict(self.scenario.name, n, n * self.scenario.dt_ns)
         self.verdict_pub.put(self.verdict)

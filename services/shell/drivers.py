@@ -58,15 +58,11 @@ class Driver:
         """Drive the node to the end of the session; the loop's timing figures."""
         summary = self._realtime() if self.realtime else self._lockstep()
         t_ns, now_s = self._end
-        self.node.finish(self._tick(self.n_ticks, t_ns, self._observe(), now_s=now_s))
+        self.node.finish(self._tick(self.n_ticks, t_ns, {}, now_s=now_s))
         self.health.poll(self.n_ticks, self.n_ticks * self.dt_ns, state="done", force=True)
         return summary
 
     # -- shared -------------------------------------------------------------------------
-    def _observe(self) -> dict[str, list]:
-        """Every valid message of the observation inputs (``collect=False``)."""
-        return {i.name: self.boxes[i.name].drain() for i in self.node.inputs if not i.collect}
-
     def _tick(self, k: int, t_ns: int, fresh: dict[str, list], **kw) -> Tick:
         """Lockstep defaults: the next tick's control time, the clock now."""
         kw.setdefault("t_next_ns", t_ns + self.node.period_ticks * self.dt_ns)
@@ -88,7 +84,6 @@ class Driver:
     def _lockstep(self) -> dict[str, str]:
         node, cfg = self.node, self.bus.cfg
         first = cfg.startup_timeout_s + cfg.timeout_s  # physics' start barrier comes first
-        ticked = [i for i in node.inputs if i.collect]
         collectors = {
             i.name: TickCollector(
                 self.boxes[i.name],
@@ -97,7 +92,7 @@ class Driver:
                 source_of=i.sources or None,
                 first_timeout_s=first if i.after_barrier else None,
             )
-            for i in ticked
+            for i in node.inputs
         }
         node.start(self._tick(0, 0, {}))
         wait_s = step_s = 0.0
@@ -105,14 +100,14 @@ class Driver:
         steps = 0
         for k in range(0, self.n_ticks, node.period_ticks):
             t0 = time.perf_counter()
-            fresh = self._observe()
-            for i in ticked:
+            fresh: dict[str, list] = {}
+            for i in node.inputs:
                 needed = i.tick_needed(k)
                 if needed is not None:
                     fresh[i.name] = self.latest[i.name] = collectors[i.name].collect(needed)
             t1 = time.perf_counter()
             now_s = time.monotonic()
-            for i in ticked:
+            for i in node.inputs:
                 if i.name in fresh:
                     self.received_s[i.name] = [now_s] * len(i.fingers)
             t_ns = k * self.dt_ns
@@ -180,12 +175,7 @@ class Driver:
             ending = self._ending()
             drained = {i.name: self.boxes[i.name].drain() for i in node.inputs}
             now_ns = time.monotonic_ns()  # after the drains: nothing drained is newer than it
-            fresh = {
-                i.name: self._admit(i, drained[i.name], now, now_ns)
-                if i.collect
-                else drained[i.name]
-                for i in node.inputs
-            }
+            fresh = {i.name: self._admit(i, drained[i.name], now, now_ns) for i in node.inputs}
             k = step * node.period_ticks
             tick = self._tick(
                 k,

@@ -27,8 +27,6 @@ class Input:
     ``k >= lag`` and ``(k - lag) % every == 0``. ``sampled``: the node reads only some of
     the stream's ticks (older ones are dropped silently, not counted as rejected).
     ``after_barrier``: the first message may take as long as physics' start barrier.
-    ``collect=False``: not a tick input but an observation: every valid message is handed
-    over at the next step in arrival order (no waiting, no freshness rule).
     ``on_refuse`` is called for each realtime message refused (stale, future, wrong finger).
     """
 
@@ -41,7 +39,6 @@ class Input:
     every: int = 1
     sampled: bool = False
     after_barrier: bool = False
-    collect: bool = True
     capacity: int = 1024
     on_refuse: Callable[[], None] | None = None
 
@@ -131,4 +128,4 @@ class Node(Protocol):
         ...
 
     def finish(self, tick: Tick) -> None:
-        """After the last step (``tick.fresh``: what the observation inputs still held)."""
+        """After the last step (``tick.fresh`` is empty)."""

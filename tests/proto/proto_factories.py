@@ -45,6 +45,7 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "bus_current_a": 0.75,
         "status": (m.Status.CMD_CLAMPED | m.Status.VOLTAGE_SAT).value,
         "winding_temp_c": [25.0, 31.5],
+        "applied_torque_nm": [0.01, 0.02],
     },
     m.TorqueCommand: {
         "tick": 9,
@@ -53,7 +54,6 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "torque_nm": [0.05, -0.05],
         "arm": False,
     },
-    m.AppliedTorque: {"tick": 10, "t_ns": 10_000_000, "finger": 0, "torque_nm": [0.01, 0.02]},
     m.GroundTruth: {
         "tick": 11,
         "t_ns": 11_000_000,

@@ -51,7 +51,12 @@ CASES = [
     ("unknown-field", m.TorqueCommand, _set(("torque",), [0.0, 0.0]), "TorqueCommand.torque"),
     ("nan", m.RotorState, _set(("angle_rad", 1), math.nan), "RotorState.angle_rad[1]"),
     ("+inf", m.EncoderReading, _set(("bus_current_a",), math.inf), "bus_current_a"),
-    ("-inf", m.AppliedTorque, _set(("torque_nm", 0), -math.inf), "AppliedTorque.torque_nm[0]"),
+    (
+        "-inf",
+        m.EncoderReading,
+        _set(("applied_torque_nm", 0), -math.inf),
+        "EncoderReading.applied_torque_nm[0]",
+    ),
     ("nan-scalar", m.Health, _set(("loop_hz",), math.nan), "Health.loop_hz"),
     ("nan-in-map", m.Verdict, _set(("metrics", "force_n"), math.nan), "Verdict.metrics['force_n']"),
     ("huge-finite", m.TorqueCommand, _set(("torque_nm", 0), 1e10), "TorqueCommand.torque_nm[0]"),

@@ -45,11 +45,19 @@ OBJECTS = st.recursive(
 
 
 def _decode_or_refuse(cls: type, payload: bytes) -> Any:
-    """The property: a result of ``cls`` or ProtoError; any other exception fails the test."""
+    """The property: a result of ``cls`` or ProtoError; any other exception fails the test.
+    The two validators of one declaration agree (msgspec's, and the field kinds' that word
+    its refusals): the same value, or both refuse."""
+    try:
+        by_fields = cls.decode_by_fields(payload) if len(payload) <= cls.MAX_BYTES else None
+    except ProtoError:
+        by_fields = None
     try:
         x = cls.decode(payload)
     except ProtoError:
+        assert by_fields is None, f"msgspec refused what the field kinds accept: {by_fields}"
         return None
+    assert x == by_fields
     assert type(x) is cls
     # anything accepted is canonical: it re-encodes and decodes to itself
     assert cls.decode(x.encode()) == x

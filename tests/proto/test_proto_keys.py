@@ -18,8 +18,6 @@ def _builders(hand_id: str) -> dict[str, str]:
         "rotor": keys.rotor(hand_id, 0),
         "encoder": keys.encoder(hand_id, 1),
         "command": keys.command(hand_id, 0),
-        "applied": keys.applied(hand_id, 1),
-        "applied_all": keys.applied_all(hand_id),
         "encoder_all": keys.encoder_all(hand_id),
         "truth": keys.truth(hand_id),
         "state": keys.state(hand_id),
@@ -50,8 +48,6 @@ def test_exact_keys() -> None:
     assert b["rotor"] == "hand/h0/finger/0/rotor"
     assert b["encoder"] == "hand/h0/finger/1/encoder"
     assert b["command"] == "hand/h0/finger/0/command"
-    assert b["applied"] == "hand/h0/finger/1/applied"
-    assert b["applied_all"] == "hand/h0/finger/*/applied"
     assert b["encoder_all"] == "hand/h0/finger/*/encoder"
     assert b["truth"] == "hand/h0/truth"
     assert b["state"] == "hand/h0/coordinator/state"
@@ -116,7 +112,6 @@ PUBLISHED = [
     (keys.rotor, m.RotorState),
     (keys.encoder, m.EncoderReading),
     (keys.command, m.TorqueCommand),
-    (keys.applied, m.AppliedTorque),
 ]
 
 
@@ -149,7 +144,8 @@ def test_message_type_of_every_published_key() -> None:
         "hand/h0/finger/8/rotor",
         "hand/h0/finger/-1/rotor",
         "hand/h0/finger/0/torque",
-        "hand/h0/finger/*/applied",
+        "hand/h0/finger/*/encoder",
+        "hand/h0/finger/0/applied",  # v1's own applied-torque key: now in the encoder reading
         "hand/h0/truth/x",
         "hand/h0/control",
         "hand/h0/alive/physics",

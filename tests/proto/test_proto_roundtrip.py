@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
 import importlib.util
 import json
 import math
 from typing import Any
 
 import msgpack
+import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -228,10 +228,10 @@ def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
         "REARMED": "rearmed",
     }
     reading = example(m.EncoderReading)
-    flagged = dataclasses.replace(reading, status=m.Status.CMD_CLAMPED | m.Status.WATCHDOG)
-    assert flagged.encode() == dataclasses.replace(reading, status=5).encode()
-    event = dataclasses.replace(example(m.Event), kind=m.EventKind.WATCHDOG)
-    assert event.encode() == dataclasses.replace(event, kind="watchdog").encode()
+    flagged = msgspec.structs.replace(reading, status=m.Status.CMD_CLAMPED | m.Status.WATCHDOG)
+    assert flagged.encode() == msgspec.structs.replace(reading, status=5).encode()
+    event = msgspec.structs.replace(example(m.Event), kind=m.EventKind.WATCHDOG)
+    assert event.encode() == msgspec.structs.replace(event, kind="watchdog").encode()
     decoded = m.Event.decode(event.encode())
     assert type(decoded.kind) is str and decoded == event
     assert type(m.EncoderReading.decode(flagged.encode()).status) is int

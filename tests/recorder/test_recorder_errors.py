@@ -118,6 +118,47 @@ def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_p
     assert "schema version 2 (this reader: 3), skipped" in info(old)
 
 
+def test_a_channel_of_a_retired_message_is_skipped_and_the_rest_read(tmp_path):
+    """A recording made before encoder v2 has finger/N/applied channels, which no key
+    carries now: they are skipped with a note saying where their content went."""
+    p = tmp_path / "s.mcap"
+    synthetic.write_session(p, ticks=20)
+    old = tmp_path / "old.mcap"
+    with open(p, "rb") as src, open(old, "wb") as f:
+        r = make_reader(src)
+        w = Writer(f)
+        w.start()
+        summary = r.get_summary()
+        ids = {
+            sid: w.register_schema(sch.name, sch.encoding, sch.data)
+            for sid, sch in summary.schemas.items()
+        }
+        chans = {
+            cid: w.register_channel(ch.topic, ch.message_encoding, ids[ch.schema_id])
+            for cid, ch in summary.channels.items()
+        }
+        applied = w.register_channel(
+            "hand/h0/finger/0/applied",
+            "msgpack",
+            w.register_schema(
+                "qddhand.applied", "jsonschema", b'{"properties": {"v": {"const": 1}}}'
+            ),
+        )
+        for md in r.iter_metadata():
+            w.add_metadata(md.name, md.metadata)
+        for _, ch, msg in r.iter_messages():
+            w.add_message(chans[ch.id], msg.log_time, msg.data, msg.publish_time)
+        w.add_message(applied, 0, b"\x80", 0)
+        w.finish()
+    rec = open_recording(old)
+    assert "hand/h0/finger/0/applied" not in rec.channels
+    assert rec.skipped == [
+        "channel 'hand/h0/finger/0/applied': a retired message "
+        "(encoder v2 carries the applied torque (applied_torque_nm)), skipped"
+    ]
+    assert digest(old) == digest(p)
+
+
 def test_mcap_without_session_metadata(tmp_path):
     p = tmp_path / "f.mcap"
     with open(p, "wb") as f:

@@ -20,7 +20,7 @@ STREAMS = (
     "truth",
     "verdict",
     "coordinator/state",
-    *(f"finger/{f}/{s}" for f in (0, 1) for s in ("rotor", "encoder", "command", "applied")),
+    *(f"finger/{f}/{s}" for f in (0, 1) for s in ("rotor", "encoder", "command")),
 )
 
 

@@ -92,7 +92,7 @@ class FakeInbox:
 
     def __init__(self, msgs):
         self.msgs = list(msgs)
-        self.key = "hand/h0/finger/*/applied"
+        self.key = "hand/h0/finger/*/rotor"
         self.rejected = []
         self.waiting_for = None
         self.timeouts = []
@@ -106,20 +106,22 @@ class FakeInbox:
         return self.msgs.pop(0)
 
 
-def _applied(tick, finger):
-    return m.AppliedTorque(tick=tick, t_ns=tick, finger=finger, torque_nm=(0.0, 0.0))
+def _msg(tick, finger):
+    return m.RotorState(
+        tick=tick, t_ns=tick, finger=finger, angle_rad=(0, 0), velocity_rad_s=(0, 0)
+    )
 
 
 def test_collector_orders_buffers_and_rejects():
     inbox = FakeInbox(
         [
-            _applied(1, 1),  # early: kept for tick 1
-            _applied(0, 0),
-            _applied(0, 0),  # duplicate: rejected
-            _applied(0, 7),  # no such finger: rejected
-            _applied(999, 0),  # beyond the horizon: rejected
-            _applied(0, 1),
-            _applied(1, 0),
+            _msg(1, 1),  # early: kept for tick 1
+            _msg(0, 0),
+            _msg(0, 0),  # duplicate: rejected
+            _msg(0, 7),  # no such finger: rejected
+            _msg(999, 0),  # beyond the horizon: rejected
+            _msg(0, 1),
+            _msg(1, 0),
         ]
     )
     c = TickCollector(inbox, range(2))
@@ -130,7 +132,7 @@ def test_collector_orders_buffers_and_rejects():
 
 def test_collector_needs_only_the_senders_of_missing_messages():
     """A finished participant that left after sending its message does not fail the wait."""
-    inbox = FakeInbox([_applied(0, 0), _applied(0, 1)])
+    inbox = FakeInbox([_msg(0, 0), _msg(0, 1)])
     seen = []
     get = inbox.get
     inbox.get = lambda: (seen.append(inbox.waiting_for), get())[1]
@@ -163,7 +165,7 @@ def test_a_hot_winding_derates_the_current_limit():
 
 
 def test_collector_waits_longer_only_for_the_first_message():
-    inbox = FakeInbox([_applied(0, 0), _applied(1, 0), _applied(2, 0)])
+    inbox = FakeInbox([_msg(0, 0), _msg(1, 0), _msg(2, 0)])
     c = TickCollector(inbox, (0,), first_timeout_s=40.0)
     for k in range(3):
         c.collect(k)

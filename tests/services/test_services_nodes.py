@@ -124,7 +124,7 @@ def test_board_waits_for_the_first_rotor_state_and_ends_with_the_session():
     latest = {"rotor": [None], "command": [None]}
     assert node.step(_tick(node, 0, 1.0, {"command": []}, latest)) == "running"
     assert node.step(_tick(node, 1, 1.001, {}, latest, ending="physics ended")) == "done"
-    assert not bus.pubs[keys.applied("hn", 0)].sent  # nothing without a rotor state
+    assert not bus.pubs[keys.encoder("hn", 0)].sent  # nothing without a rotor state
 
 
 def _encoders(t_s: float) -> list[m.EncoderReading]:
@@ -140,6 +140,7 @@ def _encoders(t_s: float) -> list[m.EncoderReading]:
             bus_current_a=0.0,
             winding_temp_c=(25.0, 25.0),
             status=0,
+            applied_torque_nm=(0.0, 0.0),
         )
         for f in range(2)
     ]

@@ -57,7 +57,6 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
     p = start_run(hand_id, port, tmp_path, "--record-path", str(rec))
     subscribed = [keys.rotor(hand_id, f) for f in range(2)]
     subscribed += [keys.command(hand_id, f) for f in range(2)]
-    subscribed += [keys.applied(hand_id, f) for f in range(2)]
     subscribed += [keys.encoder(hand_id, f) for f in range(2)]
     rng = random.Random(1)
     try:

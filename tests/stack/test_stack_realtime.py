@@ -87,10 +87,10 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
     for f in range(2):
         tripped = [
             a
-            for _, t, a in r.decoded([keys.applied(hand_id, f)])
+            for _, t, a in r.decoded([keys.encoder(hand_id, f)])
             if max(trips) + 5e6 < t < min(rearms)
         ]
-        assert tripped and all(abs(x) < 1e-3 for a in tripped for x in a.torque_nm)
+        assert tripped and all(abs(x) < 1e-3 for a in tripped for x in a.applied_torque_nm)
     wait_for(lambda: p.returncode is not None, 5, "the launcher to exit")
 
 
@@ -281,7 +281,8 @@ def day_s(wall_s: float) -> float:
 
 
 def applied_after(r, hand_id: str, f: int, t_ns: int) -> list:
-    return [a for _, _, a in r.decoded([keys.applied(hand_id, f)]) if a.t_ns > t_ns]
+    """Finger f's board reports (with the applied torque) after t_ns."""
+    return [a for _, _, a in r.decoded([keys.encoder(hand_id, f)]) if a.t_ns > t_ns]
 
 
 def safe_after_coordinator(r, hand_id, kill: Kill, logs: Path) -> dict[str, float]:
@@ -295,7 +296,7 @@ def safe_after_coordinator(r, hand_id, kill: Kill, logs: Path) -> dict[str, floa
         late = [
             abs(x)
             for a in applied_after(r, hand_id, f, trip.t_ns + CURRENT_SETTLE_NS)
-            for x in a.torque_nm
+            for x in a.applied_torque_nm
         ]
         # the current loop holds i_q at 0; a falling zero-torque finger that hits the stand
         # jolts its rotors, and the back-EMF step shows as a few mN m for a tick or two
@@ -536,8 +537,8 @@ def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path
     for f in range(2):
         assert all(
             abs(x) <= limit
-            for _, _, a in r.decoded([keys.applied(hand_id, f)])
-            for x in a.torque_nm
+            for _, _, a in r.decoded([keys.encoder(hand_id, f)])
+            for x in a.applied_torque_nm
         )
 
 
@@ -545,11 +546,7 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     """Garbage at high rate on every subscribed key during a press: all of it refused and
     counted, no service dies, no motor exceeds its limit, the press passes (1 N within the
     scenario's own 5%)."""
-    keys_in = [
-        k(hand_id, f)
-        for f in range(2)
-        for k in (keys.rotor, keys.command, keys.applied, keys.encoder)
-    ]
+    keys_in = [k(hand_id, f) for f in range(2) for k in (keys.rotor, keys.command, keys.encoder)]
     sent = 0
     with realtime_run(hand_id, port, tmp_path, 4, "hostile.mcap") as (p, rec):
         with client_when_up(port) as s:
@@ -574,8 +571,8 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     for f in range(2):
         assert all(
             abs(x) <= 0.1151
-            for _, _, a in r.decoded([keys.applied(hand_id, f)])
-            for x in a.torque_nm
+            for _, _, a in r.decoded([keys.encoder(hand_id, f)])
+            for x in a.applied_torque_nm
         )
 
 
@@ -596,22 +593,17 @@ def forged(key: str, hand_id: str, t_ns: int):
             bus_current_a=0.0,
             winding_temp_c=(25.0, 25.0),
             status=0,
+            applied_torque_nm=(0.1, -0.1),
         )
-    if key == keys.applied(hand_id, f):
-        return m.AppliedTorque(tick=1, t_ns=t_ns, finger=f, torque_nm=(0.1, -0.1))
     return m.RotorState(tick=1, t_ns=t_ns, finger=f, angle_rad=(3.0, -3.0), velocity_rad_s=(0, 0))
 
 
 def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, port, tmp_path):
     """During a ball grasp, a forger publishes well-formed, plausible commands, encoder
-    readings, applied torques and rotor states stamped 1 s in the past or 1 h in the future:
+    readings (with applied torques) and rotor states stamped 1 s in the past or 1 h in the future:
     every loop refuses them (counted in health as rejected_stale) and the grasp holds.
     (Ones stamped *now* cannot be told apart: that is what authentication is for.)"""
-    targets = [
-        k(hand_id, f)
-        for f in range(2)
-        for k in (keys.command, keys.encoder, keys.applied, keys.rotor)
-    ]
+    targets = [k(hand_id, f) for f in range(2) for k in (keys.command, keys.encoder, keys.rotor)]
     with realtime_run(hand_id, port, tmp_path, 60, "stale.mcap", scenario=BALL) as (p, rec):
         with client_when_up(port) as s:
             live = Live(s, hand_id)
