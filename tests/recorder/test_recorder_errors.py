@@ -83,24 +83,17 @@ def test_foreign_schema_version(tmp_path):
         open_recording(p)
 
 
-def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_path):
-    """A recording made before a message type's version bump (e.g. Health v2) still opens:
-    that channel is skipped with a note, the others read as usual."""
-    p = tmp_path / "s.mcap"
-    synthetic.write_session(p, ticks=20)
-    d = digest(p)
-    old = tmp_path / "old.mcap"
-    with open(p, "rb") as src, open(old, "wb") as f:
-        r = make_reader(src)
+def _copy(src, dst, schema_data=lambda name, data: data, more=lambda w: None) -> None:
+    """Copy a recording record by record, rewriting schema data, adding ``more(w)``."""
+    with open(src, "rb") as f_in, open(dst, "wb") as f:
+        r = make_reader(f_in)
         w = Writer(f)
         w.start()
         summary = r.get_summary()
-        ids = {}
-        for sid, sch in summary.schemas.items():
-            data = sch.data
-            if sch.name == "qddhand.health":
-                data = data.replace(b'"const": 3', b'"const": 2')
-            ids[sid] = w.register_schema(sch.name, sch.encoding, data)
+        ids = {
+            sid: w.register_schema(sch.name, sch.encoding, schema_data(sch.name, sch.data))
+            for sid, sch in summary.schemas.items()
+        }
         chans = {
             cid: w.register_channel(ch.topic, ch.message_encoding, ids[ch.schema_id])
             for cid, ch in summary.channels.items()
@@ -109,7 +102,22 @@ def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_p
             w.add_metadata(md.name, md.metadata)
         for _, ch, msg in r.iter_messages():
             w.add_message(chans[ch.id], msg.log_time, msg.data, msg.publish_time)
+        more(w)
         w.finish()
+
+
+def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_path):
+    """A recording made before a message type's version bump (e.g. Health v2) still opens:
+    that channel is skipped with a note, the others read as usual."""
+    p = tmp_path / "s.mcap"
+    synthetic.write_session(p, ticks=20)
+    d = digest(p)
+    old = tmp_path / "old.mcap"
+
+    def health_v2(name: str, data: bytes) -> bytes:
+        return data.replace(b'"const": 3', b'"const": 2') if name == "qddhand.health" else data
+
+    _copy(p, old, schema_data=health_v2)
     rec = open_recording(old)
     health = keys.health("h0", "physics")
     assert health not in rec.channels and any(health in why for why in rec.skipped)
@@ -124,32 +132,16 @@ def test_a_channel_of_a_retired_message_is_skipped_and_the_rest_read(tmp_path):
     p = tmp_path / "s.mcap"
     synthetic.write_session(p, ticks=20)
     old = tmp_path / "old.mcap"
-    with open(p, "rb") as src, open(old, "wb") as f:
-        r = make_reader(src)
-        w = Writer(f)
-        w.start()
-        summary = r.get_summary()
-        ids = {
-            sid: w.register_schema(sch.name, sch.encoding, sch.data)
-            for sid, sch in summary.schemas.items()
-        }
-        chans = {
-            cid: w.register_channel(ch.topic, ch.message_encoding, ids[ch.schema_id])
-            for cid, ch in summary.channels.items()
-        }
-        applied = w.register_channel(
-            "hand/h0/finger/0/applied",
-            "msgpack",
-            w.register_schema(
-                "qddhand.applied", "jsonschema", b'{"properties": {"v": {"const": 1}}}'
-            ),
+
+    def applied_channel(w: Writer) -> None:
+        schema = w.register_schema(
+            "qddhand.applied", "jsonschema", b'{"properties": {"v": {"const": 1}}}'
         )
-        for md in r.iter_metadata():
-            w.add_metadata(md.name, md.metadata)
-        for _, ch, msg in r.iter_messages():
-            w.add_message(chans[ch.id], msg.log_time, msg.data, msg.publish_time)
-        w.add_message(applied, 0, b"\x80", 0)
-        w.finish()
+        w.add_message(
+            w.register_channel("hand/h0/finger/0/applied", "msgpack", schema), 0, b"\x80", 0
+        )
+
+    _copy(p, old, more=applied_channel)
     rec = open_recording(old)
     assert "hand/h0/finger/0/applied" not in rec.channels
     assert rec.skipped == [

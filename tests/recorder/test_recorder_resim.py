@@ -93,29 +93,17 @@ def _made_up(path, sets, attach=True, hand_params=True, drop_tick=None):
             m.EncoderReading(
                 k,
                 t,
-                0,
-                (5361 - k, 5361 + 2 * k),
+                f,
+                counts,
                 (0.0, 0.0),
                 (0.0,) * 2,
                 (0.0,) * 2,
                 0.0,
                 (25.0, 25.0),
                 0,
-                (0.0, 0.0),
-            ),
-            m.EncoderReading(
-                k,
-                t,
-                1,
-                (0, 4020),
-                (0.0, 0.0),
                 (0.0,) * 2,
-                (0.0,) * 2,
-                0.0,
-                (25.0, 25.0),
-                0,
-                (0.0, 0.0),
-            ),
+            )
+            for f, counts in enumerate(((5361 - k, 5361 + 2 * k), (0, 4020)))
         ]
         for e in encs:
             if k != drop_tick:
