@@ -45,8 +45,26 @@ def command(hand_id: str, finger: int) -> str:
 
 
 def encoder_all(hand_id: str) -> str:
-    """Encoder readings of every finger (the coordinator waits on this one subscription)."""
+    """Encoder readings of every finger the coordinator reads (its one subscription): in
+    lockstep those of the impedance ticks, in realtime all of them."""
     return f"{hand(hand_id)}/finger/*/encoder"
+
+
+def encoder_between(hand_id: str, finger: int) -> str:
+    """Lockstep: finger's readings of the ticks between impedance ticks, which the
+    coordinator never reads; on their own key so its subscription does not receive them
+    (docs/design.md §2). Recorded under :func:`encoder`."""
+    return f"{encoder(hand_id, finger)}/between"
+
+
+def encoder_every_tick_all(hand_id: str) -> str:
+    """Every encoder reading of every finger, on either key (physics, the recorder)."""
+    return f"{encoder_all(hand_id)}/**"
+
+
+def recorded(key: str) -> str:
+    """The channel a key's messages are recorded and replayed on (one per stream)."""
+    return key.removesuffix("/between") if key.endswith("/encoder/between") else key
 
 
 def truth(hand_id: str) -> str:
@@ -112,7 +130,7 @@ def _service(name: str) -> str:
 # Key suffix patterns (after hand/{id}/) -> message type, for readers of arbitrary keys.
 _PATTERNS = (
     (re.compile(r"^finger/[0-7]/rotor$"), m.RotorState),
-    (re.compile(r"^finger/[0-7]/encoder$"), m.EncoderReading),
+    (re.compile(r"^finger/[0-7]/encoder(/between)?$"), m.EncoderReading),
     (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
     (re.compile(r"^truth$"), m.GroundTruth),
     (re.compile(r"^coordinator/state$"), m.CoordinatorState),

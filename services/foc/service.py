@@ -61,6 +61,11 @@ class BoardNode(Node):
             ),
         )
         self.encoder: Publisher = bus.publisher(keys.encoder(h, f))
+        # lockstep: the coordinator reads impedance ticks only; the others go on their own
+        # key, which it does not subscribe (docs/design.md §2)
+        lockstep = bus.cfg.clock == "lockstep"
+        self.between = bus.publisher(keys.encoder_between(h, f)) if lockstep else self.encoder
+        self.every = scenario.impedance_every
         self.events = EventPort(bus, log, bus.name)
         self.last_cmd_s: float | None = None
         self.cmd_t_ns = 0
@@ -102,7 +107,8 @@ class BoardNode(Node):
         self.board.read_encoders(rotor.angle_rad, self.dt_s)
         measured = self.board.measurement()  # what the board measured at k
         torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
-        self.encoder.put(self.board.reading(k, tick.t_ns, torques, measured))
+        pub = self.encoder if k % self.every == 0 else self.between
+        pub.put(self.board.reading(k, tick.t_ns, torques, measured))
         self.published += 1  # lockstep: the tick; realtime: ticks since physics' first state
         return "fault" if self.tripped else "running"
 

@@ -76,7 +76,7 @@ class PhysicsNode(Node):
         self.inputs = (
             Input(
                 "encoder",
-                keys.encoder_all(h),
+                keys.encoder_every_tick_all(h),
                 m.EncoderReading,
                 fingers,
                 dict(enumerate(self.focs)),

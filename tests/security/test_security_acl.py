@@ -56,6 +56,7 @@ def test_who_may_publish_what():
         foc = keys.foc_service(n)
         assert puts_allowed(ac, foc) == {
             f"{h}/finger/{n}/encoder",
+            f"{h}/finger/{n}/encoder/between",
             f"{h}/event/{foc}",
             f"{h}/health/{foc}",
         }

@@ -35,7 +35,7 @@ class _Bus:
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.cfg = SimpleNamespace(hand_id="hn")
+        self.cfg = SimpleNamespace(hand_id="hn", clock="realtime")
         self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
         self.pubs: dict[str, _Pub] = {}
 

@@ -8,8 +8,8 @@ watch liveliness tokens. *Writing* is granted per identity, on key suffixes unde
 - ``coordinator``: torque commands, its state and events; it serves the ``control``
   queryable;
 - ``physics``: rotor states, ground truth and the verdict;
-- ``focN``: finger N's encoder readings (with the applied torques) and events (watchdog
-  trips);
+- ``focN``: finger N's encoder readings (with the applied torques; both keys) and events
+  (watchdog trips);
 - ``recorder``, ``router``: nothing more;
 - ``operator`` (the CLI: ``qddhand run``'s follower, ``status``, ``health``, ``control``):
   queries the ``control`` queryable, publishes nothing.
@@ -53,7 +53,8 @@ def publishes(identity: str) -> tuple[str, ...]:
     own = (f"health/{identity}",)
     n = keys.foc_finger(identity)
     if n is not None:
-        return (*own, f"finger/{n}/encoder", f"event/{identity}")
+        enc = f"finger/{n}/encoder"
+        return (*own, enc, f"{enc}/between", f"event/{identity}")
     return own + _PUBLISHES.get(identity, ())
 
 
