@@ -37,8 +37,8 @@ from services.shell.config import resolve  # noqa: E402
 
 def flood(port: int, hand_id: str, rate_hz: float, stop: threading.Event) -> int:
     """Publish garbage at ``rate_hz`` over every subscribed key until ``stop``; the count."""
-    kinds = (keys.rotor, keys.command, keys.encoder)
-    targets = [k(hand_id, f) for f in range(2) for k in kinds]
+    targets = [keys.rotor(hand_id)]
+    targets += [k(hand_id, f) for f in range(2) for k in (keys.command, keys.encoder)]
     env = {**os.environ, "QDD_CONNECT": f"tcp/127.0.0.1:{port}", "QDD_HAND_ID": hand_id}
     cfg = resolve("bench", env=env)  # a tool's session: a client of the stack's router
     deadline = time.monotonic() + 30

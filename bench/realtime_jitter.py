@@ -84,7 +84,7 @@ def stack(duration_s: float, tmp: Path) -> dict[str, dict[str, float]]:
     rec = open_recording(res.record_path)
     h = "rtbench"
     loops = {
-        "physics (1 kHz)": (keys.rotor(h, 0), 1e-3),
+        "physics (1 kHz)": (keys.rotor(h), 1e-3),
         "foc0 (1 kHz)": (keys.encoder(h, 0), 1e-3),
         "foc1 (1 kHz)": (keys.encoder(h, 1), 1e-3),
         "coordinator (200 Hz)": (keys.command(h, 0), 5e-3),

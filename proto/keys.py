@@ -32,8 +32,9 @@ def everything(hand_id: str) -> str:
     return f"{hand(hand_id)}/**"
 
 
-def rotor(hand_id: str, finger: int) -> str:
-    return f"{hand(hand_id)}/finger/{int(finger)}/rotor"
+def rotor(hand_id: str) -> str:
+    """Every finger's rotor state, one message per tick (every foc reads its row)."""
+    return f"{hand(hand_id)}/rotor"
 
 
 def encoder(hand_id: str, finger: int) -> str:
@@ -129,7 +130,7 @@ def _service(name: str) -> str:
 
 # Key suffix patterns (after hand/{id}/) -> message type, for readers of arbitrary keys.
 _PATTERNS = (
-    (re.compile(r"^finger/[0-7]/rotor$"), m.RotorState),
+    (re.compile(r"^rotor$"), m.RotorState),
     (re.compile(r"^finger/[0-7]/encoder(/between)?$"), m.EncoderReading),
     (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
     (re.compile(r"^truth$"), m.GroundTruth),
@@ -140,8 +141,22 @@ _PATTERNS = (
 )
 
 
+# Keys of earlier contracts that no message is published on any more, and where their
+# content went (a recording reader skips their channels with this note).
+_RETIRED = (
+    (re.compile(r"^finger/[0-7]/applied$"), "encoder v2 carries the applied torque"),
+    (re.compile(r"^finger/[0-7]/rotor$"), "rotor v2 is one message per hand, on rotor"),
+)
+
+
+def retired(key: str) -> str:
+    """Why ``key`` carries nothing in this contract ('' for a key that was never in it)."""
+    _, suffix = split(key)
+    return next((why for pattern, why in _RETIRED if pattern.fullmatch(suffix)), "")
+
+
 def split(key: str) -> tuple[str, str]:
-    """``hand/h0/finger/0/rotor`` -> (``h0``, ``finger/0/rotor``)."""
+    """``hand/h0/finger/0/encoder`` -> (``h0``, ``finger/0/encoder``)."""
     parts = key.split("/", 2)
     if len(parts) != 3 or parts[0] != ROOT:
         raise ProtoError(f"not a hand key: {key!r}")

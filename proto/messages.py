@@ -41,15 +41,15 @@ class EventKind(enum.StrEnum):
     REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latched watchdog
 
 
-@message("rotor", version=1)
+@message("rotor", version=2)
 class RotorState:
-    """physics -> foc: true rotor angle and velocity of one finger's two motors at tick k."""
+    """physics -> every foc: true rotor angle and velocity of every finger's two motors at
+    tick k, row = finger (v2: one message per hand and tick; v1 had one per finger)."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)
-    finger: int = field(FINGER, "finger index")
-    angle_rad: tuple[float, float] = field(vec(2, PHYS), "rotor angles q1, q2 (multi-turn)")
-    velocity_rad_s: tuple[float, float] = field(vec(2, PHYS), "rotor velocities")
+    angle_rad: tuple = field(mat(2, 2, PHYS), "rotor angles (q1, q2) per finger (multi-turn)")
+    velocity_rad_s: tuple = field(mat(2, 2, PHYS), "rotor velocities per finger")
 
 
 @message("encoder", version=2)
@@ -206,10 +206,6 @@ class ControlReply:
     accepted: bool = field(Bool())
     reason: str = field(Str(1024))
 
-
-#: Message names of earlier contracts that no key carries any more, and where their content
-#: went (a recording reader skips their channels with this note).
-RETIRED = {"applied": "encoder v2 carries the applied torque (applied_torque_nm)"}
 
 ALL_MESSAGES = (
     RotorState,

@@ -185,8 +185,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "export",
         "export every channel of a recording to one CSV file each",
         "Decode and validate every message of FILE and write one CSV per channel into DIR "
-        "(created if needed), named after the key (hand/h0/finger/0/rotor -> "
-        "finger_0_rotor.csv); columns are the flattened fields (fingertip_m.0.1).\n\n" + _EXIT_BAD,
+        "(created if needed), named after the key (hand/h0/finger/0/encoder -> "
+        "finger_0_encoder.csv); columns are the flattened fields (fingertip_m.0.1).\n\n"
+        + _EXIT_BAD,
     )
     s.add_argument("file", metavar="FILE", help=file_help)
     s.add_argument("--csv", required=True, metavar="DIR", help="output directory")

@@ -20,7 +20,6 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 
 from proto import keys
-from proto import messages as m
 from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
@@ -95,11 +94,9 @@ def check_channel(channel: Channel, schema: Schema | None) -> type:
     try:
         cls = keys.message_type(topic)
     except ProtoError as e:
-        retired = m.RETIRED.get(schema.name.removeprefix(fmt.SCHEMA_PREFIX))
-        if retired:
-            raise OlderSchema(
-                f"channel {topic!r}: a retired message ({retired}), skipped"
-            ) from None
+        why = keys.retired(topic)
+        if why:
+            raise OlderSchema(f"channel {topic!r}: a retired key ({why}), skipped") from None
         raise RecordingError(f"channel {topic!r}: {e}") from None
     if schema.name != fmt.schema_name(cls):
         raise RecordingError(

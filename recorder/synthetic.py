@@ -1,6 +1,6 @@
 """A small deterministic fake session (no zenoh, no physics) for tests and demos.
 
-Per 1 ms tick: rotor and encoder per finger and truth; every 5 ticks command per
+Per 1 ms tick: rotor, encoder per finger and truth; every 5 ticks command per
 finger and coordinator state; every 50 ticks a health message (wall-clock ``wall_ns``,
 publish time = now); a verdict at the end.
 """
@@ -25,8 +25,9 @@ def messages(hand_id: str = "h0", ticks: int = 100, seed: int = 0) -> Iterator[t
     for k in range(ticks):
         t = k * DT_NS
         a = 0.001 * k + 0.1 * seed
+        rotors = ((a, -a),) * FINGERS
+        yield keys.rotor(h), m.RotorState(k, t, rotors, ((1.0, -1.0),) * FINGERS)
         for f in range(FINGERS):
-            yield keys.rotor(h, f), m.RotorState(k, t, f, (a, -a), (1.0, -1.0))
             yield (
                 keys.encoder(h, f),
                 m.EncoderReading(

@@ -113,7 +113,7 @@ def flatten(v: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict
 
 
 def csv_name(key: str) -> str:
-    """``hand/h0/finger/0/rotor`` -> ``finger_0_rotor.csv``."""
+    """``hand/h0/finger/0/encoder`` -> ``finger_0_encoder.csv``."""
     return keys.split(key)[1].replace("/", "_") + ".csv"
 
 

@@ -47,7 +47,13 @@ class BoardNode(Node):
         self.watchdog_s = watchdog_s
         self.inputs = (
             Input(
-                "rotor", keys.rotor(h, f), m.RotorState, (f,), {f: "physics"}, after_barrier=True
+                "rotor",
+                keys.rotor(h),
+                m.RotorState,
+                (f,),
+                {f: "physics"},
+                after_barrier=True,
+                hand_level=True,
             ),
             Input(
                 "command",
@@ -104,9 +110,11 @@ class BoardNode(Node):
         if rotor is None:  # realtime: none before physics' first state
             return "fault" if self.tripped else "running"
         k = self.published
-        self.board.read_encoders(rotor.angle_rad, self.dt_s)
+        f = self.board.finger
+        angle, velocity = rotor.angle_rad[f], rotor.velocity_rad_s[f]
+        self.board.read_encoders(angle, self.dt_s)
         measured = self.board.measurement()  # what the board measured at k
-        torques = self.board.run_tick(rotor.angle_rad, rotor.velocity_rad_s, self.dt_s)
+        torques = self.board.run_tick(angle, velocity, self.dt_s)
         pub = self.encoder if k % self.every == 0 else self.between
         pub.put(self.board.reading(k, tick.t_ns, torques, measured))
         self.published += 1  # lockstep: the tick; realtime: ticks since physics' first state

@@ -82,7 +82,7 @@ class PhysicsNode(Node):
                 dict(enumerate(self.focs)),
             ),
         )
-        self.rotors = [bus.publisher(keys.rotor(h, f)) for f in range(N_FINGERS)]
+        self.rotor = bus.publisher(keys.rotor(h))
         self.truth = bus.publisher(keys.truth(h))
         self.verdict_pub = bus.publisher(keys.verdict(h))
         self.events = EventPort(bus, bus.log, bus.name)
@@ -91,12 +91,10 @@ class PhysicsNode(Node):
         self.verdict: m.Verdict | None = None
 
     def _publish(self, k: int, t_ns: int) -> None:
-        """rotor(k) of every finger (first: foc waits for it), then truth(k) every
+        """rotor(k) of every finger (first: every foc waits for it), then truth(k) every
         ``truth_every`` ticks (the judge observes every tick's)."""
-        for f, (angle, vel) in enumerate(self.world.rotor_state()):
-            self.rotors[f].put(
-                m.RotorState(tick=k, t_ns=t_ns, finger=f, angle_rad=angle, velocity_rad_s=vel)
-            )
+        angles, velocities = zip(*self.world.rotor_state(), strict=True)
+        self.rotor.put(m.RotorState(tick=k, t_ns=t_ns, angle_rad=angles, velocity_rad_s=velocities))
         truth = truth_message(k, t_ns, self.world.truth())
         if k % self.truth_every == 0:
             self.truth.put(truth)
@@ -158,7 +156,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
         bus.declare_token()
         log.info("waiting for participants", participants=",".join(participants(cfg)))
-        bus.wait_alive(participants(cfg), cfg.startup_timeout_s, publishers=node.rotors)
+        bus.wait_alive(participants(cfg), cfg.startup_timeout_s, publishers=[node.rotor])
         log.info("running", scenario=scenario.name, ticks=scenario.n_ticks, clock=cfg.clock)
         t_start = time.monotonic()
         timing = driver.run()

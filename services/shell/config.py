@@ -17,6 +17,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from hand_model.params import N_FINGERS
 from proto.errors import ProtoError
 from proto.keys import check_hand_id
 from services.errors import ConfigError
@@ -254,8 +255,8 @@ def resolve(
             values[o.name] = o.parse(str(v))
         except ValueError as e:
             raise ConfigError(f"invalid {o.name} from {src}: {e}") from None
-    if service == "foc" and (finger is None or not 0 <= finger <= 7):
-        raise ConfigError("foc needs --finger N (0 or 1 for this hand)")
+    if service == "foc" and (finger is None or not 0 <= finger < N_FINGERS):
+        raise ConfigError(f"foc needs --finger N (0 to {N_FINGERS - 1} for this hand)")
     if values["mode"] == "auto":
         peer = values["profile"] == "open" and service in PEER_SERVICES
         values["mode"] = "peer" if peer else "client"

@@ -91,6 +91,7 @@ class Driver:
                 count_stale=not i.sampled,
                 source_of=i.sources or None,
                 first_timeout_s=first if i.after_barrier else None,
+                finger_of=i.finger_of,
             )
             for i in node.inputs
         }
@@ -150,10 +151,11 @@ class Driver:
         index, latest, received = self._index[i.name], self.latest[i.name], self.received_s[i.name]
         fresh = []
         for msg in msgs:
-            n = index.get(msg.finger)
+            finger = i.finger_of(msg)
+            n = index.get(finger)
             if n is None:
-                bus.reject(key, ValueError(f"finger {msg.finger} is not served here"))
-            elif admit_input(bus, self.inputs, key, msg, now_ns):
+                bus.reject(key, ValueError(f"finger {finger} is not served here"))
+            elif admit_input(bus, self.inputs, key, msg, now_ns, finger=finger):
                 fresh.append(msg)
                 latest[n], received[n] = msg, now_s
                 continue

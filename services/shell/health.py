@@ -94,10 +94,10 @@ class InputStats:
         return percentiles_us(self.ages)
 
 
-def admit_input(bus, inputs: InputStats, key: str, msg, now_ns: int) -> bool:
-    """The freshness rule on a realtime input received on ``key`` (one stream per finger);
-    a refusal is also counted (and logged) as rejected on the bus."""
-    why = inputs.admit((key, msg.finger), msg.t_ns, now_ns)
+def admit_input(bus, inputs: InputStats, key: str, msg, now_ns: int, *, finger: int) -> bool:
+    """The freshness rule on a realtime input received on ``key`` for ``finger`` (one
+    stream per finger); a refusal is also counted (and logged) as rejected on the bus."""
+    why = inputs.admit((key, finger), msg.t_ns, now_ns)
     if why:
         bus.reject(key, ValueError(why))
     return not why

@@ -8,7 +8,8 @@ reader samples a subset of ticks (the coordinator reads every 5th encoder readin
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from operator import attrgetter
 from typing import Any
 
 from services.shell.bus import Inbox
@@ -24,11 +25,13 @@ class TickCollector:
         source_of: Mapping[int, str] | None = None,
         *,
         first_timeout_s: float | None = None,
+        finger_of: Callable[[Any], int] = attrgetter("finger"),
     ) -> None:
         """``source_of`` maps a finger to the service that sends its messages, so a wait
         fails only when the sender of a still-missing message vanishes.
         ``first_timeout_s``: a longer timeout for the very first message (a reader whose
-        first input comes after physics' start barrier)."""
+        first input comes after physics' start barrier). ``finger_of``: the finger a
+        message is for (:meth:`~services.shell.node.Input.finger_of`)."""
         self.inbox = inbox
         self.source_of = source_of
         self.index = {f: i for i, f in enumerate(fingers)}
@@ -37,6 +40,7 @@ class TickCollector:
         self.count_stale = count_stale
         self.pending: dict[int, list[Any]] = {}
         self._first_timeout_s = first_timeout_s
+        self.finger_of = finger_of
 
     def collect(self, tick: int) -> list[Any]:
         """Block until every finger's message of ``tick`` is in; returns them in finger order."""
@@ -53,26 +57,23 @@ class TickCollector:
             else:
                 msg, self._first_timeout_s = get(self._first_timeout_s), None
                 self.inbox.timeout_s = bus.cfg.timeout_s
-            i = index.get(msg.finger)
+            finger = self.finger_of(msg)
+            i = index.get(finger)
             t = msg.tick
             if i is None:
-                bus.reject(self.inbox.key, ValueError(f"finger {msg.finger} is not served here"))
+                bus.reject(self.inbox.key, ValueError(f"finger {finger} is not served here"))
             elif t == tick:
                 if slot[i] is None:
                     slot[i] = msg
                     missing -= 1
                 else:
-                    bus.reject(
-                        self.inbox.key, ValueError(f"duplicate tick {t} finger {msg.finger}")
-                    )
+                    bus.reject(self.inbox.key, ValueError(f"duplicate tick {t} finger {finger}"))
             elif tick < t <= tick + self.horizon:
                 later = self.pending.setdefault(t, [None] * self.n)
                 if later[i] is None:
                     later[i] = msg
                 else:
-                    bus.reject(
-                        self.inbox.key, ValueError(f"duplicate tick {t} finger {msg.finger}")
-                    )
+                    bus.reject(self.inbox.key, ValueError(f"duplicate tick {t} finger {finger}"))
             elif t > tick or self.count_stale:
                 bus.reject(self.inbox.key, ValueError(f"tick {t} out of order (expected {tick})"))
         self.inbox.waiting_for = None

@@ -27,6 +27,8 @@ class Input:
     ``k >= lag`` and ``(k - lag) % every == 0``. ``sampled``: the node reads only some of
     the stream's ticks (older ones are dropped silently, not counted as rejected).
     ``after_barrier``: the first message may take as long as physics' start barrier.
+    ``hand_level``: one message per tick for the whole hand (no ``finger`` field), which
+    fills the node's one finger slot (a foc's rotor state).
     ``on_refuse`` is called for each realtime message refused (stale, future, wrong finger).
     """
 
@@ -39,8 +41,13 @@ class Input:
     every: int = 1
     sampled: bool = False
     after_barrier: bool = False
+    hand_level: bool = False
     capacity: int = 1024
     on_refuse: Callable[[], None] | None = None
+
+    def finger_of(self, msg: Any) -> int:
+        """The finger slot a message fills."""
+        return self.fingers[0] if self.hand_level else msg.finger
 
     def tick_needed(self, k: int) -> int | None:
         """The tick whose messages the node needs at lockstep tick ``k``, or None."""

@@ -30,9 +30,8 @@ EXAMPLES: dict[type, dict[str, Any]] = {
     m.RotorState: {
         "tick": 7,
         "t_ns": 7_000_000,
-        "finger": 1,
-        "angle_rad": [0.5, -1.25],
-        "velocity_rad_s": [3.0, -4.5],
+        "angle_rad": [[0.5, -1.25], [0.25, 2.0]],
+        "velocity_rad_s": [[3.0, -4.5], [0.0, 1.5]],
     },
     m.EncoderReading: {
         "tick": 8,

@@ -41,15 +41,15 @@ def _del(name: str) -> Callable[[dict], None]:
 
 # (id, class, mutation of the wire dict, text the error must contain)
 CASES = [
-    ("wrong-type-str", m.RotorState, _set(("angle_rad",), "x"), "RotorState.angle_rad"),
-    ("wrong-type-item", m.RotorState, _set(("angle_rad", 0), "x"), "RotorState.angle_rad[0]"),
-    ("wrong-type-int-field", m.RotorState, _set(("finger",), "0"), "RotorState.finger"),
+    ("wrong-type-str", m.TorqueCommand, _set(("torque_nm",), "x"), "TorqueCommand.torque_nm"),
+    ("wrong-type-item", m.TorqueCommand, _set(("torque_nm", 0), "x"), "TorqueCommand.torque_nm[0]"),
+    ("wrong-type-int-field", m.TorqueCommand, _set(("finger",), "0"), "TorqueCommand.finger"),
     ("wrong-type-none", m.Event, _set(("detail",), None), "Event.detail"),
-    ("wrong-type-float-for-int", m.RotorState, _set(("tick",), 1.0), "RotorState.tick"),
-    ("missing-field", m.RotorState, _del("velocity_rad_s"), "RotorState.velocity_rad_s"),
+    ("wrong-type-float-for-int", m.TorqueCommand, _set(("tick",), 1.0), "TorqueCommand.tick"),
+    ("missing-field", m.TorqueCommand, _del("arm"), "TorqueCommand.arm"),
     ("missing-tick", m.Health, _del("tick"), "Health.tick"),
     ("unknown-field", m.TorqueCommand, _set(("torque",), [0.0, 0.0]), "TorqueCommand.torque"),
-    ("nan", m.RotorState, _set(("angle_rad", 1), math.nan), "RotorState.angle_rad[1]"),
+    ("nan", m.TorqueCommand, _set(("torque_nm", 1), math.nan), "TorqueCommand.torque_nm[1]"),
     ("+inf", m.EncoderReading, _set(("bus_current_a",), math.inf), "bus_current_a"),
     (
         "-inf",
@@ -62,21 +62,23 @@ CASES = [
     ("huge-finite", m.TorqueCommand, _set(("torque_nm", 0), 1e10), "TorqueCommand.torque_nm[0]"),
     ("huge-finite-int", m.TorqueCommand, _set(("torque_nm", 1), 10**10), "torque_nm[1]"),
     ("huge-quaternion", m.GroundTruth, _set(("objects", 0, "orientation_xyzw", 3), 2.5), "xyzw[3]"),
-    ("int-below-range", m.RotorState, _set(("tick",), -1), "RotorState.tick"),
-    ("int-above-range", m.RotorState, _set(("finger",), 8), "RotorState.finger"),
+    ("int-below-range", m.TorqueCommand, _set(("tick",), -1), "TorqueCommand.tick"),
+    ("int-above-range", m.TorqueCommand, _set(("finger",), 8), "TorqueCommand.finger"),
     ("int-over-int64", m.EncoderReading, _set(("counts", 0), 2**63), "EncoderReading.counts[0]"),
     ("negative-counter", m.Health, _set(("rejected",), -1), "Health.rejected"),
-    ("array-too-short", m.RotorState, _set(("angle_rad",), [0.0]), "RotorState.angle_rad"),
-    ("array-too-long", m.RotorState, _set(("angle_rad",), [0.0] * 3), "RotorState.angle_rad"),
-    ("array-is-map", m.RotorState, _set(("angle_rad",), {"a": 1.0}), "RotorState.angle_rad"),
+    ("array-too-short", m.TorqueCommand, _set(("torque_nm",), [0.0]), "TorqueCommand.torque_nm"),
+    ("array-too-long", m.TorqueCommand, _set(("torque_nm",), [0.0] * 3), "TorqueCommand.torque_nm"),
+    ("array-is-map", m.TorqueCommand, _set(("torque_nm",), {"a": 1.0}), "TorqueCommand.torque_nm"),
     ("nested-len", m.GroundTruth, _set(("fingertip_m", 1), [0.0]), "GroundTruth.fingertip_m[1]"),
     ("nested-rows", m.GroundTruth, _set(("fingertip_m",), [[0.0, 0.0]]), "GroundTruth.fingertip_m"),
     ("nested-nan", m.CoordinatorState, _set(("k", 0, 1), math.nan), "CoordinatorState.k[0][1]"),
     ("bounded-list-over", m.GroundTruth, _set(("objects",), [{}] * 33), "GroundTruth.objects"),
-    ("bool-for-int", m.RotorState, _set(("tick",), True), "RotorState.tick"),
+    ("bool-for-int", m.TorqueCommand, _set(("tick",), True), "TorqueCommand.tick"),
     ("bool-for-int-item", m.EncoderReading, _set(("counts", 1), False), "counts[1]"),
     ("bool-for-float", m.Health, _set(("loop_hz",), True), "Health.loop_hz"),
-    ("bool-for-float-item", m.RotorState, _set(("angle_rad", 0), True), "angle_rad[0]"),
+    ("rotor-row-len", m.RotorState, _set(("angle_rad", 1), [0.0]), "RotorState.angle_rad[1]"),
+    ("rotor-nan", m.RotorState, _set(("velocity_rad_s", 0, 1), math.nan), "velocity_rad_s[0][1]"),
+    ("bool-for-float-item", m.TorqueCommand, _set(("torque_nm", 0), True), "torque_nm[0]"),
     ("int-for-bool", m.Verdict, _set(("passed",), 1), "Verdict.passed"),
     ("int-for-bool-2", m.ControlReply, _set(("accepted",), 0), "ControlReply.accepted"),
     ("string-too-long", m.Event, _set(("detail",), "x" * 1025), "Event.detail"),
@@ -153,9 +155,9 @@ def test_from_mapping_without_version_is_refused() -> None:
     ids=["v=2", "v=0", "v='1'", "v=1.0", "v=True", "v=None"],
 )
 def test_unknown_version_is_refused(version: Any, shown: str) -> None:
-    d = wire(m.RotorState)
+    d = wire(m.TorqueCommand)  # a v1 message
     d["v"] = version
-    msg = _refused(m.RotorState, msgpack.packb(d))
+    msg = _refused(m.TorqueCommand, msgpack.packb(d))
     assert "version" in msg
     assert shown in msg
 

@@ -15,7 +15,9 @@ def _builders(hand_id: str) -> dict[str, str]:
     return {
         "hand": keys.hand(hand_id),
         "everything": keys.everything(hand_id),
-        "rotor": keys.rotor(hand_id, 0),
+        "rotor": keys.rotor(hand_id),
+        "encoder_between": keys.encoder_between(hand_id, 1),
+        "encoder_every_tick_all": keys.encoder_every_tick_all(hand_id),
         "encoder": keys.encoder(hand_id, 1),
         "command": keys.command(hand_id, 0),
         "encoder_all": keys.encoder_all(hand_id),
@@ -45,7 +47,9 @@ def test_every_builder_is_under_hand_id(hand_id: str) -> None:
 def test_exact_keys() -> None:
     b = _builders(HAND)
     assert b["everything"] == "hand/h0/**"
-    assert b["rotor"] == "hand/h0/finger/0/rotor"
+    assert b["rotor"] == "hand/h0/rotor"
+    assert b["encoder_between"] == "hand/h0/finger/1/encoder/between"
+    assert b["encoder_every_tick_all"] == "hand/h0/finger/*/encoder/**"
     assert b["encoder"] == "hand/h0/finger/1/encoder"
     assert b["command"] == "hand/h0/finger/0/command"
     assert b["encoder_all"] == "hand/h0/finger/*/encoder"
@@ -109,8 +113,8 @@ def test_foc_service_names() -> None:
 
 
 PUBLISHED = [
-    (keys.rotor, m.RotorState),
     (keys.encoder, m.EncoderReading),
+    (keys.encoder_between, m.EncoderReading),
     (keys.command, m.TorqueCommand),
 ]
 
@@ -123,6 +127,7 @@ def test_message_type_of_finger_keys(finger: int) -> None:
 
 def test_message_type_of_every_published_key() -> None:
     expect = {
+        keys.rotor(HAND): m.RotorState,
         keys.truth(HAND): m.GroundTruth,
         keys.state(HAND): m.CoordinatorState,
         keys.event(HAND, "coordinator"): m.Event,
@@ -141,8 +146,10 @@ def test_message_type_of_every_published_key() -> None:
 @pytest.mark.parametrize(
     "key",
     [
-        "hand/h0/finger/8/rotor",
-        "hand/h0/finger/-1/rotor",
+        "hand/h0/finger/8/encoder",
+        "hand/h0/finger/-1/encoder",
+        "hand/h0/finger/0/rotor",  # v1's per-finger rotor key: now one per hand
+        "hand/h0/finger/0/encoder/other",
         "hand/h0/finger/0/torque",
         "hand/h0/finger/*/encoder",
         "hand/h0/finger/0/applied",  # v1's own applied-torque key: now in the encoder reading
@@ -170,7 +177,7 @@ def test_message_type_refuses_unknown_keys(key: str) -> None:
 
 
 def test_split() -> None:
-    assert keys.split("hand/h0/finger/0/rotor") == ("h0", "finger/0/rotor")
+    assert keys.split("hand/h0/finger/0/encoder") == ("h0", "finger/0/encoder")
     assert keys.split("hand/x_1/truth") == ("x_1", "truth")
     assert keys.split("hand/h0/a/b/c/d") == ("h0", "a/b/c/d")
     for bad in ("hand/h0", "hand", "foo/h0/truth", "hand/a b/truth", "hand//truth"):
@@ -188,6 +195,15 @@ def test_rehome() -> None:
         assert keys.rehome(moved, HAND) == key
     assert keys.rehome("hand/h0/finger/1/encoder", "left") == "hand/left/finger/1/encoder"
     assert keys.message_type(keys.rehome(keys.truth(HAND), "h1")) is m.GroundTruth
+
+
+def test_recorded_and_retired_keys() -> None:
+    assert keys.recorded(keys.encoder_between(HAND, 1)) == keys.encoder(HAND, 1)
+    assert keys.recorded(keys.encoder(HAND, 1)) == keys.encoder(HAND, 1)
+    assert keys.recorded(keys.truth(HAND)) == keys.truth(HAND)
+    assert "applied torque" in keys.retired("hand/h0/finger/1/applied")
+    assert "one message per hand" in keys.retired("hand/h0/finger/0/rotor")
+    assert keys.retired(keys.rotor(HAND)) == keys.retired("hand/h0/nonsense") == ""
 
 
 def test_rehome_refuses_bad_input() -> None:

@@ -155,10 +155,10 @@ def test_nested_record_schema() -> None:
 
 
 def test_schema_details() -> None:
-    props = m.RotorState.json_schema()["properties"]
-    assert props["angle_rad"]["minItems"] == props["angle_rad"]["maxItems"] == 2
-    assert props["angle_rad"]["items"]["type"] == "number"
-    assert "finite" in props["angle_rad"]["items"]["description"]
+    props = m.TorqueCommand.json_schema()["properties"]
+    assert props["torque_nm"]["minItems"] == props["torque_nm"]["maxItems"] == 2
+    assert props["torque_nm"]["items"]["type"] == "number"
+    assert "finite" in props["torque_nm"]["items"]["description"]
     assert m.ControlRequest.json_schema()["properties"]["op"]["enum"] == [
         "set_task",
         "set_gains",
@@ -200,13 +200,12 @@ def test_numpy_arrays_encode_like_tuples() -> None:
     x = m.RotorState(
         tick=1,
         t_ns=1,
-        finger=0,
-        angle_rad=np.array([0.5, -0.5]),
-        velocity_rad_s=np.array([1.0, 2.0]),
+        angle_rad=np.array([[0.5, -0.5], [0.0, 1.0]]),
+        velocity_rad_s=(np.array([1.0, 2.0]), (np.float64(3.0), 4.0)),
     )
     y = m.RotorState.decode(x.encode())
-    assert y.angle_rad == (0.5, -0.5)
-    assert y.velocity_rad_s == (1.0, 2.0)
+    assert y.angle_rad == ((0.5, -0.5), (0.0, 1.0))
+    assert y.velocity_rad_s == ((1.0, 2.0), (3.0, 4.0))
 
 
 def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
@@ -255,11 +254,11 @@ def test_decoded_arrays_are_tuples() -> None:
 
 
 def test_boundaries_are_inclusive() -> None:
-    d = wire(m.RotorState)
+    d = wire(m.TorqueCommand)
     d["tick"] = 2**62
     d["t_ns"] = 2**63 - 1
     d["finger"] = 7
-    d["angle_rad"] = [1e9, -1e9]
-    x = m.RotorState.decode(msgpack.packb(d))
+    d["torque_nm"] = [1e9, -1e9]
+    x = m.TorqueCommand.decode(msgpack.packb(d))
     assert x.tick == 2**62
-    assert x.angle_rad == (1e9, -1e9)
+    assert x.torque_nm == (1e9, -1e9)

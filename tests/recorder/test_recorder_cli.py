@@ -57,7 +57,7 @@ def test_top_level_help_lists_every_command(capsys):
 def test_info(session, capsys):
     assert run(["info", session]) == 0
     out = capsys.readouterr().out
-    assert "scenario=press" in out and "hand/h0/finger/0/rotor" in out and "PASSED" in out
+    assert "scenario=press" in out and "hand/h0/rotor" in out and "PASSED" in out
 
 
 def test_digest(session, capsys):

@@ -26,10 +26,10 @@ def test_identical_sessions_same_digest(tmp_path):
 def test_changed_payload_changes_digest(tmp_path):
     msgs = list(synthetic.messages(ticks=20))
     base = digest(_write(tmp_path / "a.mcap", msgs))
-    i = 39
+    i = next(j for j, (_, x) in enumerate(msgs) if isinstance(x, m.RotorState) and x.tick == 5)
     key, msg = msgs[i]
-    assert isinstance(msg, m.RotorState)
-    changed = [*msgs[:i], (key, m.RotorState(msg.tick, msg.t_ns, 0, (9.0, 9.0), (0, 0)))]
+    moved = m.RotorState(msg.tick, msg.t_ns, ((9.0, 9.0), (0.0, 0.0)), msg.velocity_rad_s)
+    changed = [*msgs[:i], (key, moved)]
     changed += msgs[i + 1 :]
     assert digest(_write(tmp_path / "b.mcap", changed)) != base
 

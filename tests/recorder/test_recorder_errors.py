@@ -15,7 +15,7 @@ def _foreign(path, schema_encoding="protobuf", message_encoding="protobuf"):
         w = Writer(f)
         w.start()
         sid = w.register_schema("foo.Bar", schema_encoding, b"\x00")
-        cid = w.register_channel("hand/h0/finger/0/rotor", message_encoding, sid)
+        cid = w.register_channel("hand/h0/rotor", message_encoding, sid)
         w.add_message(cid, 1, b"\x01", 1)
         w.add_metadata("session", {"scenario": '"press"'})
         w.finish()
@@ -76,7 +76,7 @@ def test_foreign_schema_version(tmp_path):
         sid = w.register_schema(
             "qddhand.rotor", "jsonschema", b'{"properties": {"v": {"const": 9}}}'
         )
-        w.register_channel("hand/h0/finger/0/rotor", "msgpack", sid)
+        w.register_channel("hand/h0/rotor", "msgpack", sid)
         w.add_metadata("session", {})
         w.finish()
     with pytest.raises(RecordingError, match="schema version 9"):
@@ -126,7 +126,7 @@ def test_a_channel_of_an_older_schema_version_is_skipped_and_the_rest_read(tmp_p
     assert "schema version 2 (this reader: 3), skipped" in info(old)
 
 
-def test_a_channel_of_a_retired_message_is_skipped_and_the_rest_read(tmp_path):
+def test_a_channel_of_a_retired_key_is_skipped_and_the_rest_read(tmp_path):
     """A recording made before encoder v2 has finger/N/applied channels, which no key
     carries now: they are skipped with a note saying where their content went."""
     p = tmp_path / "s.mcap"
@@ -145,8 +145,8 @@ def test_a_channel_of_a_retired_message_is_skipped_and_the_rest_read(tmp_path):
     rec = open_recording(old)
     assert "hand/h0/finger/0/applied" not in rec.channels
     assert rec.skipped == [
-        "channel 'hand/h0/finger/0/applied': a retired message "
-        "(encoder v2 carries the applied torque (applied_torque_nm)), skipped"
+        "channel 'hand/h0/finger/0/applied': a retired key "
+        "(encoder v2 carries the applied torque), skipped"
     ]
     assert digest(old) == digest(p)
 

@@ -22,7 +22,8 @@ def test_export_one_csv_per_channel(tmp_path):
     files = export_csv(p, tmp_path / "csv")
     names = {f.name for f in files}
     assert csv_name(keys.truth("h0")) == "truth.csv"
-    assert {"finger_0_rotor.csv", "truth.csv", "coordinator_state.csv", "verdict.csv"} <= names
+    assert {"rotor.csv", "finger_0_encoder.csv", "truth.csv", "coordinator_state.csv"} <= names
+    assert "verdict.csv" in names
     with open(tmp_path / "csv" / "truth.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 10

@@ -126,7 +126,7 @@ def test_topics_filter_and_loop(router, listener, small):
     one = _expected(
         small,
         "h5",
-        ["hand/h0/finger/1/" + s for s in ("rotor", "encoder", "command")] + ["hand/h0/verdict"],
+        ["hand/h0/finger/1/" + s for s in ("encoder", "command")] + ["hand/h0/verdict"],
     )
     got = ln.wait(3 * len(one))
     assert res.passes == 3 and res.messages == 3 * len(one)

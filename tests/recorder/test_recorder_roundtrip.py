@@ -17,7 +17,7 @@ def test_round_trip_channels_counts_metadata(tmp_path):
     rec = open_recording(p)
     sent = list(synthetic.messages(ticks=120))
     assert rec.message_count == len(sent)
-    assert rec.counts[keys.rotor("h0", 0)] == 120
+    assert rec.counts[keys.rotor("h0")] == 120
     assert rec.counts[keys.command("h0", 1)] == 24
     assert rec.channels[keys.truth("h0")].schema_name == "qddhand.truth"
     assert rec.duration_ns == 120 * synthetic.DT_NS
@@ -70,16 +70,16 @@ def test_independent_check_with_mcap_reader(tmp_path):
 
 def test_invalid_payloads_are_skipped_and_counted(tmp_path):
     p = tmp_path / "s.mcap"
-    key = keys.rotor("h0", 0)
-    good = m.RotorState(1, 1000, 0, (0.0, 0.0), (0.0, 0.0)).encode()
+    key = keys.rotor("h0")
+    good = m.RotorState(1, 1000, ((0.0, 0.0),) * 2, ((0.0, 0.0),) * 2).encode()
     with SessionWriter(p, {"session": {}}) as w:
         now = time.time_ns()
         assert w.record(key, good, now, None) == ""
         assert "msgpack" in w.record(key, b"\xc1", now, None)
-        assert "missing field" in w.record(key, msgpack.packb({"t_ns": -1, "v": 1}), now, None)
+        assert "missing field" in w.record(key, msgpack.packb({"t_ns": -1, "v": 2}), now, None)
         bad_len = msgpack.packb({**msgpack.unpackb(good), "angle_rad": [0.0]})  # 1 item
         assert "angle_rad" in w.record(key, bad_len, now, None)  # fully validated
-        assert "version" in w.record(key, good.replace(b"\xa1v\x01", b"\xa1v\x07"), now, None)
+        assert "version" in w.record(key, good.replace(b"\xa1v\x02", b"\xa1v\x07"), now, None)
         assert "contract" in w.record("hand/h0/nothing", good, now, None)
         assert w.record(key, good, now, now - 5) == ""  # sender timestamp -> latency 5 ns
     rec = open_recording(p)

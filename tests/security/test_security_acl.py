@@ -47,7 +47,7 @@ def test_who_may_publish_what():
         f"{h}/health/coordinator",
     }
     assert puts_allowed(ac, "physics") == {
-        f"{h}/finger/*/rotor",
+        f"{h}/rotor",
         f"{h}/truth",
         f"{h}/verdict",
         f"{h}/health/physics",

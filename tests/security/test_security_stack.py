@@ -20,7 +20,8 @@ STREAMS = (
     "truth",
     "verdict",
     "coordinator/state",
-    *(f"finger/{f}/{s}" for f in (0, 1) for s in ("rotor", "encoder", "command")),
+    "rotor",
+    *(f"finger/{f}/{s}" for f in (0, 1) for s in ("encoder", "command")),
 )
 
 
@@ -76,8 +77,8 @@ def _attack(port: int, certs, hand_id: str, ident: str, stop: threading.Event) -
             for f in (0, 1):
                 cmd = m.TorqueCommand(tick, tick * 1000000, f, (0.3, -0.3), True)
                 s.put(keys.command(hand_id, f), cmd.encode())
-                rot = m.RotorState(tick, tick * 1000000, f, (1.0, 1.0), (0.0, 0.0))
-                s.put(keys.rotor(hand_id, f), rot.encode())
+            rot = m.RotorState(tick, tick * 1000000, ((1.0, 1.0),) * 2, ((0.0, 0.0),) * 2)
+            s.put(keys.rotor(hand_id), rot.encode())
             if tick % 200 == 0:  # and ask the coordinator to stop: no queryable answers
                 req = m.ControlRequest(0, 0, "stop", "", -1, {})
                 assert not list(s.get(keys.control(hand_id), payload=req.encode(), timeout=0.2))

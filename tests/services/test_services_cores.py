@@ -92,7 +92,7 @@ class FakeInbox:
 
     def __init__(self, msgs):
         self.msgs = list(msgs)
-        self.key = "hand/h0/finger/*/rotor"
+        self.key = "hand/h0/finger/*/command"
         self.rejected = []
         self.waiting_for = None
         self.timeouts = []
@@ -107,9 +107,7 @@ class FakeInbox:
 
 
 def _msg(tick, finger):
-    return m.RotorState(
-        tick=tick, t_ns=tick, finger=finger, angle_rad=(0, 0), velocity_rad_s=(0, 0)
-    )
+    return m.TorqueCommand(tick=tick, t_ns=tick, finger=finger, torque_nm=(0, 0), arm=False)
 
 
 def test_collector_orders_buffers_and_rejects():

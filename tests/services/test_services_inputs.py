@@ -52,10 +52,10 @@ def test_admit_input_counts_a_refusal_as_rejected_on_the_bus():
     s = InputStats()
     now = time.monotonic_ns()
     cmd = m.TorqueCommand(tick=1, t_ns=now, finger=1, torque_nm=(0.0, 0.0), arm=False)
-    assert admit_input(bus, s, "k", cmd, now)
-    assert not admit_input(bus, s, "k", cmd, now)
+    assert admit_input(bus, s, "k", cmd, now, finger=1)
+    assert not admit_input(bus, s, "k", cmd, now, finger=1)
     other = m.TorqueCommand(tick=1, t_ns=now, finger=0, torque_nm=(0.0, 0.0), arm=False)
-    assert admit_input(bus, s, "k", other, now)  # another finger: another stream
+    assert admit_input(bus, s, "k", other, now, finger=0)  # another finger: another stream
     assert [k for k, _ in rejected] == ["k"] and s.refused == 1
 
 

@@ -62,7 +62,7 @@ def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received_s=N
 
 def _rotor(k: int, t_s: float) -> m.RotorState:
     return m.RotorState(
-        tick=k, t_ns=round(t_s * 1e9), finger=0, angle_rad=(0.0, 0.0), velocity_rad_s=(0.0, 0.0)
+        tick=k, t_ns=round(t_s * 1e9), angle_rad=((0.0, 0.0),) * 2, velocity_rad_s=((0.0, 0.0),) * 2
     )
 
 

@@ -55,7 +55,7 @@ def test_killed_service_ends_run_with_clear_error(hand_id, port, tmp_path, victi
 def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, port, tmp_path):
     rec = tmp_path / "hostile.mcap"
     p = start_run(hand_id, port, tmp_path, "--record-path", str(rec))
-    subscribed = [keys.rotor(hand_id, f) for f in range(2)]
+    subscribed = [keys.rotor(hand_id)]
     subscribed += [keys.command(hand_id, f) for f in range(2)]
     subscribed += [keys.encoder(hand_id, f) for f in range(2)]
     rng = random.Random(1)
@@ -67,7 +67,7 @@ def test_malformed_messages_are_rejected_counted_and_the_run_continues(hand_id, 
             for _ in range(30):
                 for key in subscribed:
                     session.put(key, rng.choice(MALFORMED))
-                session.put(keys.rotor(hand_id, 0), rng.randbytes(64))
+                session.put(keys.rotor(hand_id), rng.randbytes(64))
                 time.sleep(0.01)
             # the control queryable answers, accepted or with a reason
             for req, want in (

@@ -546,7 +546,8 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
     """Garbage at high rate on every subscribed key during a press: all of it refused and
     counted, no service dies, no motor exceeds its limit, the press passes (1 N within the
     scenario's own 5%)."""
-    keys_in = [k(hand_id, f) for f in range(2) for k in (keys.rotor, keys.command, keys.encoder)]
+    keys_in = [keys.rotor(hand_id)]
+    keys_in += [k(hand_id, f) for f in range(2) for k in (keys.command, keys.encoder)]
     sent = 0
     with realtime_run(hand_id, port, tmp_path, 4, "hostile.mcap") as (p, rec):
         with client_when_up(port) as s:
@@ -578,6 +579,10 @@ def test_hostile_publisher_in_realtime_changes_nothing(hand_id, port, tmp_path):
 
 def forged(key: str, hand_id: str, t_ns: int):
     """A well-formed, plausible message for ``key`` stamped ``t_ns`` (the forger's choice)."""
+    if key == keys.rotor(hand_id):
+        return m.RotorState(
+            tick=1, t_ns=t_ns, angle_rad=((3.0, -3.0),) * 2, velocity_rad_s=((0, 0),) * 2
+        )
     f = int(key.split("/")[-2])
     if key == keys.command(hand_id, f):
         return m.TorqueCommand(tick=1, t_ns=t_ns, finger=f, torque_nm=(0.1, -0.1), arm=True)
@@ -595,7 +600,7 @@ def forged(key: str, hand_id: str, t_ns: int):
             status=0,
             applied_torque_nm=(0.1, -0.1),
         )
-    return m.RotorState(tick=1, t_ns=t_ns, finger=f, angle_rad=(3.0, -3.0), velocity_rad_s=(0, 0))
+    raise AssertionError(f"no forgery for {key}")
 
 
 def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, port, tmp_path):
@@ -603,7 +608,8 @@ def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, p
     readings (with applied torques) and rotor states stamped 1 s in the past or 1 h in the future:
     every loop refuses them (counted in health as rejected_stale) and the grasp holds.
     (Ones stamped *now* cannot be told apart: that is what authentication is for.)"""
-    targets = [k(hand_id, f) for f in range(2) for k in (keys.command, keys.encoder, keys.rotor)]
+    targets = [keys.rotor(hand_id)]
+    targets += [k(hand_id, f) for f in range(2) for k in (keys.command, keys.encoder)]
     with realtime_run(hand_id, port, tmp_path, 60, "stale.mcap", scenario=BALL) as (p, rec):
         with client_when_up(port) as s:
             live = Live(s, hand_id)

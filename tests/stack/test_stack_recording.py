@@ -30,13 +30,14 @@ def test_every_published_message_is_recorded_and_validates(hand_id, tmp_path):
     for _, _, h in rec.decoded([keys.health(hand_id, s) for s in SERVICES]):
         last[h.service] = h
     assert set(last) == set(SERVICES)
-    checked = 0
-    for service, h in last.items():
+    published: dict[str, int] = {}  # per recorded channel (encoder/between files on encoder)
+    for h in last.values():
         for suffix, sent in h.sent.items():
-            key = f"{keys.hand(hand_id)}/{suffix}"
-            assert rec.counts.get(key, 0) == sent, f"{service} published {sent} on {key}"
-            checked += 1
-    assert checked >= 10
+            key = keys.recorded(f"{keys.hand(hand_id)}/{suffix}")
+            published[key] = published.get(key, 0) + sent
+    for key, sent in published.items():
+        assert rec.counts.get(key, 0) == sent, f"{sent} published on {key}"
+    assert len(published) >= 9 and keys.encoder_between(hand_id, 0) not in rec.counts
     # an independent read with the mcap library's own reader: schema per channel, every
     # message validates against its JSON Schema and decodes with the proto declaration
     with open(res.record_path, "rb") as f:

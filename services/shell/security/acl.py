@@ -40,7 +40,7 @@ _ANY_HAND = f"{keys.ROOT}/*"
 # publications beyond the own health, as key suffixes under hand/*/
 _PUBLISHES: dict[str, tuple[str, ...]] = {
     "coordinator": ("finger/*/command", "coordinator/state", "event/coordinator"),
-    "physics": ("finger/*/rotor", "truth", "verdict"),
+    "physics": ("rotor", "truth", "verdict"),
 }
 _SERVES = {"coordinator": ("control",)}  # queryables: declare, receive queries, reply
 _QUERIES = {OPERATOR: ("control",)}  # queries sent, replies received
