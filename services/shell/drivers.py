@@ -6,7 +6,8 @@ drives the node under the service's clock and returns the loop's timing summary:
 - lockstep: for each of the node's ticks, collect exactly the messages the tick needs
   (:class:`~services.shell.lockstep.TickCollector`: every wait has a timeout, a vanished
   sender is named), step, mark. The timing splits a tick's wall time into waiting,
-  stepping and publishing.
+  stepping and publishing, and gives the loop thread's own CPU per step (logged by every
+  node as ``loop done``).
 - realtime: paced by the monotonic clock (:class:`~services.shell.pacer.Pacer`); each
   period drains every input, refuses stale, future and foreign-finger messages
   (:func:`~services.shell.health.admit_input`), keeps the newest message per finger, and
@@ -57,6 +58,7 @@ class Driver:
     def run(self) -> dict[str, str]:
         """Drive the node to the end of the session; the loop's timing figures."""
         summary = self._realtime() if self.realtime else self._lockstep()
+        self.log.info("loop done", **summary)
         t_ns, now_s = self._end
         self.node.finish(self._tick(self.n_ticks, t_ns, {}, now_s=now_s))
         self.health.poll(self.n_ticks, self.n_ticks * self.dt_ns, state="done", force=True)
@@ -99,6 +101,7 @@ class Driver:
         wait_s = step_s = 0.0
         publish0 = self._publish_s()
         steps = 0
+        cpu0 = time.thread_time()
         for k in range(0, self.n_ticks, node.period_ticks):
             t0 = time.perf_counter()
             fresh: dict[str, list] = {}
@@ -122,6 +125,7 @@ class Driver:
         n = max(steps, 1)
         publish_s = self._publish_s() - publish0
         return {
+            "loop_thread_cpu_us_per_step": f"{(time.thread_time() - cpu0) / n * 1e6:.0f}",
             "wait_us_per_tick": f"{wait_s / n * 1e6:.0f}",
             "step_us_per_tick": f"{(step_s - publish_s) / n * 1e6:.0f}",
             "publish_us_per_tick": f"{publish_s / n * 1e6:.0f}",
