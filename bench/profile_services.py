@@ -42,10 +42,30 @@ GROUPS = (
 )
 
 
-def services() -> dict[str, int]:
-    """name -> pid of every running ``qddhand service NAME`` process of this user."""
-    out = {}
+#: Zenoh's runtime thread pools (thread names ``rx-0``, ``tx-0``, ...); the rest is Python.
+ZENOH_POOLS = ("rx", "tx", "net", "acc", "app")
+
+
+def descendants(root: int) -> set[int]:
+    """Every process below ``root`` (the stack this bench started, no other)."""
+    parent = {}
     for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            st = Path(f"/proc/{pid}/stat").read_text()
+        except OSError:
+            continue
+        parent[int(pid)] = int(st[st.rindex(")") + 2 :].split()[1])
+    out, frontier = set(), {root}
+    while frontier:
+        frontier = {p for p, pp in parent.items() if pp in frontier} - out
+        out |= frontier
+    return out
+
+
+def services(root: int) -> dict[str, int]:
+    """name -> pid of each ``qddhand service NAME`` process below ``root``."""
+    out = {}
+    for pid in descendants(root):
         try:
             argv = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
         except OSError:
@@ -59,18 +79,23 @@ def services() -> dict[str, int]:
 
 
 def thread_cpu(pid: int) -> dict[str, float]:
-    """Thread kind ('python' or Zenoh's runtime pool name) -> CPU s so far."""
+    """Thread kind ('python' or Zenoh's runtime pool name) -> CPU s so far ({} once the
+    process has gone)."""
     hz = os.sysconf("SC_CLK_TCK")
     out: dict[str, float] = collections.defaultdict(float)
-    for tid in os.listdir(f"/proc/{pid}/task"):
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
         try:
             st = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
         except OSError:
             continue
         comm = st[st.index("(") + 1 : st.rindex(")")]
         f = st[st.rindex(")") + 2 :].split()
-        kind = comm.split("-")[0] if "-" in comm else comm
-        out[kind] += (int(f[11]) + int(f[12])) / hz
+        pool = comm.split("-")[0]
+        out[pool if pool in ZENOH_POOLS else "python"] += (int(f[11]) + int(f[12])) / hz
     return out
 
 
@@ -121,7 +146,7 @@ def main() -> None:
         )
         try:
             deadline = time.monotonic() + 30
-            while len(procs := services()) < 6 and time.monotonic() < deadline:
+            while len(procs := services(run.pid)) < 6 and time.monotonic() < deadline:
                 time.sleep(0.2)
             time.sleep(3.0)  # past the start barrier
             before = {n: thread_cpu(p) for n, p in procs.items()}
@@ -142,6 +167,9 @@ def main() -> None:
                 s.wait(timeout=a.seconds + 30)
             wall = time.monotonic() - t0
             after = {n: thread_cpu(p) for n, p in procs.items()}
+        except BaseException:
+            run.terminate()  # the launcher stops its stack on SIGTERM
+            raise
         finally:
             run.wait(timeout=120)
         print(f"{a.clock} press, {a.seconds:g} s sampled; CPU in core-s per wall s\n")

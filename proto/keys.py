@@ -151,7 +151,10 @@ _RETIRED = (
 
 def retired(key: str) -> str:
     """Why ``key`` carries nothing in this contract ('' for a key that was never in it)."""
-    _, suffix = split(key)
+    try:
+        _, suffix = split(key)
+    except ProtoError:
+        return ""
     return next((why for pattern, why in _RETIRED if pattern.fullmatch(suffix)), "")
 
 

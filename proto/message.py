@@ -2,12 +2,12 @@
 
 Usage::
 
-    @message("rotor", version=1)
-    class RotorState:
-        '''physics -> foc: the rotor state of one finger's two motors.'''
+    @message("command", version=1)
+    class TorqueCommand:
+        '''coordinator -> foc: motor torque setpoints.'''
         tick: int = field(TICK)
         t_ns: int = field(T_NS)
-        angle_rad: tuple[float, float] = field(vec(2), "rotor angles")
+        torque_nm: tuple[float, float] = field(vec(2), "motor torque setpoints")
 
 The decorator turns the class into a frozen ``msgspec.Struct`` and adds ``encode()``,
 ``decode(payload)``, ``to_dict()``, ``from_mapping(m)`` and ``json_schema()``. On the wire a
@@ -19,6 +19,9 @@ not msgpack — always with :class:`~proto.errors.ProtoError`, never anything el
 Two validators come from the one declaration: msgspec decodes and validates a payload in C
 (the hot path, docs/design.md §2); only a payload it refuses goes through the field
 kinds' own ``check`` (:mod:`proto.fields`), which words the refusal, naming the field.
+They agree on every payload but one kind: a map with a repeated key, which msgspec refuses
+if any copy is invalid while the kinds read the last copy (it is refused, in msgspec's
+words). Only fields may be declared in a message class.
 """
 
 from __future__ import annotations
@@ -49,6 +52,15 @@ def _numpy_to_wire(obj: Any) -> Any:
 
 _encode = msgspec.msgpack.Encoder(enc_hook=_numpy_to_wire).encode
 _plain = msgspec.msgpack.Decoder().decode  # untyped: maps and lists
+#: What a plain class body holds besides its fields.
+_PLAIN_CLASS = {
+    "__module__",
+    "__qualname__",
+    "__doc__",
+    "__annotations__",
+    "__dict__",
+    "__weakref__",
+}
 
 
 def _map_header(n: int) -> bytes:
@@ -78,15 +90,19 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
         forbid_unknown_fields=True,
     )
     struct.__doc__ = cls.__doc__
-    # what msgspec decodes: the fields plus the version, required, last (as on the wire)
-    wire = msgspec.defstruct(
-        f"{qual}Wire",
-        [*((n, k.annotation()) for n, k in kinds), (VERSION_KEY, Literal[version])],
-        module=cls.__module__,
-        frozen=True,
-        forbid_unknown_fields=True,
-    )
-    fast_decode = msgspec.msgpack.Decoder(wire).decode  # records: only inside a message
+    extra = sorted(set(vars(cls)) - {n for n, _ in kinds} - _PLAIN_CLASS)
+    if extra:  # defstruct keeps the fields only
+        raise TypeError(f"message {name}: only fields may be declared (not {', '.join(extra)})")
+    fast_decode = None
+    if version is not None:  # what msgspec decodes: the fields, then the version, required
+        wire = msgspec.defstruct(
+            f"{qual}Wire",
+            [*((n, k.annotation()) for n, k in kinds), (VERSION_KEY, Literal[version])],
+            module=cls.__module__,
+            frozen=True,
+            forbid_unknown_fields=True,
+        )
+        fast_decode = msgspec.msgpack.Decoder(wire).decode
     astuple = msgspec.structs.astuple
     # encode(): msgspec writes the map of the fields; the version is appended as a last entry
     n = len(kinds)

@@ -145,7 +145,7 @@ class Health:
 
     Input ages (realtime; zeros in lockstep, where every input is the tick's own) are the
     time an input is used minus its t_ns: foc's command, the coordinator's encoder
-    readings, physics' applied torques."""
+    readings, physics' encoder readings (applied torques)."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)

@@ -127,7 +127,7 @@ def _record(
         att = s.attachment
         if att is not None and att.to_bytes() == WAKE:
             return
-        key = keys.recorded(str(s.key_expr))  # one channel per stream (docs/design.md §2)
+        key = str(s.key_expr)
         payload = s.payload.to_bytes()
         ts = s.timestamp
         pub_ns = ts.get_time_as_ntp64().as_nanos() if ts is not None else None

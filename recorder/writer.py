@@ -205,7 +205,9 @@ class SessionWriter:
     def record(self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None) -> str:
         """Record a received payload if it validates against its message declaration (so a
         recording holds only valid messages); returns "" when written, else why it was
-        skipped (and counts it)."""
+        skipped (and counts it). A stream published on two keys is filed on one channel
+        (``keys.recorded``: lockstep's ``encoder/between`` on ``encoder``)."""
+        key = keys.recorded(key)
         cls = self._type(key)
         if cls is None:
             self._stats(key).rejected += 1

@@ -3,8 +3,8 @@
 Each step (every tick): take the torque commands received (lockstep: command(k-1) after an
 impedance tick), sample the encoders at k from rotor(k), run the electrical sub-steps over
 [k, k+1), publish encoder(k): the reading and the torque applied over the tick, one
-message for physics and the coordinator (docs/design.md §3). Realtime adds the command
-watchdog (docs/design.md §8).
+message for physics and (lockstep: at impedance ticks; the others on ``encoder/between``)
+the coordinator (docs/design.md §2, §3). Realtime adds the command watchdog (§8).
 """
 
 from __future__ import annotations

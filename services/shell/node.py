@@ -45,6 +45,10 @@ class Input:
     capacity: int = 1024
     on_refuse: Callable[[], None] | None = None
 
+    def __post_init__(self) -> None:
+        if self.hand_level and len(self.fingers) != 1:
+            raise ValueError(f"input {self.name}: a hand-level input fills one finger slot")
+
     def finger_of(self, msg: Any) -> int:
         """The finger slot a message fills."""
         return self.fingers[0] if self.hand_level else msg.finger

@@ -135,6 +135,14 @@ def test_bad_field_is_refused_naming_it(cls: type, mutate: Callable, expect: str
     assert expect in msg, msg
 
 
+def test_a_repeated_key_with_an_invalid_copy_is_refused() -> None:
+    good = example(m.TorqueCommand).encode()
+    body = good[1:]  # the map's entries after its one-byte header
+    repeated = bytes([good[0] + 1]) + msgpack.packb("tick") + msgpack.packb("x") + body
+    msg = _refused(m.TorqueCommand, repeated)
+    assert "tick" in msg
+
+
 def test_nested_record_with_version_key_is_refused() -> None:
     d = wire(m.GroundTruth)
     d["objects"][0]["v"] = 1

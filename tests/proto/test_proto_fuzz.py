@@ -44,10 +44,27 @@ OBJECTS = st.recursive(
 )
 
 
+def _repeats_a_key(payload: bytes) -> bool:
+    """Whether some map in ``payload`` has a key twice (the one documented disagreement)."""
+    seen = []
+
+    def pairs(items: list) -> dict:
+        keys = [k for k, _ in items]
+        seen.append(len(set(map(repr, keys))) != len(keys))
+        return dict(items)
+
+    try:
+        msgpack.unpackb(payload, object_pairs_hook=pairs, strict_map_key=False)
+    except Exception:
+        return False
+    return any(seen)
+
+
 def _decode_or_refuse(cls: type, payload: bytes) -> Any:
     """The property: a result of ``cls`` or ProtoError; any other exception fails the test.
     The two validators of one declaration agree (msgspec's, and the field kinds' that word
-    its refusals): the same value, or both refuse."""
+    its refusals): the same value, or both refuse; except that msgspec refuses a map with
+    a repeated key of which a copy is invalid (proto.message)."""
     try:
         by_fields = cls.decode_by_fields(payload) if len(payload) <= cls.MAX_BYTES else None
     except ProtoError:
@@ -55,7 +72,7 @@ def _decode_or_refuse(cls: type, payload: bytes) -> Any:
     try:
         x = cls.decode(payload)
     except ProtoError:
-        assert by_fields is None, f"msgspec refused what the field kinds accept: {by_fields}"
+        assert by_fields is None or _repeats_a_key(payload), f"msgspec refused {by_fields}"
         return None
     assert x == by_fields
     assert type(x) is cls

@@ -151,6 +151,19 @@ def test_a_channel_of_a_retired_key_is_skipped_and_the_rest_read(tmp_path):
     assert digest(old) == digest(p)
 
 
+def test_a_channel_outside_the_hand_keys_is_refused_in_one_line(tmp_path):
+    p = tmp_path / "f.mcap"
+    with open(p, "wb") as f:
+        w = Writer(f)
+        w.start()
+        sid = w.register_schema("qddhand.rotor", "jsonschema", b"{}")
+        w.register_channel("/diagnostics", "msgpack", sid)
+        w.add_metadata("session", {})
+        w.finish()
+    with pytest.raises(RecordingError, match="not a hand key"):
+        open_recording(p)
+
+
 def test_mcap_without_session_metadata(tmp_path):
     p = tmp_path / "f.mcap"
     with open(p, "wb") as f:

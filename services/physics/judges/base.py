@@ -18,8 +18,8 @@ from proto import messages as m
 
 class Judge:
     name = "judge"
-    #: a judge that also needs the encoder readings (motor currents) sets this; physics then
-    #: subscribes to them and calls ``observe_encoder`` (the coordinator never sees truth)
+    #: a judge that also needs the encoder readings (motor currents) sets this; physics
+    #: then calls ``observe_encoder`` with each (the coordinator never sees truth)
     needs_encoders = False
 
     def __init__(self, spec: Mapping[str, Any], dt_s: float) -> None:
