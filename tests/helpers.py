@@ -238,3 +238,27 @@ def standalone_router(log_path: Path, *args: str, env: dict | None = None):
 def phase_changes(res) -> list[str]:
     """The coordinator's phase changes (``old -> new``) of a run, in order."""
     return [e.detail for e in res.events if e.kind == m.EventKind.PHASE]
+
+
+def board_reading(
+    finger: int,
+    t_ns: int,
+    *,
+    tick: int = 0,
+    counts: tuple[int, int] = (0, 0),
+    applied_torque_nm: tuple[float, float] = (0.0, 0.0),
+) -> m.EncoderReading:
+    """A board's report with its motors at rest and cool (what varies: the arguments)."""
+    return m.EncoderReading(
+        tick=tick,
+        t_ns=t_ns,
+        finger=finger,
+        counts=counts,
+        velocity_rad_s=(0.0, 0.0),
+        i_q_a=(0.0, 0.0),
+        i_d_a=(0.0, 0.0),
+        bus_current_a=0.0,
+        winding_temp_c=(25.0, 25.0),
+        status=0,
+        applied_torque_nm=applied_torque_nm,
+    )

@@ -6,6 +6,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import pytest
+from helpers import board_reading
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import keys
@@ -128,22 +129,7 @@ def test_board_waits_for_the_first_rotor_state_and_ends_with_the_session():
 
 
 def _encoders(t_s: float) -> list[m.EncoderReading]:
-    return [
-        m.EncoderReading(
-            tick=0,
-            t_ns=round(t_s * 1e9),
-            finger=f,
-            counts=(0, 0),
-            velocity_rad_s=(0.0, 0.0),
-            i_q_a=(0.0, 0.0),
-            i_d_a=(0.0, 0.0),
-            bus_current_a=0.0,
-            winding_temp_c=(25.0, 25.0),
-            status=0,
-            applied_torque_nm=(0.0, 0.0),
-        )
-        for f in range(2)
-    ]
+    return [board_reading(f, round(t_s * 1e9)) for f in range(2)]
 
 
 def _coordinator_node():

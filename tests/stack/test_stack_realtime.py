@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from helpers import (
+    board_reading,
     client_when_up,
     qddhand,
     realtime_run,
@@ -587,19 +588,7 @@ def forged(key: str, hand_id: str, t_ns: int):
     if key == keys.command(hand_id, f):
         return m.TorqueCommand(tick=1, t_ns=t_ns, finger=f, torque_nm=(0.1, -0.1), arm=True)
     if key == keys.encoder(hand_id, f):
-        return m.EncoderReading(
-            tick=1,
-            t_ns=t_ns,
-            finger=f,
-            counts=(9000, -9000),
-            velocity_rad_s=(0.0, 0.0),
-            i_q_a=(0.0, 0.0),
-            i_d_a=(0.0, 0.0),
-            bus_current_a=0.0,
-            winding_temp_c=(25.0, 25.0),
-            status=0,
-            applied_torque_nm=(0.1, -0.1),
-        )
+        return board_reading(f, t_ns, tick=1, counts=(9000, -9000), applied_torque_nm=(0.1, -0.1))
     raise AssertionError(f"no forgery for {key}")
 
 
