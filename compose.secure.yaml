@@ -64,3 +64,11 @@ services:
       - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/coordinator.crt", target: /certs/coordinator.crt, read_only: true, bind: { create_host_path: false } }
       - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/coordinator.key", target: /certs/coordinator.key, read_only: true, bind: { create_host_path: false } }
       - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/coordinator.password", target: /certs/coordinator.password, read_only: true, bind: { create_host_path: false } }
+  viewer:
+    user: "${QDD_UID:-1000}:${QDD_GID:-1000}"
+    environment: { <<: *secure, QDD_IDENTITY: viewer }
+    volumes:
+      - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/ca.crt", target: /certs/ca.crt, read_only: true, bind: { create_host_path: false } }
+      - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/viewer.crt", target: /certs/viewer.crt, read_only: true, bind: { create_host_path: false } }
+      - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/viewer.key", target: /certs/viewer.key, read_only: true, bind: { create_host_path: false } }
+      - { type: bind, source: "${QDD_CERTS_DIR:-./certs}/viewer.password", target: /certs/viewer.password, read_only: true, bind: { create_host_path: false } }

@@ -11,6 +11,7 @@
 # (./recordings, or QDD_RECORDINGS): `qddhand info FILE`.
 # Recordings are written as ${QDD_UID}:${QDD_GID}; pass your own ids so the files are yours:
 #   mkdir -p recordings && QDD_UID=$(id -u) QDD_GID=$(id -g) docker compose up
+# Watch it live: add `--profile view` and open ws://127.0.0.1:8765 (QDD_VIEW_PORT) in Foxglove.
 name: qddhand
 
 x-env: &env
@@ -24,6 +25,8 @@ x-env: &env
   QDD_RECORD_DIR: /recordings
   QDD_RECORD_PATH: ${QDD_RECORD_PATH:-}
   QDD_LOG_LEVEL: ${QDD_LOG_LEVEL:-info}
+  QDD_VIEW_PORT: ${QDD_VIEW_PORT:-8765}
+  QDD_SERIAL_BOARDS: ${QDD_SERIAL_BOARDS:-false}
 
 # Healthchecks run `qddhand health NAME` inside the container: it opens its own Zenoh
 # session (QDD_CONNECT, QDD_HAND_ID from the environment above) and passes only when NAME's
@@ -87,7 +90,8 @@ services:
 
   foc0:
     <<: *service
-    command: ["qddhand", "service", "foc", "--finger", "0"]
+    # --serial PORT: the bridge to finger 0's board on that port (empty: simulated in-process)
+    command: ["qddhand", "service", "foc", "--finger", "0", "--serial", "${QDD_SERIAL0:-}"]
     healthcheck:
       <<: *health
       test: ["CMD", "qddhand", "health", "foc0"]
@@ -96,7 +100,8 @@ services:
 
   foc1:
     <<: *service
-    command: ["qddhand", "service", "foc", "--finger", "1"]
+    # --serial PORT: the bridge to finger 1's board on that port (empty: simulated in-process)
+    command: ["qddhand", "service", "foc", "--finger", "1", "--serial", "${QDD_SERIAL1:-}"]
     healthcheck:
       <<: *health
       test: ["CMD", "qddhand", "health", "foc1"]
@@ -109,5 +114,44 @@ services:
     healthcheck:
       <<: *health
       test: ["CMD", "qddhand", "health", "coordinator"]
+    depends_on:
+      router: { condition: service_healthy }
+
+  # Optional (profile `view`): the live Foxglove bridge, read-only. It publishes nothing, not
+  # even health, so it has no healthcheck; like the router it is not attached, so `up` still
+  # returns when the run is over (it serves until `docker compose down`).
+  viewer:
+    <<: *service
+    profiles: [view]
+    command: ["qddhand", "service", "viewer"]
+    attach: false
+    depends_on:
+      router: { condition: service_healthy }
+
+  # Optional (profile `serial`, what `qddhand run --serial-boards` adds): each finger's board
+  # emulated behind a pseudo-terminal linked at QDD_SERIALn (`qddhand board-emulator`), its
+  # foc the bridge to it over that line (QDD_SERIALn, QDD_SERIAL_BOARDS=true, realtime). The
+  # launcher starts a service with x-ready-file first and waits for the file. Local
+  # processes only: a container's pseudo-terminals are its own (on the real hand, map the
+  # board's device into foc's container instead: README "Running the real hand").
+  board0:
+    <<: *service
+    profiles: [serial]
+    command: ["qddhand", "service", "board", "--finger", "0", "--serial", "${QDD_SERIAL0:-/tmp/qddhand-board0}"]
+    x-ready-file: ${QDD_SERIAL0:-/tmp/qddhand-board0}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "board0"]
+    depends_on:
+      router: { condition: service_healthy }
+
+  board1:
+    <<: *service
+    profiles: [serial]
+    command: ["qddhand", "service", "board", "--finger", "1", "--serial", "${QDD_SERIAL1:-/tmp/qddhand-board1}"]
+    x-ready-file: ${QDD_SERIAL1:-/tmp/qddhand-board1}
+    healthcheck:
+      <<: *health
+      test: ["CMD", "qddhand", "health", "board1"]
     depends_on:
       router: { condition: service_healthy }

@@ -24,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -133,20 +134,28 @@ def cpu_per_sim_s(path: Path, rtf: float) -> dict[str, float]:
 
 
 def stack_run(
-    tree: Path, duration_s: float, tmp: Path, tag: str, *, cli: str, mode: str
+    tree: Path,
+    duration_s: float,
+    tmp: Path,
+    tag: str,
+    *,
+    cli: str,
+    mode: str,
+    extra: Sequence[str] = (),
+    env_extra: Mapping[str, str] | None = None,
 ) -> dict[str, float]:
-    """One recorded lockstep press of the source tree ``tree`` (``python -m CLI run``);
-    physics' final figures, the whole stack's CPU (``cpu_s``: user + system of every process
-    it started, from ``wait4``) and, where health carries it, each service's CPU per
-    simulated second (``cpu_NAME``)."""
+    """One recorded lockstep press of the source tree ``tree`` (``python -m CLI run``, plus
+    ``extra`` arguments and ``env_extra`` environment); physics' final figures, the whole
+    stack's CPU (``cpu_s``: user + system of every process it started, from ``wait4``) and,
+    where health carries it, each service's CPU per simulated second (``cpu_NAME``)."""
     log_dir = tmp / f"logs_{tag}"
     rec = tmp / f"{tag}.mcap"
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, "PYTHONPATH": str(tree), **(env_extra or {})}
     if tree == REPO:
         env["QDD_MODE"] = mode  # an older tree runs its own default (client)
     argv = [sys.executable, "-m", cli, "run", "press", "--hand-id", f"b{abs(hash(tag)) % 10**6}"]
     argv += ["--set", f"duration_s={duration_s:g}", "--record-path", str(rec)]
-    argv += ["--log-dir", str(log_dir)]
+    argv += ["--log-dir", str(log_dir), *extra]
     proc = subprocess.Popen(
         argv, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
     )
@@ -168,12 +177,13 @@ def stack_run(
 
 
 def per_sim_s(
-    tree: Path, duration_s: float, tmp: Path, tag: str, *, cli: str, mode: str
+    tree: Path, duration_s: float, tmp: Path, tag: str, *, cli: str, mode: str, **more
 ) -> dict[str, float]:
-    """:func:`stack_run`, with ``cpu_total``: the stack's CPU per simulated second, net of
-    start-up and shutdown (the CPU of a 0.2 s run of the same tree subtracted)."""
-    short = stack_run(tree, 0.2, tmp, f"{tag}_short", cli=cli, mode=mode)
-    out = stack_run(tree, duration_s, tmp, tag, cli=cli, mode=mode)
+    """:func:`stack_run` (``more``: its ``extra`` and ``env_extra``), with ``cpu_total``: the
+    stack's CPU per simulated second, net of start-up and shutdown (the CPU of a 0.2 s run
+    of the same tree subtracted)."""
+    short = stack_run(tree, 0.2, tmp, f"{tag}_short", cli=cli, mode=mode, **more)
+    out = stack_run(tree, duration_s, tmp, tag, cli=cli, mode=mode, **more)
     out["cpu_total"] = (out["cpu_s"] - short["cpu_s"]) / (duration_s - 0.2)
     return out
 

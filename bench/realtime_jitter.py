@@ -65,7 +65,8 @@ def bare_loop(duration_s: float, period_s: float, priority: int, spin: str) -> d
     return stats(stamps, period_s)
 
 
-def stack(duration_s: float, tmp: Path) -> dict[str, dict[str, float]]:
+def stack(duration_s: float, tmp: Path, **opts) -> dict[str, dict[str, float]]:
+    """A recorded realtime press (``opts``: more RunOptions); each loop's jitter stats."""
     res = run(
         RunOptions(
             scenario="press",
@@ -76,6 +77,7 @@ def stack(duration_s: float, tmp: Path) -> dict[str, dict[str, float]]:
             log_dir=str(tmp / "logs"),
             quiet=True,
             timeout_s=30.0,
+            **opts,
         ),
         out=lambda s: None,
     )

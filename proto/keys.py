@@ -58,6 +58,18 @@ def encoder_between(hand_id: str, finger: int) -> str:
     return f"{encoder(hand_id, finger)}/between"
 
 
+def board(hand_id: str, finger: int) -> str:
+    """An emulated board's own report to physics (``qddhand board-emulator``): its
+    reading with the torque it applies, while its bridge serves ``encoder`` from the serial
+    line (``qddhand run --serial-boards``)."""
+    return f"{hand(hand_id)}/finger/{int(finger)}/board"
+
+
+def board_all(hand_id: str) -> str:
+    """Every emulated board's report (physics with ``serial_boards``)."""
+    return f"{hand(hand_id)}/finger/*/board"
+
+
 def encoder_every_tick_all(hand_id: str) -> str:
     """Every encoder reading of every finger, on either key (physics, the recorder)."""
     return f"{encoder_all(hand_id)}/**"
@@ -111,6 +123,11 @@ def foc_service(finger: int) -> str:
     return f"foc{int(finger)}"
 
 
+def board_service(finger: int) -> str:
+    """The service name of finger ``finger``'s emulated board: ``board0``, ..."""
+    return f"board{int(finger)}"
+
+
 def foc_services(n_fingers: int) -> tuple[str, ...]:
     """Every board's service name of an ``n_fingers`` hand, in finger order."""
     return tuple(foc_service(f) for f in range(n_fingers))
@@ -131,7 +148,7 @@ def _service(name: str) -> str:
 # Key suffix patterns (after hand/{id}/) -> message type, for readers of arbitrary keys.
 _PATTERNS = (
     (re.compile(r"^rotor$"), m.RotorState),
-    (re.compile(r"^finger/[0-7]/encoder(/between)?$"), m.EncoderReading),
+    (re.compile(r"^finger/[0-7]/(encoder(/between)?|board)$"), m.EncoderReading),
     (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
     (re.compile(r"^truth$"), m.GroundTruth),
     (re.compile(r"^coordinator/state$"), m.CoordinatorState),

@@ -27,6 +27,8 @@ class Status(enum.IntFlag):
     WATCHDOG = 4  # command watchdog tripped: torque forced to zero until re-armed
     VOLTAGE_SAT = 8  # the current loop hit the bus voltage limit during the tick
     DERATED = 16  # the thermal model derates the current limit (winding too hot)
+    LINK_DOWN = 32  # foc bridge: no configured board on its serial line; not a measurement
+    DISARMED = 64  # foc bridge: motors off until a command with ``arm`` (start, link fault)
 
 
 class EventKind(enum.StrEnum):
@@ -35,10 +37,12 @@ class EventKind(enum.StrEnum):
     TASK_START = "task_start"  # coordinator: a task (re)started; its first command re-arms
     PHASE = "phase"  # coordinator: the task's phase changed, detail "old -> new"
     CONTROL = "control"  # coordinator: a live control request was accepted
-    FAULT = "fault"  # coordinator: safety stop (a finger's readings stale or gone)
+    FAULT = "fault"  # coordinator: safety stop (a finger's readings stale or gone); foc
+    # bridge: its board's serial line lost, the board silent or reset (motors off)
+    LINK_UP = "link_up"  # foc bridge: its board answers again, configured; off until armed
     STOP = "stop"  # coordinator: the session is over, zero torque
     WATCHDOG = "watchdog"  # foc: no command in time; physics: a finger's torque expired
-    REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latched watchdog
+    REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latch (watchdog, disarmed)
 
 
 @message("rotor", version=2)

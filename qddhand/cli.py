@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -17,9 +18,19 @@ from services.errors import ServiceError
 from services.shell import config as cfgmod
 from services.shell.security.profile import AUTHS, PROFILES
 
-SERVICES = ("router", "physics", "foc", "coordinator", "recorder")
+SERVICES = ("router", "physics", "foc", "board", "coordinator", "recorder", "viewer")
 # the service options a client tool takes (which stack, and how to authenticate to it)
 TOOL_OPTIONS = ("hand_id", "connect", "profile", "certs", "auth", "identity")
+#: `qddhand view` waits this long for the hand's first message unless told otherwise
+#: (the service waits startup_timeout_s: it starts with its stack)
+VIEW_WAIT_S = 5.0
+#: `qddhand view`'s own spelling of the service options it takes
+VIEW_FLAGS = {
+    "view_host": "--host",
+    "view_port": "--port",
+    "view_max_hz": "--max-hz",
+    "startup_timeout_s": "--wait-s",
+}
 
 
 def _service_body(name: str) -> Callable:
@@ -31,6 +42,8 @@ def _service_body(name: str) -> Callable:
         from services.foc.service import body
     elif name == "coordinator":
         from services.coordinator.service import body
+    elif name == "viewer":
+        from services.viewer.service import body
     else:
         from recorder.service import body
     return body
@@ -40,7 +53,15 @@ def cmd_service(a: argparse.Namespace) -> int:
     from services.shell.runner import run_service
 
     cfg = cfgmod.resolve(a.name, a, finger=a.finger)
+    if a.name == "board":  # `qddhand board-emulator`, its link at --serial
+        from services.foc.emulator import run_board
+
+        return run_board(cfg, cfg.serial)
     body = _service_body(a.name)
+    if a.name == "foc" and cfg.serial:  # the bridge: its board is configured before the bus
+        from services.foc.bridge import connect
+
+        body = connect(cfg)
     return run_service(cfg, lambda bus, log: body(cfg, bus, log), router=a.name == "router")
 
 
@@ -49,12 +70,18 @@ def cmd_run(a: argparse.Namespace) -> int:
     from qddhand.scenario_check import check_scenario
     from services.shell.params import hand_params
 
+    if a.view and not 0 < a.view_port < 65536:
+        raise ServiceError(f"--view-port {a.view_port}: expected a TCP port, 1 to 65535")
     sets = tuple(a.set or ())
     overrides = dict(s.split("=", 1) for s in sets if "=" in s)
     check_scenario(a.scenario, overrides, hand_params(cfgmod.resolve("operator")))
     bad = [s for s in sets if "=" not in s]
     if bad:
         raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")
+    if a.serial_boards and a.clock != "realtime":
+        raise ServiceError("--serial-boards needs --clock realtime (a serial board is not stepped)")
+    if a.serial_boards and a.profile == "secure":
+        raise ServiceError("--serial-boards runs in the open profile (no `board` identity)")
     opts = launcher.RunOptions(
         scenario=a.scenario,
         hand_id=a.hand_id,
@@ -69,6 +96,9 @@ def cmd_run(a: argparse.Namespace) -> int:
         profile=a.profile,
         certs=a.certs,
         auth=a.auth,
+        view=a.view,
+        view_port=a.view_port,
+        serial_boards=a.serial_boards,
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = launcher.run(opts)
@@ -81,6 +111,29 @@ def cmd_run(a: argparse.Namespace) -> int:
         print(f"recording: {res.record_path}")
     print(f"logs: {res.log_dir}/")
     return res.code
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from services.shell.bus import Bus
+    from services.shell.log import service_log
+    from services.viewer.service import bridge, scene_inputs
+
+    env = {f"{cfgmod.ENV_PREFIX}STARTUP_TIMEOUT_S": str(VIEW_WAIT_S), **os.environ}
+    cfg = cfgmod.resolve("viewer", a, env=env, flags=VIEW_FLAGS)
+    if a.scene_from:  # a replay: the recording's own hand and scenario
+        from recorder.foxglove_export import scene_of
+        from recorder.reader import open_recording
+
+        notes: list[str] = []
+        inputs = scene_of(open_recording(a.scene_from), notes)
+        for n in notes:
+            print(f"note: {n}", file=sys.stderr)
+    else:
+        inputs = scene_inputs(cfg)
+    log = service_log(cfg.name, cfg.log_level)
+    with Bus(cfg, log) as bus:
+        bridge(cfg, bus, log, *inputs)
+    return 0
 
 
 def cmd_scenarios(a: argparse.Namespace) -> int:
@@ -172,18 +225,94 @@ def build_parser() -> argparse.ArgumentParser:
         default="mtls",
         help="secure: mtls (a certificate per service, default) or userpass (passwords)",
     )
+    s.add_argument(
+        "--view",
+        action="store_true",
+        help="also start the viewer (`qddhand view`) before the stack: watch the run live in "
+        "Foxglove at ws://127.0.0.1:VIEW_PORT (use --clock realtime to watch at the speed "
+        "of the hand)",
+    )
+    s.add_argument(
+        "--view-port", type=int, default=8765, help="--view: the viewer's port (default 8765)"
+    )
+    s.add_argument(
+        "--serial-boards",
+        action="store_true",
+        help="run each finger's board as `qddhand board-emulator` behind a pseudo-terminal and "
+        "its foc as the bridge to it (`service foc --serial`): the loop passes through the "
+        "serial protocol of docs/serial_protocol.md (needs --clock realtime)",
+    )
     s.set_defaults(fn=cmd_run)
 
     s = sub.add_parser(
         "service",
         help="run one service process (what compose.yaml and `qddhand run` start)",
         description="Run one service in the foreground. Options come from flags, QDD_* "
-        "environment variables or a --config TOML file, in that order of precedence.",
+        "environment variables or a --config TOML file, in that order of precedence. "
+        "`foc --finger N --serial PORT [--baud B]` is the bridge to finger N's SimpleFOC "
+        "board on a serial port (realtime only; docs/serial_protocol.md, README 'Running "
+        "the real hand'): a missing or busy port, or a board silent for 1 s, is one error "
+        "line at start. `board --finger N --serial LINK` is `qddhand board-emulator --finger "
+        "N --pty --link LINK`.",
     )
     s.add_argument("name", choices=SERVICES, help="which service")
-    s.add_argument("--finger", type=int, help="finger index (foc only)")
+    s.add_argument("--finger", type=int, help="finger index (foc, board)")
     cfgmod.add_arguments(s)
     s.set_defaults(fn=cmd_service)
+
+    s = sub.add_parser(
+        "view",
+        help="watch a running stack (or a replay) live in Foxglove: a read-only WebSocket bridge",
+        description="Subscribe to one hand's streams and serve them to Foxglove over its "
+        "WebSocket protocol: in the Foxglove app, Open connection > Foxglove WebSocket > "
+        "ws://HOST:PORT (subprotocol foxglove.sdk.v1: a client that offers only the older "
+        "foxglove.websocket.v1 is refused). The same JSON channels and 3D scene (/tf, "
+        "/scene, /desired, /estimate) as `qddhand export --foxglove`; the scene at about "
+        "30 Hz, the periodic streams at most --max-hz each. Message log times are the receive "
+        "wall-clock time; each message's tick and t_ns are in its JSON. The scene is built "
+        "from --scenario, --set and --params: give the running stack's. A replay is watched "
+        "the same way (`qddhand replay REC --hand-id ID`, and here --hand-id ID --from "
+        "REC). Publishes nothing on Zenoh (the secure profile's viewer "
+        "identity may only read). Runs until Ctrl-C; exit 2 with one error: line when the "
+        "port is taken, the router cannot be reached or nothing of the hand arrives within "
+        "--wait-s.",
+    )
+    s.add_argument(
+        VIEW_FLAGS["view_host"],
+        dest="view_host",
+        metavar="HOST",
+        help="address to serve on [env QDD_VIEW_HOST; default 127.0.0.1; 0.0.0.0: every "
+        "interface, unauthenticated]",
+    )
+    s.add_argument(
+        VIEW_FLAGS["view_port"],
+        dest="view_port",
+        metavar="PORT",
+        help="port to serve on [env QDD_VIEW_PORT; default 8765]",
+    )
+    s.add_argument(
+        VIEW_FLAGS["view_max_hz"],
+        dest="view_max_hz",
+        metavar="HZ",
+        help="most messages per wall second forwarded per periodic stream (rotor, encoders, "
+        "commands, truth, coordinator state; 0: all) [env QDD_VIEW_MAX_HZ; default 100]",
+    )
+    s.add_argument(
+        VIEW_FLAGS["startup_timeout_s"],
+        dest="startup_timeout_s",
+        metavar="S",
+        help="give up when no message of the hand arrives within this many seconds "
+        f"[env QDD_STARTUP_TIMEOUT_S; default {VIEW_WAIT_S:g}]",
+    )
+    s.add_argument(
+        "--from",
+        dest="scene_from",
+        metavar="REC",
+        help="draw the scene from recording REC's hand parameters and scenario (watching "
+        "`qddhand replay REC`) instead of --scenario/--set/--params",
+    )
+    cfgmod.add_arguments(s, names=(*TOOL_OPTIONS, "scenario", "set", "params", "log_level"))
+    s.set_defaults(fn=cmd_view)
 
     s = sub.add_parser(
         "scenarios",
@@ -227,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(fn=cmd_status)
 
     from qddhand.batch import add_command as add_batch
+    from qddhand.board_emulator_command import add_command as add_board_emulator
     from qddhand.certs_command import add_command as add_certs
     from qddhand.control import add_command as add_control
     from qddhand.force_plot import add_command as add_force_plot
@@ -236,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_certs(sub)
     add_batch(sub)
     add_force_plot(sub)
+    add_board_emulator(sub)
     add_commands(sub)  # info, digest, export, recover, replay, resim, plot
     return p
 

@@ -1,11 +1,12 @@
 """`qddhand run`: the stack of compose.yaml as local OS processes, one scenario, one verdict.
 
-Starts the router, waits until it accepts connections, starts every other service with the
-environment compose.yaml gives it, follows the run through an operator Zenoh session
-(verdict and events), and stops everything at the end. Whatever happens (a service crash,
-Ctrl-C, SIGTERM) no process is left behind: children are in their own process groups,
-receive SIGTERM then SIGKILL, and stop by themselves when the launcher dies
-(``QDD_PARENT_PID``, watched by each service's alarm thread).
+Starts the router, waits until it accepts connections, (with ``view``) starts the viewer
+and waits until it serves, starts every other service with the environment compose.yaml
+gives it, follows the run through an operator Zenoh session (verdict and events), and stops
+everything at the end (the unattached services, router and viewer, are not waited for).
+Whatever happens (a service crash, Ctrl-C, SIGTERM) no process is left behind: children are
+in their own process groups, receive SIGTERM then SIGKILL, and stop by themselves when the
+launcher dies (``QDD_PARENT_PID``, watched by each service's alarm thread).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -57,6 +59,9 @@ class RunOptions:
     profile: str = "open"  # or secure: TLS, authentication and the router's ACL
     certs: str = "certs"
     auth: str = "mtls"
+    view: bool = False  # also the viewer (compose profile `view`): live Foxglove
+    view_port: int = 8765
+    serial_boards: bool = False  # boards emulated behind serial lines (compose profile `serial`)
 
 
 @dataclasses.dataclass
@@ -128,17 +133,50 @@ class Stack:
         return "\n".join("    " + line for line in lines[-n:])
 
 
-def _wait_port(port: int, proc: subprocess.Popen, timeout_s: float) -> None:
+def _check_view_port(port: int) -> None:
+    """ServiceError unless 127.0.0.1:``port`` can be bound (else waiting for the viewer to
+    listen there would take whoever holds it for the viewer)."""
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as the server binds
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError as e:
+            raise ServiceError(
+                f"cannot serve Foxglove on 127.0.0.1:{port}: {e.strerror or e} (another "
+                "viewer? choose another --view-port)"
+            ) from None
+
+
+def _wait_port(stack: Stack, name: str, port: int, timeout_s: float) -> None:
+    """Until service ``name`` listens on 127.0.0.1:``port``; ServiceError (with its last log
+    line) if it exits first or times out."""
+    proc = stack.procs[name]
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
-            raise ServiceError(f"router exited with code {proc.returncode} at start-up")
+            said = re.search(r'msg="([^"]*)"', stack.tail(name, 1))  # its error, logfmt
+            raise ServiceError(
+                f"{name} exited with code {proc.returncode} at start-up"
+                + (f": {said.group(1)}" if said else "")
+            )
         with socket.socket() as s:
             s.settimeout(0.2)
             if s.connect_ex(("127.0.0.1", port)) == 0:
                 return
         time.sleep(0.02)
-    raise ServiceError(f"router did not listen on 127.0.0.1:{port} within {timeout_s:g} s")
+    raise ServiceError(f"{name} did not listen on 127.0.0.1:{port} within {timeout_s:g} s")
+
+
+def _wait_file(stack: Stack, name: str, path: Path, timeout_s: float) -> None:
+    """Until service ``name`` has made ``path``; ServiceError if it exits first or times out."""
+    proc = stack.procs[name]
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if proc.poll() is not None:
+            raise ServiceError(f"{name} exited with code {proc.returncode} at start-up")
+        if time.monotonic() > deadline:
+            raise ServiceError(f"{name} did not make {path} within {timeout_s:g} s")
+        time.sleep(0.02)
 
 
 class Operator:
@@ -172,6 +210,8 @@ class Operator:
 
 def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     """Run one scenario on a fresh local stack; returns the outcome (never leaves processes)."""
+    if opts.view:
+        _check_view_port(opts.view_port)
     port = opts.port or free_port()
     stamp = time.strftime("%Y%m%d-%H%M%S")
     tag = f"{stamp}_{Path(opts.scenario).stem}_{opts.hand_id}"
@@ -192,11 +232,17 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         "QDD_PROFILE": opts.profile,
         "QDD_CERTS": str(Path(opts.certs).resolve()),
         "QDD_AUTH": opts.auth,
+        "QDD_VIEW_PORT": str(opts.view_port),
     }
+    if opts.serial_boards:  # each board's pseudo-terminal, linked in the log directory
+        env["QDD_SERIAL_BOARDS"] = "true"
+        for f in range(2):
+            env[f"QDD_SERIAL{f}"] = str((log_dir / f"board{f}.pty").resolve())
     op_cfg = resolve("operator", env={**env, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
     for router in (True, False):  # the credentials are checked before anything starts
         zenoh_config(op_cfg, router)
-    topo = load_topology(env)
+    profiles = ("view",) * opts.view + ("serial",) * opts.serial_boards
+    topo = load_topology(env, profiles=profiles)
     if not opts.record:
         topo.pop("recorder", None)
     stack = Stack(env, log_dir)
@@ -211,15 +257,23 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     operator = None
     failed = ""
     try:
-        router = stack.start(topo["router"])
-        _wait_port(port, router, 10.0)
+        stack.start(topo["router"])
+        _wait_port(stack, "router", port, 10.0)
         operator = Operator(op_cfg, lambda e: say(f"  [{e.source}] {e.kind}: {e.detail}"))
+        if "viewer" in topo:  # subscribed once it serves, before any other service starts
+            stack.start(topo["viewer"])
+            _wait_port(stack, "viewer", opts.view_port, 30.0)
+            say(f"viewer: open ws://127.0.0.1:{opts.view_port} in Foxglove")
+        for name, spec in topo.items():  # what the others open at start comes first
+            if spec.ready_file and name not in stack.procs:
+                stack.start(spec)
+                _wait_file(stack, name, Path(spec.ready_file), 30.0)
         for name, spec in topo.items():
-            if name != "router":
+            if name not in stack.procs:
                 stack.start(spec)
         link = "tls" if opts.profile == "secure" else "tcp"
         say(f"stack up on {link}/127.0.0.1:{port} (hand {opts.hand_id}), logs in {log_dir}/")
-        finals = [n for n in topo if n != "router"]
+        finals = [n for n, spec in topo.items() if spec.attach]
         while not interrupted:
             codes = {n: stack.procs[n].poll() for n in finals}
             bad = [n for n, c in codes.items() if c not in (None, 0)]

@@ -13,10 +13,10 @@ from collections.abc import Mapping
 from hand_model.params import HandParams
 from scenarios.errors import ScenarioError
 from scenarios.loader import Scenario, load_scenario
+from scenarios.world_spec import WorldSpec
 from services.coordinator.tasks import make_task
 from services.errors import ConfigError
 from services.physics.judges import make_judge
-from services.physics.world_spec import WorldSpec
 
 
 def check_scenario(name_or_path: str, overrides: Mapping[str, str], params: HandParams) -> Scenario:

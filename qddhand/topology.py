@@ -2,14 +2,15 @@
 
 Compose variable interpolation (``${VAR}``, ``${VAR:-default}``, ``${VAR-default}``,
 ``$$``) is applied with a given environment, so the local launcher starts exactly the
-commands and environment Docker Compose would.
+commands and environment Docker Compose would. A service under ``profiles:`` is optional,
+as in Compose: it is part of the topology only when one of its profiles is asked for.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import re
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,10 +25,17 @@ _VAR = re.compile(
 
 @dataclasses.dataclass(frozen=True)
 class ServiceSpec:
+    """One service; ``attach`` False: it runs until stopped (Compose's ``up`` and the
+    launcher do not wait for it to end: the router, the viewer). ``ready_file``
+    (``x-ready-file``): the launcher starts it before the others and waits for this file
+    (an emulated board's pseudo-terminal link, which its bridge opens at start)."""
+
     name: str
     command: tuple[str, ...]
     environment: Mapping[str, str]
     depends_on: tuple[str, ...]
+    attach: bool = True
+    ready_file: str = ""
 
 
 def default_compose_path() -> Path:
@@ -50,8 +58,12 @@ def interpolate(value: str, env: Mapping[str, str]) -> str:
     return _VAR.sub(sub, value)
 
 
-def load_topology(env: Mapping[str, str], path: Path | None = None) -> dict[str, ServiceSpec]:
-    """Services of compose.yaml in dependency order, interpolated with ``env``."""
+def load_topology(
+    env: Mapping[str, str], path: Path | None = None, profiles: Iterable[str] = ()
+) -> dict[str, ServiceSpec]:
+    """Services of compose.yaml in dependency order, interpolated with ``env``: those without
+    ``profiles:`` and those in one of ``profiles`` (e.g. ``view``: the viewer)."""
+    wanted = set(profiles)
     path = path or default_compose_path()
     try:
         doc = yaml.safe_load(path.read_text())
@@ -62,6 +74,8 @@ def load_topology(env: Mapping[str, str], path: Path | None = None) -> dict[str,
         raise ConfigError(f"{path}: no services")
     specs: dict[str, ServiceSpec] = {}
     for name, s in services.items():
+        if s.get("profiles") and not wanted & set(s["profiles"]):
+            continue
         cmd = s.get("command")
         if not isinstance(cmd, list) or not cmd:
             raise ConfigError(f"{path}: service {name} needs a command list")
@@ -72,6 +86,8 @@ def load_topology(env: Mapping[str, str], path: Path | None = None) -> dict[str,
             command=tuple(interpolate(str(c), env) for c in cmd),
             environment={k: interpolate(str(v), env) for k, v in raw_env.items()},
             depends_on=tuple(deps.keys() if isinstance(deps, dict) else deps),
+            attach=s.get("attach", True) is not False,
+            ready_file=interpolate(str(s.get("x-ready-file") or ""), env),
         )
     return _ordered(specs, path)
 

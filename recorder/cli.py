@@ -50,6 +50,49 @@ def _tolerance(text: str) -> float:
     return v
 
 
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds (got {text})")
+    return v
+
+
+def add_selection_options(p: argparse.ArgumentParser) -> None:
+    """``--keys``, ``--exclude``, ``--start``, ``--end`` (recorder.selection)."""
+    g = p.add_argument_group(
+        "selection",
+        "Which part of FILE: keys by fnmatch globs on the whole key ('*' also matches '/'), "
+        "and a window of session time in s (control time in lockstep; since the session's "
+        "start in realtime, as `qddhand info` prints it).",
+    )
+    g.add_argument(
+        "--keys",
+        action="append",
+        metavar="GLOB",
+        help="only keys matching a glob (comma-separated, repeatable), "
+        "e.g. 'hand/*/finger/*/encoder,hand/*/truth'",
+    )
+    g.add_argument(
+        "--exclude",
+        action="append",
+        metavar="GLOB",
+        help="leave out keys matching a glob (comma-separated, repeatable), e.g. '*/health/*'",
+    )
+    g.add_argument("--start", type=_seconds, metavar="S", help="from this session time, s")
+    g.add_argument("--end", type=_seconds, metavar="S", help="up to (not including) this time, s")
+
+
+def selection_from_args(a: argparse.Namespace):
+    """The :class:`~recorder.selection.Selection` of :func:`add_selection_options`' options."""
+    from recorder.selection import Selection, split_globs
+
+    keys, exclude = split_globs(a.keys), split_globs(a.exclude, "--exclude")
+    return Selection(keys, exclude, a.start, a.end)
+
+
 def _new_output(path: str, what: str, overwrite_ok: bool = True) -> Path:
     """An output file path we can create, else RecordingError (checked before any work)."""
     p = Path(path)
@@ -81,12 +124,23 @@ def cmd_digest(a: argparse.Namespace) -> int:
 
 
 def cmd_export(a: argparse.Namespace) -> int:
+    if a.foxglove:
+        from recorder.foxglove_export import export_foxglove
+
+        if not a.output:
+            raise RecordingError("--foxglove writes one file: give it with -o OUT.mcap")
+        dst = _new_output(a.output, "-o")
+        progress = True if a.progress else None
+        _out(export_foxglove(a.file, dst, selection_from_args(a), progress=progress).summary())
+        return 0
     from recorder.tools import export_csv
 
+    if a.output:
+        raise RecordingError("-o is the file of --foxglove; --csv writes into its DIR")
     out = Path(a.csv)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"--csv {out} exists and is not a directory")
-    files = export_csv(a.file, out)
+    files = export_csv(a.file, out, selection_from_args(a))
     _out(f"wrote {len(files)} CSV files to {out}/")
     for p in files:
         _out(f"  {p.name}")
@@ -118,7 +172,7 @@ def cmd_replay(a: argparse.Namespace) -> int:
         a.file,
         rate=rate,
         loop=a.loop,
-        topics=a.topics,
+        selection=selection_from_args(a),
         hand_id=a.hand_id,
         connect=a.connect,
         progress=True if a.progress else None,
@@ -183,14 +237,35 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     s = _parser(
         sub,
         "export",
-        "export every channel of a recording to one CSV file each",
-        "Decode and validate every message of FILE and write one CSV per channel into DIR "
-        "(created if needed), named after the key (hand/h0/finger/0/encoder -> "
-        "finger_0_encoder.csv); columns are the flattened fields (fingertip_m.0.1).\n\n"
-        + _EXIT_BAD,
+        "export a recording: one CSV per channel, or an MCAP file Foxglove opens (3D scene)",
+        "Decode and validate every selected message of FILE and write it out:\n\n"
+        "--csv DIR: one CSV per channel into DIR (created if needed), named after the key "
+        "(hand/h0/finger/0/encoder -> finger_0_encoder.csv); columns are the flattened "
+        "fields (fingertip_m.0.1) and session_s.\n\n"
+        "--foxglove -o OUT.mcap: an MCAP file for Foxglove (open it with File > Open local "
+        "file): every key as a JSON channel with its JSON Schema at its recorded time "
+        "(lockstep: control time from 0; realtime: wall-clock time), the session metadata, "
+        "the verdict (metadata 'outcome') and the scenario attachment. Panels: 3D shows "
+        "/scene (palm, finger links, fingertips and every scenario object at their "
+        "ground-truth poses), /tf (frames world, palm, fingerN, fingerN/link1, "
+        "fingerN/link2, fingerN/tip) and the coordinator's /desired (green) and /estimate "
+        "(magenta) fingertips, about 30 Hz; Plot takes any field, e.g. "
+        "hand/h0/truth.fingertip_m[0][1] or hand/h0/finger/0/encoder.i_q_a[0]; State "
+        "Transitions shows hand/h0/coordinator/state.phase (the task phases); Raw Messages "
+        "shows hand/h0/event/* and the health. The scene needs the truth and coordinator "
+        "state keys in the selection. A progress line goes to stderr on a terminal (or with "
+        "--progress).\n\n" + _EXIT_BAD + " For --foxglove also an OUT that cannot be written "
+        "or is FILE.",
     )
     s.add_argument("file", metavar="FILE", help=file_help)
-    s.add_argument("--csv", required=True, metavar="DIR", help="output directory")
+    what = s.add_mutually_exclusive_group(required=True)
+    what.add_argument("--csv", metavar="DIR", help="write one CSV per channel into DIR")
+    what.add_argument(
+        "--foxglove", action="store_true", help="write one Foxglove-ready MCAP file (-o)"
+    )
+    s.add_argument("-o", "--output", metavar="OUT", help="the file of --foxglove (.mcap)")
+    s.add_argument("--progress", action="store_true", help="show progress even if not a tty")
+    add_selection_options(s)
     s.set_defaults(fn=cmd_export)
 
     s = _parser(
@@ -219,8 +294,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "recorded. Connects as a Zenoh client to --connect (a running router). A progress "
         "line goes to stderr when it is a terminal (or with --progress), a summary line to "
         "stdout. Ctrl-C stops the replay cleanly.\n\nExit 0 when done, 130 on Ctrl-C, 2 for "
-        "a bad file or option, a --topics glob matching no channel, or no router at "
-        "--connect.",
+        "a bad file or option, a selection that leaves no channel or no message, or no "
+        "router at --connect.",
         epilog="exit codes: 0 done, 130 interrupted, 2 bad input",
     )
     s.add_argument("file", metavar="FILE", help=file_help)
@@ -233,12 +308,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="time scale: 1 = physical time (default), 2 = twice as fast, 0.5 = half speed",
     )
     speed.add_argument("--max", action="store_true", help="as fast as possible (no pacing)")
-    s.add_argument("--loop", action="store_true", help="start again at the end, until Ctrl-C")
     s.add_argument(
-        "--topics",
-        metavar="GLOB",
-        help="only keys matching GLOB (fnmatch on the whole key; comma-separated globs), "
-        "e.g. 'hand/*/finger/*/encoder,hand/*/truth'",
+        "--loop", action="store_true", help="start again at the end (of --end), until Ctrl-C"
     )
     s.add_argument("--hand-id", metavar="NEW", help="publish under hand NEW (hand/NEW/...) instead")
     s.add_argument(
@@ -248,6 +319,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         help="Zenoh router endpoint (default tcp/127.0.0.1:7447)",
     )
     s.add_argument("--progress", action="store_true", help="show progress even if not a tty")
+    add_selection_options(s)
     s.set_defaults(fn=cmd_replay)
 
     s = _parser(

@@ -104,7 +104,7 @@ def check_output(out: str | os.PathLike[str]) -> Path:
 def _collect(rec: Recording) -> _Series:
     s = _Series()
     for key, log_ns, msg in rec.decoded():
-        t = log_ns / 1e9
+        t = rec.session_s(log_ns)
         try:
             keys.split(key)
         except ProtoError:
@@ -307,7 +307,17 @@ def plot(
     """
     panels = parse_what(what)
     dst = check_output(out)
-    rec = open_recording(path)
+    fig, panels = figure(open_recording(path), panels)
+    try:
+        fig.savefig(dst, dpi=dpi)
+    except OSError as e:
+        raise RecordingError(f"cannot write {dst}: {e}") from None
+    return dst, panels
+
+
+def figure(rec: Recording, panels: list[str] | None = None):
+    """The matplotlib Figure of ``panels`` (default: all with data) and the panels drawn;
+    the control panels share one x axis of session time spanning the recording."""
     s = _collect(rec)
     if panels is None:
         panels = [p for p in PANELS if s.has(p)]
@@ -345,9 +355,10 @@ def plot(
         if p != "timing":
             control_axes.extend(group)
     for k, ax in enumerate(control_axes):
-        ax.set_xlabel("control time (s)")
+        ax.set_xlabel("control time (s)" if rec.lockstep else "time since session start (s)")
         _events(ax, s, label=k == 0)
-        ax.set_xlim(rec.start_ns / 1e9, max(rec.end_ns / 1e9, rec.start_ns / 1e9 + 1e-3))
+        first, last = rec.session_s(rec.start_ns), rec.session_s(rec.end_ns)
+        ax.set_xlim(first, max(last, first + 1e-3))
     if len(control_axes) > 1:
         for ax in control_axes[1:]:
             ax.sharex(control_axes[0])
@@ -366,8 +377,4 @@ def plot(
         verdict = "PASSED" if outcome.get("passed") else "FAILED"
         title += f"\nverdict: {verdict} — {outcome.get('reason', '')}"
     fig.suptitle(title, fontsize=12, fontweight="bold")
-    try:
-        fig.savefig(dst, dpi=dpi)
-    except OSError as e:
-        raise RecordingError(f"cannot write {dst}: {e}") from None
-    return dst, panels
+    return fig, panels

@@ -124,7 +124,7 @@ class OlderSchema(RecordingError):
 
 
 class Recording:
-    """A complete qddhand recording (times in ns: log time = control time ``t_ns``)."""
+    """A complete qddhand recording (times in ns; log time: recorder.timebase)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
@@ -157,10 +157,26 @@ class Recording:
         self.chunk_count: int = stats.chunk_count
         self.start_ns: int = stats.message_start_time if stats.message_count else 0
         self.end_ns: int = stats.message_end_time if stats.message_count else 0
+        base = self.session.get("time_base") or {}
+        #: Log time of the session's start (recorder.timebase): 0 in lockstep; a realtime
+        #: file written before the time base was recorded starts at its first message.
+        self.origin_ns: int = base.get("origin_log_ns", 0 if self.lockstep else self.start_ns)
 
     @property
     def duration_ns(self) -> int:
         return self.end_ns - self.start_ns
+
+    @property
+    def lockstep(self) -> bool:
+        return self.session.get("clock", "lockstep") == "lockstep"
+
+    def session_s(self, log_ns: int) -> float:
+        """Seconds since the session's start of a log time (control time in lockstep)."""
+        return (log_ns - self.origin_ns) / 1e9
+
+    def log_ns(self, session_s: float) -> int:
+        """Inverse of :meth:`session_s`."""
+        return self.origin_ns + round(session_s * 1e9)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -176,23 +192,35 @@ class Recording:
         return self.metadata.get(fmt.OUTCOME) or None
 
     def messages(
-        self, topics: Iterable[str] | None = None
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
     ) -> Iterator[tuple[str, int, int, bytes]]:
         """(key, log_time_ns, publish_time_ns, payload) in log-time order (default: every
-        channel read, the skipped ones left out)."""
+        channel read, the skipped ones left out), log time in [``start_ns``, ``end_ns``)."""
         wanted = list(self.channels if topics is None else topics)
         with open(self.path, "rb") as f:
             try:
-                for _, ch, msg in make_reader(f).iter_messages(wanted, log_time_order=True):
+                for _, ch, msg in make_reader(f).iter_messages(
+                    wanted, starting_at=start_ns, ending_before=end_ns, log_time_order=True
+                ):
                     yield ch.topic, msg.log_time, msg.publish_time, msg.data
             except (McapError, ValueError, struct.error) as e:
                 raise RecordingError(
                     f"{self.path}: corrupt data ({type(e).__name__}: {e})"
                 ) from None
 
-    def decoded(self, topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
+    def decoded(
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[tuple[str, int, Any]]:
         """(key, log_time_ns, message) with the validating decoder; RecordingError if invalid."""
-        for key, log_ns, _, data in self.messages(topics):
+        for key, log_ns, _, data in self.messages(topics, start_ns=start_ns, end_ns=end_ns):
             try:
                 yield key, log_ns, self.channels[key].msg_type.decode(data)
             except ProtoError as e:

@@ -14,25 +14,24 @@ Ctrl-C: a zenoh-python process that exits with a session open hangs (docs/design
 from __future__ import annotations
 
 import dataclasses
-import fnmatch
 import json
 import math
 import os
 import sys
 import time
-from collections.abc import Sequence
 from importlib import resources
 from typing import TextIO
 
 from proto import keys
 from proto.errors import ProtoError
+from recorder import progress as prog
 from recorder.errors import RecordingError
-from recorder.reader import Recording, open_recording
+from recorder.reader import open_recording
+from recorder.selection import Selection, span_ns
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 #: Gap between the last message of one pass and the first of the next when looping.
 LOOP_GAP_NS = 1_000_000
-_PROGRESS_PERIOD_S = 0.2
 #: Wait after the last put before closing: ``session.close()`` discards what is still in
 #: the transmission queue (measured here: with --max the tail of a replay, sometimes all of
 #: it, was lost without this), and zenoh-python has no flush.
@@ -60,32 +59,6 @@ class ReplayResult:
         )
 
 
-def parse_topics(spec: str | Sequence[str] | None) -> list[str] | None:
-    """``"a/*,b/**"`` or a list of globs -> the globs; None = every topic."""
-    if spec is None:
-        return None
-    parts = spec.split(",") if isinstance(spec, str) else [p for s in spec for p in s.split(",")]
-    globs = [p.strip() for p in parts if p.strip()]
-    if not globs:
-        raise RecordingError(f"--topics {spec!r}: give at least one glob, e.g. 'hand/*/finger/**'")
-    return globs
-
-
-def select_topics(rec: Recording, globs: Sequence[str] | None) -> list[str]:
-    """The recorded keys matching any of ``globs`` (fnmatch on the key); none is an error."""
-    wanted = [k for k in rec.channels if "/alive/" not in k]
-    if globs is not None:
-        wanted = [k for k in wanted if any(fnmatch.fnmatchcase(k, g) for g in globs)]
-        if not wanted:
-            known = ", ".join(sorted(rec.channels)) or "(none)"
-            raise RecordingError(
-                f"--topics {','.join(globs)!r} matches no channel of {rec.path} (channels: {known})"
-            )
-    if not wanted:
-        raise RecordingError(f"{rec.path} has no channel to replay")
-    return wanted
-
-
 def zenoh_config(connect: str, timeout_s: float = 5.0):
     """The client session config of the services (services/zenoh/client.json5)."""
     import zenoh
@@ -105,33 +78,9 @@ def _check_endpoint(connect: str) -> str:
     return connect
 
 
-class _Progress:
-    """A ``\\r`` status line on a stream: percent of the pass, messages, elapsed."""
-
-    def __init__(self, stream: TextIO | None, total: int) -> None:
-        self.stream = stream
-        self.total = max(total, 1)
-        self.last = 0.0
-        self.width = 0
-
-    def update(self, done_in_pass: int, messages: int, passes: int, elapsed: float, force=False):
-        if self.stream is None:
-            return
-        now = time.monotonic()
-        if not force and now - self.last < _PROGRESS_PERIOD_S:
-            return
-        self.last = now
-        pct = 100.0 * done_in_pass / self.total
-        loop = f"  pass {passes + 1}" if passes else ""
-        line = f"replay {pct:5.1f}%  {messages} msgs  {elapsed:6.1f} s{loop}"
-        self.width = max(self.width, len(line))
-        self.stream.write("\r" + line.ljust(self.width))
-        self.stream.flush()
-
-    def end(self) -> None:
-        if self.stream is not None and self.width:
-            self.stream.write("\n")
-            self.stream.flush()
+def _detail(res: ReplayResult, elapsed_s: float) -> str:
+    loop = f"  pass {res.passes + 1}" if res.passes else ""
+    return f"{res.messages} msgs  {elapsed_s:6.1f} s{loop}"
 
 
 def replay(
@@ -139,7 +88,7 @@ def replay(
     *,
     rate: float | None = 1.0,
     loop: bool = False,
-    topics: str | Sequence[str] | None = None,
+    selection: Selection | None = None,
     hand_id: str | None = None,
     connect: str = DEFAULT_CONNECT,
     progress: bool | None = None,
@@ -151,9 +100,11 @@ def replay(
     """Republish ``path`` (see the module docstring); returns what was published.
 
     ``rate``: time scale (2.0 = twice as fast), None = as fast as possible. ``loop``:
-    start again at the end until Ctrl-C (or ``max_passes``). ``progress``: None = only if
-    ``stream`` (default stderr) is a terminal. Ctrl-C ends the replay cleanly with
-    ``interrupted=True``. Every bad input raises RecordingError before anything is sent.
+    start again at the end until Ctrl-C (or ``max_passes``). ``selection``: the keys and
+    the time window to replay (default: every key, the whole file; a loop repeats the
+    window). ``progress``: None = only if ``stream`` (default stderr) is a terminal. Ctrl-C
+    ends the replay cleanly with ``interrupted=True``. Every bad input raises
+    RecordingError before anything is sent.
     """
     if rate is not None and not (
         isinstance(rate, int | float) and math.isfinite(rate) and rate > 0
@@ -167,15 +118,14 @@ def replay(
         except ProtoError as e:
             raise RecordingError(f"--hand-id: {e}") from None
     _check_endpoint(connect)
-    globs = parse_topics(topics)
+    selection = selection or Selection()
     rec = open_recording(path)
-    wanted = select_topics(rec, globs)
+    wanted = selection.topics(rec)
+    start_ns, end_ns = selection.window_ns(rec)
     out_key = {k: keys.rehome(k, hand_id) if hand_id else k for k in wanted}
-    total = sum(rec.channels[k].count for k in wanted)
+    span0_ns, span_len_ns = span_ns(rec, start_ns, end_ns)
     stream = sys.stderr if stream is None else stream
-    if progress is None:
-        progress = bool(getattr(stream, "isatty", lambda: False)())
-    bar = _Progress(stream if progress else None, total)
+    bar = prog.Progress(stream if prog.wanted(progress, stream) else None, "replay")
     res = ReplayResult(path=str(rec.path), keys=sorted(set(out_key.values())))
 
     import zenoh
@@ -202,7 +152,7 @@ def replay(
             first_ns: int | None = None
             last_ns = 0
             done = 0
-            for key, log_ns, _, data in rec.messages(wanted):
+            for key, log_ns, _, data in rec.messages(wanted, start_ns=start_ns, end_ns=end_ns):
                 if first_ns is None:
                     first_ns = log_ns
                 last_ns = log_ns
@@ -214,12 +164,15 @@ def replay(
                 pubs[key](data)
                 done += 1
                 res.messages += 1
-                bar.update(done, res.messages, res.passes, time.monotonic() - t0)
+                frac = (log_ns - span0_ns) / span_len_ns
+                bar.update(frac, _detail(res, time.monotonic() - t0))
             res.passes += 1
             if done == 0 or not loop or (max_passes is not None and res.passes >= max_passes):
                 break
             offset_ns += last_ns - (first_ns or 0) + LOOP_GAP_NS
-        bar.update(total, res.messages, res.passes - 1, time.monotonic() - t0, force=True)
+        res.passes -= 1  # the line shows the pass it finished
+        bar.update(1.0, _detail(res, time.monotonic() - t0), force=True)
+        res.passes += 1
         res.elapsed_s = time.monotonic() - t0
         time.sleep(linger_s)  # let the transmission queue drain (see LINGER_S)
     except KeyboardInterrupt:

@@ -11,13 +11,17 @@ controller version or new gains are tested against an old recording.
 At every impedance tick k (``k % impedance_every == 0``) the recorded encoder reading of
 tick k of every finger goes into ``Coordinator.step(k, encoders)``; its commands are
 compared with the recorded command(k) of each finger and motor. The first tick where
-``|resim - recorded| > tolerance`` is the first divergence. Control requests made live
-during the session (queries) are not recorded, so a session that was steered live diverges
-from the tick of the first change on.
+``|resim - recorded| > tolerance`` is the first divergence. In a realtime session each loop
+counts its own ticks and the coordinator used the newest reading it had received: each
+command(k) is re-run on the newest reading of each finger stamped before it, so arrival
+times (not recorded) make small differences expected; compare with ``--tolerance``.
+Control requests made live during the session (queries) are not recorded, so a session
+that was steered live diverges from the tick of the first change on.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 import os
@@ -199,7 +203,9 @@ def hand_params_of(rec: Recording, notes: list[str] | None = None):
         raise RecordingError(f"{rec.path}: its hand_params metadata is not usable: {e}") from None
 
 
-def _load_scenario(rec: Recording, overrides: Mapping[str, str], notes: list[str]):
+def scenario_of(rec: Recording, overrides: Mapping[str, str], notes: list[str]):
+    """(scenario, where it came from) of the recording's session with ``overrides``: the
+    attached TOML, else the packaged scenario of that name (noted in ``notes``)."""
     from scenarios.errors import ScenarioError
     from scenarios.loader import load_scenario
 
@@ -239,9 +245,23 @@ def _inputs(rec: Recording, fingers: int):
         raise RecordingError(f"{rec.path} has no torque command channel: nothing to compare")
     encoders: dict[int, dict[int, m.EncoderReading]] = {}
     commands: dict[int, dict[int, m.TorqueCommand]] = {}
+    readings: dict[int, list[m.EncoderReading]] = {}
     for key, _, msg in rec.decoded(list(topics)):
         kind, f = topics[key]
-        (encoders if kind == "encoder" else commands).setdefault(msg.tick, {})[f] = msg
+        if kind == "command":
+            commands.setdefault(msg.tick, {})[f] = msg
+        elif rec.lockstep:
+            encoders.setdefault(msg.tick, {})[f] = msg
+        else:
+            readings.setdefault(f, []).append(msg)
+    if not rec.lockstep:  # each loop counts its own ticks: pair by stamp (module docstring)
+        stamps = {f: [r.t_ns for r in rs] for f, rs in readings.items()}
+        for k, cmds in commands.items():
+            t_ns = min(c.t_ns for c in cmds.values())
+            for f, rs in readings.items():
+                i = bisect.bisect_right(stamps[f], t_ns)
+                if i:
+                    encoders.setdefault(k, {})[f] = rs[i - 1]
     return encoders, commands
 
 
@@ -262,7 +282,7 @@ def resim(
     rec = open_recording(path)
     own = session_overrides(rec.session)
     notes: list[str] = []
-    scenario, source = _load_scenario(rec, {**own, **extra}, notes)
+    scenario, source = scenario_of(rec, {**own, **extra}, notes)
     params = hand_params_of(rec, notes)
     try:
         coordinator = Coordinator(params, scenario.task, scenario.dt_s)

@@ -5,7 +5,9 @@ message: docs/design.md §9); the liveliness token is declared after it, so phys
 waits for the recorder) starts only once the recorder is subscribed. The file is flushed
 every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
 ``DRAIN_S``) or when every watched service seen alive is gone and the verdict arrived (or
-``GRACE_S`` after they are all gone). Publishes nothing but its health and token.
+``GRACE_S`` after they are all gone). Log time follows the session's time base
+(recorder.timebase: control time in lockstep, wall epoch ns in realtime); a stamp outside
+the session is refused like a malformed message. Publishes nothing but its health and token.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from proto import messages as m
 from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
+from recorder.timebase import TimeBase
 from recorder.writer import SessionWriter
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ServiceError
@@ -73,6 +76,13 @@ def session_records(cfg: ServiceConfig, scenario: Scenario) -> dict[str, dict]:
     }
 
 
+def time_base(cfg: ServiceConfig, scenario: Scenario) -> TimeBase:
+    """Lockstep: control time up to the scenario's end; realtime: this moment as the start."""
+    if cfg.clock == "realtime":
+        return TimeBase.realtime()
+    return TimeBase.lockstep(scenario.duration_s)
+
+
 def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes]]:
     """The scenario TOML and the hand parameter file (if any), by file name."""
     files = [Path(scenario.source)] + ([Path(cfg.params)] if cfg.params else [])
@@ -89,7 +99,12 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(QUEUE)
     )
     try:
-        writer = SessionWriter(path, session_records(cfg, scenario), attachments(cfg, scenario))
+        writer = SessionWriter(
+            path,
+            session_records(cfg, scenario),
+            attachments(cfg, scenario),
+            time_base(cfg, scenario),
+        )
     except RecordingError as e:
         raise ServiceError(str(e)) from None
     log.info("recording", path=str(path))

@@ -9,6 +9,7 @@ import csv
 import hashlib
 import os
 import struct
+import time
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +17,11 @@ import msgpack
 
 from proto import keys
 from proto import messages as m
+from recorder import format as fmt
 from recorder.errors import RecordingError
 from recorder.reader import Recording, open_recording
 from recorder.salvage import recover
+from recorder.selection import Selection
 
 __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
 
@@ -26,13 +29,20 @@ __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "reco
 def info(path: str | os.PathLike[str]) -> str:
     """Human-readable summary: duration, session, outcome and channels with counts and rates."""
     rec = open_recording(path)
-    dur_s = rec.duration_ns / 1e9
     s = rec.session
+    spans = {k: _span(rec, k) for k in rec.channels}
+    run = spans.get(keys.truth(s.get("hand_id", ""))) if "hand_id" in s else None
+    if run is None:
+        run_s, what = rec.duration_ns / 1e9, "the whole recording"
+    else:
+        run_s, what = run[0], f"ground truth {run[1]:.3f} .. {run[2]:.3f} s"
     size_mib = rec.path.stat().st_size / 2**20
+    since = "control time" if rec.lockstep else f"since {_utc(rec.origin_ns)}"
     lines = [
         f"recording  {rec.path} ({size_mib:.2f} MiB)",
-        f"duration   {dur_s:.3f} s control time ({rec.start_ns / 1e9:.3f} .. "
-        f"{rec.end_ns / 1e9:.3f} s), {rec.message_count} messages, {rec.chunk_count} chunks",
+        f"duration   {run_s:.3f} s ({what}); the file spans {rec.session_s(rec.start_ns):.3f} "
+        f".. {rec.session_s(rec.end_ns):.3f} s session time ({since}), "
+        f"{rec.message_count} messages, {rec.chunk_count} chunks",
         "session    "
         + " ".join(
             f"{k}={s.get(k)}"
@@ -47,12 +57,28 @@ def info(path: str | os.PathLike[str]) -> str:
     lines.append("channels")
     width = max((len(k) for k in rec.channels), default=10)
     for key, ch in rec.channels.items():
+        dur_s = spans[key][0] if spans[key] else rec.duration_ns / 1e9
         rate = f"{ch.count / dur_s:10.1f} Hz" if dur_s > 0 else "         - Hz"
         lines.append(f"  {key:<{width}}  {ch.schema_name:<20} {ch.count:>9}  {rate}")
     lines += [f"  {why}" for why in rec.skipped]
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))
     return "\n".join(lines)
+
+
+def _span(rec: Recording, key: str) -> tuple[float, float, float] | None:
+    """(duration s, first s, last s) of a stream from the recorder's receive stats: a stream
+    of n messages over first .. last covers n periods, (last - first) * n / (n - 1); None
+    for fewer than two messages or a file without per-stream log times."""
+    st = (rec.metadata.get(fmt.RECEIVE_STATS) or {}).get(key) or {}
+    first, last, n = st.get("first_log_ns"), st.get("last_log_ns"), st.get("count", 0)
+    if first is None or last is None or n < 2 or last <= first:
+        return None
+    return (last - first) / 1e9 * n / (n - 1), rec.session_s(first), rec.session_s(last)
+
+
+def _utc(wall_ns: int) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(wall_ns / 1e9))
 
 
 def _outcome_line(outcome: dict[str, Any] | None) -> str:
@@ -117,13 +143,23 @@ def csv_name(key: str) -> str:
     return keys.split(key)[1].replace("/", "_") + ".csv"
 
 
-def export_csv(path: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> list[Path]:
-    """One CSV per channel in ``out_dir`` (decoded and validated); columns are the flattened
-    fields in first-seen order (variable-length fields leave cells empty). Returns the files."""
+def export_csv(
+    path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    selection: Selection | None = None,
+) -> list[Path]:
+    """One CSV per selected channel in ``out_dir`` (decoded and validated); columns are the
+    flattened fields in first-seen order (variable-length fields leave cells empty), then
+    ``session_s`` (session time, recorder.selection). Returns the files."""
     rec: Recording = open_recording(path)
-    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in rec.channels}
-    for key, _, msg in rec.decoded():
-        rows[key].append(flatten(msg.to_dict()))
+    selection = selection or Selection()
+    topics = selection.topics(rec)
+    start_ns, end_ns = selection.window_ns(rec)
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in topics}
+    for key, log_ns, msg in rec.decoded(topics, start_ns=start_ns, end_ns=end_ns):
+        row = flatten(msg.to_dict())
+        row["session_s"] = f"{rec.session_s(log_ns):.9f}"
+        rows[key].append(row)
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

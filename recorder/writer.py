@@ -24,6 +24,7 @@ from proto import keys
 from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
+from recorder.timebase import TimeBase
 
 CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
 PACKAGES = ("qddhand", "eclipse-zenoh", "mcap", "pybullet", "numpy", "msgpack")
@@ -105,18 +106,21 @@ class ChannelStats:
     """Receive statistics of one key (wall ns); written as the ``receive_stats`` record.
 
     ``count`` recorded messages, ``rejected`` payloads skipped (not msgpack, no valid
-    ``t_ns``, wrong schema version, too large, or a key outside the contract),
-    ``first/last_receive_wall_ns``, ``max_latency_ns`` = max(receive - publish) over the
+    ``t_ns``, a stamp outside the session's time base, wrong schema version, too large, or a
+    key outside the contract), ``first/last_receive_wall_ns``, ``first/last_log_ns`` (the
+    stream's span on the recording's timeline), ``max_latency_ns`` = max(receive - publish) over the
     messages whose publish time came from the sender (None when none did).
     """
 
-    __slots__ = ("count", "first_rx", "last_rx", "max_latency", "rejected")
+    __slots__ = ("count", "first_log", "first_rx", "last_log", "last_rx", "max_latency", "rejected")
 
     def __init__(self) -> None:
         self.count = 0
         self.rejected = 0
         self.first_rx: int | None = None
         self.last_rx: int | None = None
+        self.first_log: int | None = None
+        self.last_log: int | None = None
         self.max_latency: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
@@ -125,6 +129,8 @@ class ChannelStats:
             "rejected": self.rejected,
             "first_receive_wall_ns": self.first_rx,
             "last_receive_wall_ns": self.last_rx,
+            "first_log_ns": self.first_log,
+            "last_log_ns": self.last_log,
             "max_latency_ns": self.max_latency,
         }
 
@@ -133,7 +139,9 @@ class SessionWriter:
     """The recording of one session: metadata and attachments first, messages, outcome last.
 
     ``metadata`` maps record names to JSON-able dicts (e.g. ``session``, ``hand_params``);
-    the ``session`` record is completed with package versions, git revision and start time.
+    the ``session`` record is completed with package versions, git revision, start time and
+    ``time_base``. ``time_base`` turns ``t_ns`` into log time and admits stamps
+    (recorder.timebase); None: log time = ``t_ns``, every stamp admitted (synthetic files).
     """
 
     def __init__(
@@ -141,7 +149,9 @@ class SessionWriter:
         path: str | os.PathLike[str],
         metadata: dict[str, dict],
         attachments: list[tuple[str, bytes]] = (),  # type: ignore[assignment]
+        time_base: TimeBase | None = None,
     ) -> None:
+        self.time_base = time_base
         self.out = McapOut(path)
         self.path = self.out.path
         self.stats: dict[str, ChannelStats] = {}
@@ -150,6 +160,8 @@ class SessionWriter:
         self.last_t_ns = 0
         self.finished = False
         session = {**metadata.get(fmt.SESSION, {}), **environment()}
+        if time_base is not None:
+            session["time_base"] = time_base.to_dict()
         self.out.metadata(fmt.SESSION, session)
         for name, d in metadata.items():
             if name != fmt.SESSION:
@@ -197,8 +209,10 @@ class SessionWriter:
         st = self._stats(key)
         st.count += 1
         if st.first_rx is None:
-            st.first_rx = rx
+            st.first_rx, st.first_log, st.last_log = rx, log_time_ns, log_time_ns
         st.last_rx = rx
+        st.first_log = min(st.first_log, log_time_ns)
+        st.last_log = max(st.last_log, log_time_ns)
         if sender_time and (st.max_latency is None or rx - publish_time_ns > st.max_latency):
             st.max_latency = rx - publish_time_ns
 
@@ -218,6 +232,13 @@ class SessionWriter:
             self._stats(key).rejected += 1
             return str(e)
         t_ns = msg.t_ns
+        log_ns = t_ns
+        if (base := self.time_base) is not None:
+            why = base.admit(t_ns, time.monotonic_ns())
+            if why:
+                self._stats(key).rejected += 1
+                return why
+            log_ns = base.log_ns(t_ns)
         if t_ns > self.last_t_ns:
             self.last_t_ns = t_ns
             self.last_tick = msg.tick
@@ -226,7 +247,7 @@ class SessionWriter:
             wall = getattr(msg, "wall_ns", None)
             sender = wall is not None
             publish_ns = wall if sender else receive_ns
-        self.write(key, payload, t_ns, publish_ns, receive_ns=receive_ns, sender_time=sender)
+        self.write(key, payload, log_ns, publish_ns, receive_ns=receive_ns, sender_time=sender)
         return ""
 
     def flush(self) -> None:

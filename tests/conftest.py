@@ -7,14 +7,12 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import subprocess
-import sys
 import time
 import uuid
 from pathlib import Path
 
 import pytest
-from helpers import REPO, cmdline, processes_with_env
+from helpers import cmdline, processes_with_env, recorded_run
 
 from qddhand.launcher import free_port
 
@@ -42,28 +40,7 @@ def port() -> int:
 @pytest.fixture(scope="session")
 def press_recording(tmp_path_factory) -> Path:
     """A real recording of the press scenario, made once per test worker."""
-    d = tmp_path_factory.mktemp("press")
-    path = d / "press.mcap"
-    r = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "qddhand",
-            "run",
-            "press",
-            "--record-path",
-            str(path),
-            "--log-dir",
-            str(d / "logs"),
-        ],
-        check=False,
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=180,
-    )
-    assert r.returncode == 0, r.stdout + r.stderr
-    return path
+    return recorded_run("press", tmp_path_factory.mktemp("press"))
 
 
 @pytest.fixture(scope="session")

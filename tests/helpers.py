@@ -12,11 +12,13 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import zenoh
 
 from proto import messages as m
 from qddhand.launcher import RunOptions, free_port, run
+from services.shell.node import Tick
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -185,6 +187,23 @@ def run_scenario(
     return res
 
 
+def recorded_run(scenario: str, d: Path, *args: str) -> Path:
+    """``qddhand run SCENARIO ARGS`` in a subprocess (it must pass), recorded to
+    ``d/SCENARIO.mcap`` with its logs in ``d/logs``; the recording."""
+    path = d / f"{scenario}.mcap"
+    argv = ["run", scenario, *args, "--record-path", str(path), "--log-dir", str(d / "logs")]
+    r = subprocess.run(
+        [sys.executable, "-m", "qddhand", *argv],
+        check=False,
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    return path
+
+
 def run_cli(argv):
     """Run one of the recording subcommands (recorder.cli) in-process; its exit code."""
     import argparse
@@ -261,4 +280,53 @@ def board_reading(
         winding_temp_c=(25.0, 25.0),
         status=0,
         applied_torque_nm=applied_torque_nm,
+    )
+
+
+class RecordedPublisher:
+    """A publisher stand-in that keeps what is put on it (``sent``)."""
+
+    def __init__(self, key: str) -> None:
+        self.key, self.sent = key, []
+
+    def put(self, msg) -> None:
+        self.sent.append(msg)
+
+
+class RecordingBus:
+    """What a node's constructor and step use of the bus, without Zenoh: publishers that
+    record (``pubs[key].sent``), a queryable with nothing pending, refusals counted in
+    ``rejected`` (``reasons``). ``cfg``: hand ``hn``, realtime, plus ``cfg_extra``."""
+
+    def __init__(self, name: str, **cfg_extra) -> None:
+        self.name = name
+        self.cfg = SimpleNamespace(hand_id="hn", clock="realtime", **cfg_extra)
+        self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
+        self.pubs: dict[str, RecordedPublisher] = {}
+        self.rejected = 0
+        self.reasons: list[str] = []
+
+    def publisher(self, key: str) -> RecordedPublisher:
+        return self.pubs.setdefault(key, RecordedPublisher(key))
+
+    def queryable(self, key: str):
+        return SimpleNamespace(key=key, drain=list)
+
+    def reject(self, key: str, err: Exception) -> None:
+        self.rejected += 1
+        self.reasons.append(str(err))
+
+
+def node_tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received_s=None, **kw):
+    """A realtime Tick for stepping ``node`` by hand at ``now_s`` (stamped on it)."""
+    received = {i.name: [received_s or now_s] * len(i.fingers) for i in node.inputs}
+    return Tick(
+        k=k,
+        t_ns=round(now_s * 1e9),
+        t_next_ns=round(now_s * 1e9),
+        now_s=now_s,
+        fresh=fresh,
+        latest=latest,
+        received_s=received,
+        **kw,
     )

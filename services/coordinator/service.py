@@ -88,8 +88,9 @@ class CoordinatorNode(Node):
     def _faults(self, tick: Tick) -> list[str]:
         """Why the task must stop: a finger's foc vanished, no new reading of it came in for
         ``stale_s`` of this loop's own running time (a stall of the machine is not a silent
-        board: :class:`~services.shell.pacer.ScheduledClock`), or its newest reading is
-        stamped more than ``BACKLOG_STALE`` x ``stale_s`` ago (a backlogged link)."""
+        board: :class:`~services.shell.pacer.ScheduledClock`), its newest reading is
+        stamped more than ``BACKLOG_STALE`` x ``stale_s`` ago (a backlogged link), or it
+        says its bridge has no board (``LINK_DOWN``: the serial line lost or re-configuring)."""
         why = []
         latest, got = tick.latest["encoder"], tick.received_s["encoder"]
         for foc, e, got_s in zip(self.focs, latest, got, strict=True):
@@ -100,6 +101,8 @@ class CoordinatorNode(Node):
                 why.append(f"{foc}: no new reading for {(tick.now_s - got_s) * 1e3:.0f} ms")
             elif age_s > BACKLOG_STALE * self.stale_s:
                 why.append(f"{foc} readings {age_s * 1e3:.0f} ms old")
+            elif e.status & m.Status.LINK_DOWN:
+                why.append(f"{foc}: no board on its serial line")
         return why
 
     def step(self, tick: Tick) -> str:

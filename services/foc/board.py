@@ -22,6 +22,16 @@ from proto import messages as m
 VELOCITY_TF_S = 0.001
 
 
+def limited(torque_nm: float, limit_nm: float, derate: float) -> tuple[float, int]:
+    """A torque command within the limit derated by ``derate`` (1: cool), and the status
+    bits that earns (``CMD_CLAMPED``, and ``DERATED`` when the derated limit clamped it)."""
+    lim = limit_nm * derate
+    if abs(torque_nm) <= lim:
+        return torque_nm, 0
+    bits = m.Status.CMD_CLAMPED | (m.Status.DERATED if lim < limit_nm else 0)
+    return math.copysign(lim, torque_nm), int(bits)
+
+
 class FocBoard:
     """Two motors of finger ``finger``; every method takes time as an argument."""
 
@@ -76,13 +86,8 @@ class FocBoard:
 
     def _apply(self) -> None:
         for i, (d, t) in enumerate(zip(self.drives, self.thermal, strict=True)):
-            lim = self.torque_limit_nm * t.derate()
-            cmd = self.torque_cmd[i]
-            if abs(cmd) > lim:
-                cmd = math.copysign(lim, cmd)
-                self.status |= m.Status.CMD_CLAMPED
-                if lim < self.torque_limit_nm:
-                    self.status |= m.Status.DERATED
+            cmd, bits = limited(self.torque_cmd[i], self.torque_limit_nm, t.derate())
+            self.status |= bits
             d.set_torque(cmd)
 
     def refuse(self) -> None:

@@ -5,11 +5,15 @@ impedance tick), sample the encoders at k from rotor(k), run the electrical sub-
 [k, k+1), publish encoder(k): the reading and the torque applied over the tick, one
 message for physics and (lockstep: at impedance ticks; the others on ``encoder/between``)
 the coordinator (docs/design.md §2, §3). Realtime adds the command watchdog (§8).
+With ``--serial PORT`` the service is instead the bridge to a board on a serial line
+(:mod:`services.foc.bridge`); the parts here are shared with it and with the emulated board
+(:mod:`services.foc.emulator`).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 
 from proto import keys
 from proto import messages as m
@@ -21,6 +25,113 @@ from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input, Node, Tick
 from services.shell.params import hand_params
+
+
+def command_input(hand_id: str, finger: int, on_refuse, **kw) -> Input:
+    """The coordinator's torque commands to this finger (``kw``: lockstep timing)."""
+    return Input(
+        "command",
+        keys.command(hand_id, finger),
+        m.TorqueCommand,
+        (finger,),
+        {finger: "coordinator"},
+        on_refuse=on_refuse,
+        **kw,
+    )
+
+
+def rotor_input(hand_id: str, finger: int) -> Input:
+    """The rotor state physics publishes (hand-level: this board reads its finger's row)."""
+    return Input(
+        "rotor",
+        keys.rotor(hand_id),
+        m.RotorState,
+        (finger,),
+        {finger: "physics"},
+        after_barrier=True,
+        hand_level=True,
+    )
+
+
+class CommandGate:
+    """The command side of a board's safety chain (docs/design.md §8), for a node that
+    admitted ``commands`` this step: each goes to ``apply`` unless the gate is latched.
+    ``watchdog_s`` (realtime; None: never) without one latches it with zero torque and a
+    ``watchdog`` event; only a command with ``arm`` unlatches it (a ``rearmed`` event). A
+    bridge latches it itself too (:data:`DISARMED`: its board not armed yet, lost or reset)."""
+
+    WATCHDOG, DISARMED = "watchdog", "disarmed"
+
+    def __init__(
+        self, name: str, finger: int, watchdog_s: float | None, events: EventPort, latched=""
+    ) -> None:
+        self.name, self.finger, self.watchdog_s, self.events = name, finger, watchdog_s, events
+        self.latched = latched  # '' (commands apply), WATCHDOG or DISARMED
+        self.last_cmd_s: float | None = None
+        self.cmd_t_ns = 0
+
+    def take(
+        self,
+        tick: Tick,
+        commands: Iterable[m.TorqueCommand],
+        apply: Callable[[tuple[float, float]], None],
+    ) -> None:
+        """Apply the commands received, then the watchdog."""
+        for c in commands:
+            if self.latched and not c.arm:
+                continue  # latched: only an explicit re-arm clears it
+            if self.latched:
+                what = "watchdog re-armed" if self.latched == self.WATCHDOG else "motors armed"
+                self.latched = ""
+                why = f"{self.name}: {what} by the coordinator"
+                self.events.warn(tick, m.EventKind.REARMED, self.finger, why)
+            apply(c.torque_nm)
+            self.last_cmd_s, self.cmd_t_ns = tick.now_s, c.t_ns
+        w = self.watchdog_s
+        late = self.last_cmd_s is not None and tick.now_s - self.last_cmd_s > (w or math.inf)
+        if late and not self.latched:
+            self.latched = self.WATCHDOG
+            apply((0.0, 0.0))
+            why = f"{self.name}: no command for {w * 1e3:.0f} ms, zero torque"
+            self.events.warn(tick, m.EventKind.WATCHDOG, self.finger, why)
+        if not self.latched and self.last_cmd_s is not None:
+            tick.used(self.cmd_t_ns)
+
+    @property
+    def status(self) -> int:
+        """The reading's status bit of the latch (0 when commands apply)."""
+        if not self.latched:
+            return 0
+        return int(m.Status.WATCHDOG if self.latched == self.WATCHDOG else m.Status.DISARMED)
+
+
+class RotorSide:
+    """A board's physics-facing half: from rotor(k), sample the encoders at k, run the
+    electrical sub-steps over [k, k+1) and publish the reading of k with the torque applied
+    over the tick on ``report`` (lockstep: the ticks between impedance ticks on
+    ``between``)."""
+
+    def __init__(
+        self, board: FocBoard, scenario: Scenario, report: Publisher, between: Publisher
+    ) -> None:
+        self.board, self.dt_s, self.every = board, scenario.dt_s, scenario.impedance_every
+        self.report, self.between = report, between
+        self.published = 0  # lockstep: the tick; realtime: ticks since physics' first state
+
+    def step(self, tick: Tick) -> m.EncoderReading | None:
+        """The reading published this step (None before physics' first rotor state)."""
+        rotor = tick.one("rotor")
+        if rotor is None:  # realtime: none before physics' first state
+            return None
+        k, f = self.published, self.board.finger
+        angle, velocity = rotor.angle_rad[f], rotor.velocity_rad_s[f]
+        self.board.read_encoders(angle, self.dt_s)
+        measured = self.board.measurement()  # what the board measured at k
+        torques = self.board.run_tick(angle, velocity, self.dt_s)
+        reading = self.board.reading(k, tick.t_ns, torques, measured)
+        (self.report if k % self.every == 0 else self.between).put(reading)
+        self.published += 1
+        return reading
 
 
 class BoardNode(Node):
@@ -43,81 +154,30 @@ class BoardNode(Node):
         watchdog_s: float | None,
     ) -> None:
         f, h = board.finger, bus.cfg.hand_id
-        self.name, self.board, self.dt_s = bus.name, board, scenario.dt_s
-        self.watchdog_s = watchdog_s
+        self.board = board
         self.inputs = (
-            Input(
-                "rotor",
-                keys.rotor(h),
-                m.RotorState,
-                (f,),
-                {f: "physics"},
-                after_barrier=True,
-                hand_level=True,
-            ),
-            Input(
-                "command",
-                keys.command(h, f),
-                m.TorqueCommand,
-                (f,),
-                {f: "coordinator"},
-                lag=1,
-                every=scenario.impedance_every,
-                on_refuse=board.refuse,
-            ),
+            rotor_input(h, f),
+            command_input(h, f, board.refuse, lag=1, every=scenario.impedance_every),
         )
-        self.encoder: Publisher = bus.publisher(keys.encoder(h, f))
+        encoder: Publisher = bus.publisher(keys.encoder(h, f))
         # lockstep: the coordinator reads impedance ticks only; the others go on their own
         # key, which it does not subscribe (docs/design.md §2)
         lockstep = bus.cfg.clock == "lockstep"
-        self.between = bus.publisher(keys.encoder_between(h, f)) if lockstep else self.encoder
-        self.every = scenario.impedance_every
-        self.events = EventPort(bus, log, bus.name)
-        self.last_cmd_s: float | None = None
-        self.cmd_t_ns = 0
-        self.tripped = False
-        self.published = 0
+        between = bus.publisher(keys.encoder_between(h, f)) if lockstep else encoder
+        self.rotor = RotorSide(board, scenario, encoder, between)
+        self.gate = CommandGate(bus.name, f, watchdog_s, EventPort(bus, log, bus.name))
 
-    def _take_commands(self, tick: Tick) -> None:
-        """Apply the commands received, then the watchdog."""
-        foc, f = self.name, self.board.finger
-        for c in tick.fresh.get("command", ()):
-            if self.tripped and not c.arm:
-                continue  # latched: only an explicit re-arm clears the fault
-            if self.tripped:
-                self.tripped = False
-                why = f"{foc}: watchdog re-armed by the coordinator"
-                self.events.warn(tick, m.EventKind.REARMED, f, why)
-            self.board.command(c.torque_nm)
-            self.last_cmd_s, self.cmd_t_ns = tick.now_s, c.t_ns
-        w = self.watchdog_s
-        late = self.last_cmd_s is not None and tick.now_s - self.last_cmd_s > (w or math.inf)
-        if late and not self.tripped:
-            self.tripped = True
-            self.board.command((0.0, 0.0))
-            why = f"{foc}: no command for {w * 1e3:.0f} ms, zero torque"
-            self.events.warn(tick, m.EventKind.WATCHDOG, f, why)
-        if self.tripped:
-            self.board.status |= m.Status.WATCHDOG
-        elif self.last_cmd_s is not None:
-            tick.used(self.cmd_t_ns)
+    @property
+    def tripped(self) -> bool:
+        return bool(self.gate.latched)
 
     def step(self, tick: Tick) -> str:
         if tick.ending:
             return "done"
-        self._take_commands(tick)  # their clamp and the watchdog show in this reading
-        rotor = tick.one("rotor")
-        if rotor is None:  # realtime: none before physics' first state
-            return "fault" if self.tripped else "running"
-        k = self.published
-        f = self.board.finger
-        angle, velocity = rotor.angle_rad[f], rotor.velocity_rad_s[f]
-        self.board.read_encoders(angle, self.dt_s)
-        measured = self.board.measurement()  # what the board measured at k
-        torques = self.board.run_tick(angle, velocity, self.dt_s)
-        pub = self.encoder if k % self.every == 0 else self.between
-        pub.put(self.board.reading(k, tick.t_ns, torques, measured))
-        self.published += 1  # lockstep: the tick; realtime: ticks since physics' first state
+        # their clamp and the watchdog show in this reading
+        self.gate.take(tick, tick.fresh.get("command", ()), self.board.command)
+        self.board.status |= self.gate.status
+        self.rotor.step(tick)
         return "fault" if self.tripped else "running"
 
 

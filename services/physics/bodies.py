@@ -29,13 +29,10 @@ from dataclasses import dataclass
 import pybullet as p
 
 from hand_model.params import FingerParams, HandParams
-from services.physics.world_spec import ObjectSpec
+from hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
+from scenarios.world_spec import ObjectSpec
 
-PALM_THICKNESS_M = 0.020
 PALM_MASS_KG = 1.25  # the paper's hand weight; the palm is kinematic anyway
-LINK_WIDTH_M = 0.018  # along world Y, so planar objects at y = 0 touch the links
-LINK_THICKNESS_M = 0.010  # in the finger plane; thinner than the tip sphere's diameter
-TIP_RADIUS_M = 0.007
 # palm, links and fingertips (silicone-covered tips): PyBullet's default lateral friction,
 # set explicitly; the friction coefficient of a contact is the product of both bodies' values
 HAND_FRICTION = 0.5

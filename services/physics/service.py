@@ -3,6 +3,8 @@
 Start: after the start barrier publish rotor(0). Each step k, from every finger's
 encoder(k) (the board's report, with the torque it applies over the tick): step the world,
 publish rotor(k+1) and truth(k+1) (docs/design.md §3).
+With ``serial_boards`` the reports are the emulated boards' (``finger/N/board``: their
+bridges serve ``encoder`` from the serial line).
 Realtime: the newest torque per finger, held for at most ``watchdog_s`` (not at all once
 its foc has vanished) and then zero, with an event (docs/design.md §8). At the end the
 scenario's success criterion is judged on the ground truth and published as a Verdict.
@@ -17,10 +19,10 @@ from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
+from scenarios.world_spec import WorldSpec, WorldSpecError
 from services.errors import ConfigError
 from services.physics.judges import Judge, make_judge
 from services.physics.world import HandWorld, WorldTruth
-from services.physics.world_spec import WorldSpec, WorldSpecError
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
@@ -50,9 +52,18 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
     )
 
 
+def boards(cfg: ServiceConfig) -> tuple[str, ...]:
+    """Whose reports carry the applied torques: the foc services, or (``serial_boards``)
+    the emulated boards behind their bridges' serial lines."""
+    if cfg.serial_boards:
+        return tuple(keys.board_service(f) for f in range(N_FINGERS))
+    return keys.foc_services(N_FINGERS)
+
+
 def participants(cfg: ServiceConfig) -> list[str]:
     """Who physics waits for before tick 0."""
-    return [*keys.foc_services(N_FINGERS)] + ["coordinator"] + (["recorder"] if cfg.record else [])
+    bridges = list(keys.foc_services(N_FINGERS)) if cfg.serial_boards else []
+    return [*boards(cfg), *bridges, "coordinator"] + (["recorder"] if cfg.record else [])
 
 
 class PhysicsNode(Node):
@@ -71,16 +82,11 @@ class PhysicsNode(Node):
         self.world, self.judge, self.scenario = world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
-        self.focs = keys.foc_services(N_FINGERS)
+        self.focs = boards(bus.cfg)
         fingers = tuple(range(N_FINGERS))
+        key = keys.board_all(h) if bus.cfg.serial_boards else keys.encoder_every_tick_all(h)
         self.inputs = (
-            Input(
-                "encoder",
-                keys.encoder_every_tick_all(h),
-                m.EncoderReading,
-                fingers,
-                dict(enumerate(self.focs)),
-            ),
+            Input("encoder", key, m.EncoderReading, fingers, dict(enumerate(self.focs))),
         )
         self.rotor = bus.publisher(keys.rotor(h))
         self.truth = bus.publisher(keys.truth(h))
@@ -135,8 +141,8 @@ class PhysicsNode(Node):
         return "running"
 
     def finish(self, tick: Tick) -> None:
-        n = self.scenario.n_ticks
-        self.verdict = self.judge.verdict(self.scenario.name, n, n * self.scenario.dt_ns)
+        n = self.scenario.n_ticks  # t_ns: the session's end on its clock (lockstep: n * dt)
+        self.verdict = self.judge.verdict(self.scenario.name, n, tick.t_ns)
         self.verdict_pub.put(self.verdict)
 
 

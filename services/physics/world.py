@@ -42,8 +42,8 @@ import pybullet as p
 from hand_model.maths import Vec3
 from hand_model.params import HandParams
 from hand_model.transmission import Differential
+from scenarios.world_spec import WorldSpec
 from services.physics import bodies
-from services.physics.world_spec import WorldSpec
 
 JOINT_VISCOUS_NMS_PER_RAD = 2e-4
 JOINT_COULOMB_NM = 2e-3

@@ -246,6 +246,7 @@ class Bus:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(name)
+            self._seen.add(name)  # (ended_by: it may be gone before the first call)
             self.lost.discard(name)  # back (e.g. restarted by compose)
         else:
             self.alive.discard(name)

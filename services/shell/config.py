@@ -25,8 +25,10 @@ from services.errors import ConfigError
 ENV_PREFIX = "QDD_"
 CLOCKS = ("lockstep", "realtime")
 MODES = ("auto", "client", "peer")
-#: The loop services, which auto mode runs as peers (direct links) in the open profile.
-PEER_SERVICES = ("physics", "foc", "coordinator", "recorder")
+#: The loop services and the viewer, which auto mode runs as peers (direct links) in the
+#: open profile. A client viewer has the router forward it every stream: measured on a
+#: realtime press, 13% of a core in the router, 0.17 core-s per simulated s more in lockstep.
+PEER_SERVICES = ("physics", "foc", "board", "coordinator", "recorder", "viewer")
 
 
 def _endpoints(s: str) -> tuple[str, ...]:
@@ -80,6 +82,21 @@ def _sets(s: str) -> tuple[str, ...]:
     return items
 
 
+def _port(s: str) -> int:
+    v = int(s)
+    if not 0 <= v <= 65535:
+        raise ValueError("must be a TCP port, 0 to 65535 (0: any free one)")
+    return v
+
+
+def _rate(s: str) -> float:
+    """A rate in Hz, >= 0 (0: unlimited)."""
+    v = float(s)
+    if not 0 <= v < 1e6:
+        raise ValueError("must be >= 0 and finite (0: no limit)")
+    return v
+
+
 def _bool(s: str) -> bool:
     low = str(s).lower()
     if low in ("1", "true", "yes", "on"):
@@ -105,7 +122,8 @@ OPTIONS: tuple[Option, ...] = (
         _choice(*MODES),
         "auto",
         "Zenoh session mode: client (via the router), peer (direct links, found through the "
-        "router), auto (peer for the loop services in the open profile, else client)",
+        "router), auto (peer for the loop services and the viewer in the open profile, else "
+        "client)",
     ),
     Option("zenoh_config", str, "", "extra Zenoh JSON5 config file (default: the packaged one)"),
     Option("profile", _choice("open", "secure"), "open", "open, or secure: TLS, auth and ACL"),
@@ -147,6 +165,39 @@ OPTIONS: tuple[Option, ...] = (
         0.1,
         "realtime: longest gap in a finger's readings the coordinator accepts",
     ),
+    Option(
+        "serial",
+        str,
+        "",
+        "foc: the serial port of the finger's SimpleFOC board (or of `qddhand board-emulator`): "
+        "run as its bridge (realtime only); empty: simulate the board in-process. board: the "
+        "symlink it makes to its pseudo-terminal",
+    ),
+    Option("baud", _positive(int), 921600, "foc --serial: the board's baud rate (8N1)"),
+    Option(
+        "serial_mode",
+        _choice("ascii", "binary"),
+        "ascii",
+        "foc --serial: the board's readings as SimpleFOC monitor lines (ascii, a stock sketch) "
+        "or COBS/CRC-16 telemetry frames (binary; docs/serial_protocol.md)",
+    ),
+    Option(
+        "serial_boards",
+        _bool,
+        False,
+        "physics: the boards are `qddhand board-emulator` processes behind serial lines: take "
+        "the applied torques from them (finger/N/board), not from the foc bridges",
+    ),
+    Option("view_host", str, "127.0.0.1", "viewer: address its Foxglove WebSocket server binds"),
+    Option("view_port", _port, 8765, "viewer: port of its Foxglove WebSocket server"),
+    # 100 Hz: the viewer's measured cost (bench/view_cost); Foxglove's plots need no more
+    Option(
+        "view_max_hz",
+        _rate,
+        100.0,
+        "viewer: most messages per second (wall clock) it forwards per periodic stream "
+        "(rotor, encoder, command, truth, coordinator state); 0: all",
+    ),
     Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
 )
 _BY_NAME = {o.name: o for o in OPTIONS}
@@ -184,6 +235,13 @@ class ServiceConfig:
     spin_us: str
     watchdog_s: float
     stale_s: float
+    serial: str
+    baud: int
+    serial_mode: str
+    serial_boards: bool
+    view_host: str
+    view_port: int
+    view_max_hz: float
     log_level: str
     sources: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 
@@ -222,8 +280,10 @@ def resolve(
     args: argparse.Namespace | None = None,
     env: Mapping[str, str] | None = None,
     finger: int | None = None,
+    flags: Mapping[str, str] | None = None,
 ) -> ServiceConfig:
-    """Merge defaults, config file, environment and flags; validate everything."""
+    """Merge defaults, config file, environment and flags; validate everything. ``flags``:
+    option -> the flag a command spells it with, for the errors (default ``--option-name``)."""
     env = os.environ if env is None else env
     args = args or argparse.Namespace()
     raw: dict[str, tuple[Any, str]] = {o.name: (o.default, "default") for o in OPTIONS}
@@ -241,7 +301,7 @@ def resolve(
             raw[o.name] = (ev, f"environment {ENV_PREFIX}{o.name.upper()}")
         fv = getattr(args, o.name, None)
         if fv is not None:
-            flag = "--" + o.name.replace("_", "-")
+            flag = (flags or {}).get(o.name) or "--" + o.name.replace("_", "-")
             raw[o.name] = (";".join(fv) if o.name == "set" else fv, f"flag {flag}")
     values: dict[str, Any] = {}
     for o in OPTIONS:
@@ -255,8 +315,8 @@ def resolve(
             values[o.name] = o.parse(str(v))
         except ValueError as e:
             raise ConfigError(f"invalid {o.name} from {src}: {e}") from None
-    if service == "foc" and (finger is None or not 0 <= finger < N_FINGERS):
-        raise ConfigError(f"foc needs --finger N (0 to {N_FINGERS - 1} for this hand)")
+    if service in ("foc", "board") and (finger is None or not 0 <= finger < N_FINGERS):
+        raise ConfigError(f"{service} needs --finger N (0 to {N_FINGERS - 1} for this hand)")
     if values["mode"] == "auto":
         peer = values["profile"] == "open" and service in PEER_SERVICES
         values["mode"] = "peer" if peer else "client"

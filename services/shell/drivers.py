@@ -144,7 +144,7 @@ class Driver:
             now = time.monotonic()
             self._ended_s = self._ended_s or now
             waiting = node.linger_for and not bus.ended_by(node.linger_for)
-            if waiting and now - self._ended_s < LINGER_S:
+            if waiting and now - self._ended_s < LINGER_S * node.linger_factor:
                 return ""
             return f"{node.ends_with} ended the session"
         return ""

@@ -120,6 +120,7 @@ class HealthReporter:
         self.stats = stats
         self.inputs = inputs or InputStats(window=1)
         self.pub = bus.publisher(keys.health(bus.cfg.hand_id, bus.name))
+        self.realtime = bus.cfg.clock == "realtime"
         self.period_s = 1.0 / bus.cfg.health_hz
         self.next_s = 0.0
         self.last_count = 0
@@ -128,6 +129,9 @@ class HealthReporter:
         self.queue_drops = 0
 
     def poll(self, tick: int, t_ns: int, state: str = "running", force: bool = False) -> None:
+        """Publish if due (or ``force``). ``t_ns``: the loop's control time in lockstep; in
+        realtime a health message is stamped on the monotonic clock when it is published,
+        like every realtime message (recorder.timebase)."""
         now = time.monotonic()
         if now < self.next_s and not force:
             return
@@ -146,7 +150,7 @@ class HealthReporter:
         self.pub.put(
             m.Health(
                 tick=tick,
-                t_ns=t_ns,
+                t_ns=time.monotonic_ns() if self.realtime else t_ns,
                 service=self.bus.name,
                 state=state,
                 loop_hz=rate,

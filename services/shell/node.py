@@ -118,7 +118,8 @@ class Node(Protocol):
     """A service's logic; see the module docstring. ``period_ticks``: it steps every so many
     physics ticks. ``steps``: realtime, how many steps the run lasts (None: until
     ``ends_with`` ends the session). ``linger_for``: once ``ends_with`` has gone, keep
-    stepping until this service has gone too (at most ``LINGER_S``), so it ends first and
+    stepping until this service has gone too (at most ``LINGER_S`` x ``linger_factor``: 2 for
+    a node that must outlive another that lingers itself), so it ends first and
     does not read this one's exit as a fault. ``stop_ends_session``: a stop signal ends the
     session
     through one last step (``Tick.ending``) instead of stopping the process at once. Nodes
@@ -129,6 +130,7 @@ class Node(Protocol):
     steps: int | None
     ends_with: str
     linger_for: str = ""
+    linger_factor: int = 1
     stop_ends_session: bool
 
     def start(self, tick: Tick) -> None:

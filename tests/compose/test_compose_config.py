@@ -61,8 +61,11 @@ def compose() -> list[str]:
     return cmd
 
 
-def _config(compose: list[str], env: dict, tmp_path: Path, *overlays: str) -> dict:
-    """The resolved model, with nothing but ``env`` (and no .env file) to interpolate from."""
+def _config(
+    compose: list[str], env: dict, tmp_path: Path, *overlays: str, profiles: tuple = ()
+) -> dict:
+    """The resolved model, with nothing but ``env`` (and no .env file) to interpolate from;
+    ``profiles``: the optional services' profiles to enable."""
     base = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp_path)}
     empty = tmp_path / "empty.env"
     empty.write_text("")
@@ -74,6 +77,7 @@ def _config(compose: list[str], env: dict, tmp_path: Path, *overlays: str) -> di
             *(x for o in overlays for x in ("-f", str(REPO / o))),
             "--env-file",
             str(empty),
+            *(x for pr in profiles for x in ("--profile", pr)),
             "config",
             "--format",
             "json",
@@ -113,13 +117,30 @@ def test_compose_config_matches_the_launcher(compose: list[str], env: dict, tmp_
     assert images == {env.get("QDD_IMAGE", "qddhand:latest")}
 
 
+def test_the_view_profile_adds_the_viewer_as_the_launcher_does(
+    compose: list[str], tmp_path
+) -> None:
+    model = _config(compose, ENV, tmp_path, profiles=("view",))
+    topo = load_topology(ENV, profiles=("view",))
+    assert set(model["services"]) == set(topo)
+    s, spec = model["services"]["viewer"], topo["viewer"]
+    assert s["command"] == list(spec.command)
+    assert {k: ("" if v is None else v) for k, v in s["environment"].items()} == dict(
+        spec.environment
+    )
+    assert s["attach"] is False and "healthcheck" not in s  # it publishes no health
+    assert set(s["depends_on"]) == {"router"}
+
+
+@pytest.mark.parametrize("profiles", [(), ("view",)], ids=["default", "view"])
 def test_the_secure_overlay_gives_each_service_only_its_own_credentials(
-    compose: list[str], tmp_path, credentials
+    compose: list[str], tmp_path, credentials, profiles
 ) -> None:
     env = {**ENV, "QDD_CERTS_DIR": str(credentials), "QDD_UID": "1234", "QDD_GID": "5678"}
-    model = _config(compose, env, tmp_path, "compose.secure.yaml")
-    open_model = _config(compose, env, tmp_path)
+    model = _config(compose, env, tmp_path, "compose.secure.yaml", profiles=profiles)
+    open_model = _config(compose, env, tmp_path, profiles=profiles)
     assert set(model["services"]) == set(open_model["services"])
+    assert ("viewer" in model["services"]) == bool(profiles)
     for name, s in model["services"].items():
         e = s["environment"]
         assert (e["QDD_PROFILE"], e["QDD_CERTS"], e["QDD_IDENTITY"]) == ("secure", "/certs", name)

@@ -22,6 +22,8 @@ from services.shell import config as cfgmod
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"
 SERVICES = {"router", "recorder", "physics", "foc0", "foc1", "coordinator"}
+# service -> its profile: started only when asked for
+OPTIONAL = {"viewer": "view", "board0": "serial", "board1": "serial"}
 
 
 @pytest.fixture(scope="module")
@@ -36,10 +38,14 @@ def test_the_launcher_reads_this_file() -> None:
 @pytest.mark.parametrize("env", [{}, TOPOLOGY_ENV], ids=["defaults", "env"])
 def test_same_services_commands_environment(doc: dict, env: dict) -> None:
     topo = load_topology(env)
-    assert set(doc["services"]) == SERVICES
+    assert set(doc["services"]) == SERVICES | set(OPTIONAL)
     assert set(topo) == SERVICES
+    topo = load_topology(env, profiles=set(OPTIONAL.values()))
+    assert set(topo) == SERVICES | set(OPTIONAL)
     for name, s in doc["services"].items():
         spec = topo[name]
+        assert s.get("profiles", []) == ([OPTIONAL[name]] if name in OPTIONAL else []), name
+        assert spec.attach is (s.get("attach") is not False), name
         assert list(spec.command) == [interpolate(str(c), env) for c in s["command"]], name
         assert spec.command[0] == "qddhand", name
         assert set(spec.environment) == set(s["environment"]), name
@@ -81,6 +87,10 @@ def test_commands_and_healthchecks_parse(doc: dict) -> None:
     for name, s in doc["services"].items():
         args = parser.parse_args(s["command"][1:])
         assert args.command == "service"
+        if name == "viewer":  # publishes nothing, health included: nothing to probe
+            assert "healthcheck" not in s
+            assert args.name == name
+            continue
         hc = s["healthcheck"]["test"]
         assert hc[:4] == ["CMD", "qddhand", "health", name], name
         hargs = parser.parse_args(hc[2:])
@@ -100,8 +110,9 @@ def test_docker_runtime_settings(doc: dict) -> None:
             assert s.get("restart", "no") == "no", name
     router = doc["services"]["router"]
     assert router["restart"] == "unless-stopped"
-    # `docker compose up` returns when the run is over, not when the router stops
+    # `docker compose up` returns when the run is over, not when the router or viewer stops
     assert router["attach"] is False
+    assert doc["services"]["viewer"]["attach"] is False
     assert not router.get("depends_on")
 
 

@@ -8,8 +8,8 @@ import pytest
 from helpers import phase_changes, run_scenario
 
 from proto import messages as msg
+from scenarios.world_spec import WorldSpec, WorldSpecError
 from services.physics.judges import make_judge
-from services.physics.world_spec import WorldSpec, WorldSpecError
 
 
 @pytest.mark.stack

@@ -6,7 +6,7 @@ import pytest
 from helpers import phase_changes, run_scenario
 
 from scenarios.loader import load_scenario
-from services.physics.world_spec import WorldSpec, WorldSpecError
+from scenarios.world_spec import WorldSpec, WorldSpecError
 
 SHAKE = {"t0_s": 1.0, "cycles": 4, "frequency_hz": 4.0, "amplitude_m": [0.01, 0.0, 0.02]}
 

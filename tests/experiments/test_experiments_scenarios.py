@@ -14,8 +14,8 @@ from proto import keys
 from qddhand.batch import run_batch, sample_overrides, wilson_interval
 from qddhand.force_plot import plot, stages
 from scenarios.loader import load_scenario
+from scenarios.world_spec import WorldSpec, WorldSpecError
 from services.physics.world import HandWorld
-from services.physics.world_spec import WorldSpec, WorldSpecError
 
 
 def run_scenario(name, hand_id, tmp_path, *sets):

@@ -9,9 +9,9 @@ from hand_model.gravity import gravity_torque_nm
 from hand_model.kinematics import FingerKinematics
 from hand_model.params import DEFAULT_PARAMS
 from hand_model.transmission import Differential
+from scenarios.world_spec import WorldSpec
 from services.physics import bodies
 from services.physics.world import HandWorld
-from services.physics.world_spec import WorldSpec
 
 P = DEFAULT_PARAMS
 DIFF = Differential.from_params(P)

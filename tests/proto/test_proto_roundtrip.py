@@ -216,6 +216,8 @@ def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
         "WATCHDOG": 4,
         "VOLTAGE_SAT": 8,
         "DERATED": 16,
+        "LINK_DOWN": 32,
+        "DISARMED": 64,
     }
     assert {k.name: k.value for k in m.EventKind} == {
         "TASK_START": "task_start",
@@ -225,6 +227,7 @@ def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
         "STOP": "stop",
         "WATCHDOG": "watchdog",
         "REARMED": "rearmed",
+        "LINK_UP": "link_up",
     }
     reading = example(m.EncoderReading)
     flagged = msgspec.structs.replace(reading, status=m.Status.CMD_CLAMPED | m.Status.WATCHDOG)

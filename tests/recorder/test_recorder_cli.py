@@ -174,8 +174,8 @@ def test_recover_bad_input(kind, tmp_path, session):
 @pytest.mark.parametrize(
     "argv, match",
     [
-        (["replay", "{s}", "--topics", "hand/*/nothing*"], "matches no channel"),
-        (["replay", "{s}", "--topics", ","], "at least one glob"),
+        (["replay", "{s}", "--keys", "hand/*/nothing*"], "leaves no channel"),
+        (["replay", "{s}", "--keys", ","], "at least one glob"),
         (["replay", "{s}", "--hand-id", "bad id!"], "hand id"),
         (["replay", "{s}", "--connect", "localhost"], "expected an endpoint"),
         (["plot", "{s}", "-o", "{tmp}/nodir/p.png"], "does not exist"),

@@ -18,6 +18,7 @@ from recorder import synthetic
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.replay import replay
+from recorder.selection import Selection
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -111,14 +112,14 @@ def test_original_hand_not_touched_when_rehomed(router, listener, small):
     assert [k for k, _ in original.got if k != "hand/h0/health/router"] == []
 
 
-def test_topics_filter_and_loop(router, listener, small):
+def test_keys_filter_and_loop(router, listener, small):
     ln = listener("h5")
     res = replay(
         small,
         rate=None,
         hand_id="h5",
         connect=router,
-        topics="hand/*/finger/1/*,hand/*/verdict",
+        selection=Selection(keys=("hand/*/finger/1/*", "hand/*/verdict")),
         loop=True,
         max_passes=3,
         progress=False,
@@ -133,6 +134,24 @@ def test_topics_filter_and_loop(router, listener, small):
     assert sorted(got) == sorted(one * 3)
     assert [k for k, _ in got].count("hand/h5/verdict") == 3
     assert {k for k, _ in got} == {k for k, _ in one}
+
+
+def test_window_and_exclude_loop_over_the_window(router, listener, small):
+    """--start/--end cut a window of control time, --exclude drops keys; --loop repeats
+    exactly the window."""
+    ln = listener("h6")
+    sel = Selection(exclude=("*/health/*", "*/rotor"), start_s=0.010, end_s=0.020)
+    res = replay(
+        small, rate=None, hand_id="h6", connect=router, selection=sel, loop=True, max_passes=2
+    )
+    rec = open_recording(small)
+    one = [
+        (keys.rehome(k, "h6"), data)
+        for k, t, _, data in rec.messages()
+        if 10_000_000 <= t < 20_000_000 and "/health/" not in k and not k.endswith("/rotor")
+    ]
+    assert one and res.passes == 2 and res.messages == 2 * len(one)
+    assert ln.wait(2 * len(one)) == one * 2
 
 
 def test_rate_keeps_relative_timing(router, small):

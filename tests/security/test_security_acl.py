@@ -32,7 +32,7 @@ def puts_allowed(ac: dict, ident: str) -> set[str]:
 
 
 def test_identities_are_the_topology_plus_the_operator():
-    assert set(acl.SERVICES) == set(load_topology({}))
+    assert set(acl.SERVICES) == set(load_topology({}, profiles=("view",)))
     assert acl.IDENTITIES[-1] == "operator"
 
 
@@ -62,6 +62,22 @@ def test_who_may_publish_what():
         }
     assert puts_allowed(ac, "recorder") == {f"{h}/health/recorder"}
     assert puts_allowed(ac, "operator") == set()
+    assert puts_allowed(ac, "viewer") == set()
+
+
+def test_the_viewer_only_reads():
+    """No put, no token, no query, no queryable: only the two read rules every identity has."""
+    ac = acl.access_control(acl.IDENTITIES, "cert_common_names")
+    (policy,) = [p for p in ac["policies"] if p["subjects"] == ["viewer"]]
+    assert policy["rules"] == ["read_in", "read_out"]
+    rules = {r["id"]: r for r in ac["rules"]}
+    ingress = {
+        msg
+        for r in policy["rules"]
+        if "ingress" in rules[r]["flows"]
+        for msg in rules[r]["messages"]
+    }
+    assert ingress == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"}
 
 
 def test_only_the_coordinator_serves_and_only_the_operator_queries_control():

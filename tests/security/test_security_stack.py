@@ -92,7 +92,8 @@ def test_unauthorised_publishers_change_nothing(
     stop = threading.Event()
     attackers = [
         threading.Thread(target=_attack, args=(port, credentials, hand_id, ident, stop))
-        for ident in ("recorder", "guest")  # a known identity without the right, and a stranger
+        # known identities without the right (the viewer may only read), and a stranger
+        for ident in ("recorder", "viewer", "guest")
     ]
     for t in attackers:
         t.start()
@@ -109,6 +110,7 @@ def test_unauthorised_publishers_change_nothing(
         assert h.rejected == 0, (name, h)  # nothing even reached a service to be refused
     log = (tmp_path / "router.log").read_text()
     assert "CertCommonName(recorder)+Transport(Tls)" in log
+    assert "CertCommonName(viewer)+Transport(Tls)" in log
     assert f"is unauthorized to Put (ingress) on hand/{hand_id}/finger/0/command" in log
     assert "did not match any configured ACL subject" in log  # the guest
 

@@ -42,7 +42,7 @@ def test_top_level_help(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.parametrize(
     ("sub", "mentions"),
     [
-        ("run", ["run SCENARIO in lockstep", "verdict", "--set", "--clock", "--seed"]),
+        ("run", ["run SCENARIO in lockstep", "verdict", "--set", "--clock", "--seed", "--view"]),
         ("service", ["Run one service", "QDD_", "--finger", "--config", "--hand-id"]),
         pytest.param(
             "scenarios",
@@ -56,6 +56,7 @@ def test_top_level_help(capsys: pytest.CaptureFixture[str]) -> None:
         ("status", ["--once", "--profile", "--certs", "--identity"]),
         ("control", ["stop", "set-task", "set-gains", "control queryable"]),
         ("certs", ["init", "check", "mutual TLS"]),
+        ("view", ["Foxglove", "ws://HOST:PORT", "--port", "--max-hz", "--wait-s", "--scenario"]),
     ],
 )
 def test_subcommand_help(capsys: pytest.CaptureFixture[str], sub: str, mentions: list) -> None:
@@ -87,6 +88,27 @@ def test_run_unknown_scenario(capsys: pytest.CaptureFixture[str]) -> None:
     assert "nosuchscenario" in line
     assert "press" in line
     assert "hold" in line
+
+
+@pytest.mark.parametrize(
+    ("argv", "mentions"),
+    [
+        (("--port", "70000"), ["flag --port", "65535"]),
+        (("--max-hz", "-1"), ["flag --max-hz", ">= 0"]),
+        (("--wait-s", "soon"), ["flag --wait-s"]),
+        (("--scenario", "nosuchscenario"), ["nosuchscenario", "press"]),
+    ],
+)
+def test_view_bad_options(capsys: pytest.CaptureFixture[str], argv, mentions) -> None:
+    """Refused before any connection is tried (no router needed to hear it)."""
+    line = _user_error(capsys, "view", *argv)
+    for text in mentions:
+        assert text in line, line
+
+
+def test_run_bad_view_port(capsys: pytest.CaptureFixture[str]) -> None:
+    line = _user_error(capsys, "run", "press", "--view", "--view-port", "70000")
+    assert "--view-port 70000" in line
 
 
 def test_run_bad_set(capsys: pytest.CaptureFixture[str]) -> None:

@@ -3,10 +3,8 @@ both drivers run, without Zenoh (a recording stand-in for the bus's publishers).
 
 from __future__ import annotations
 
-from types import SimpleNamespace
-
 import pytest
-from helpers import board_reading
+from helpers import RecordingBus, board_reading, node_tick
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import keys
@@ -16,49 +14,11 @@ from services.coordinator.controller import Coordinator
 from services.coordinator.service import CoordinatorNode
 from services.foc.board import FocBoard
 from services.foc.service import BoardNode
-from services.shell.node import Input, Tick
+from services.shell.node import Input
 from services.shell.pacer import ScheduledClock, spin_s
 
 MS = 1_000_000
 SCENARIO = load_scenario("press")
-
-
-class _Pub:
-    def __init__(self, key: str) -> None:
-        self.key, self.sent = key, []
-
-    def put(self, msg) -> None:
-        self.sent.append(msg)
-
-
-class _Bus:
-    """What a node's constructor uses of the bus: publishers, a queryable, names."""
-
-    def __init__(self, name: str) -> None:
-        self.name = name
-        self.cfg = SimpleNamespace(hand_id="hn", clock="realtime")
-        self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
-        self.pubs: dict[str, _Pub] = {}
-
-    def publisher(self, key: str) -> _Pub:
-        return self.pubs.setdefault(key, _Pub(key))
-
-    def queryable(self, key: str):
-        return SimpleNamespace(key=key, drain=list)
-
-
-def _tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received_s=None, **kw):
-    received = {i.name: [received_s or now_s] * len(i.fingers) for i in node.inputs}
-    return Tick(
-        k=k,
-        t_ns=round(now_s * 1e9),
-        t_next_ns=round(now_s * 1e9),
-        now_s=now_s,
-        fresh=fresh,
-        latest=latest,
-        received_s=received,
-        **kw,
-    )
 
 
 def _rotor(k: int, t_s: float) -> m.RotorState:
@@ -85,7 +45,7 @@ def test_inputs_say_which_tick_a_lockstep_step_needs():
 
 
 def test_board_watchdog_latches_zero_torque_until_an_armed_command():
-    bus = _Bus("foc0")
+    bus = RecordingBus("foc0")
     board = FocBoard(P, 0)
     node = BoardNode(bus, bus.log, board, SCENARIO, watchdog_s=0.05)
     events = bus.pubs[keys.event("hn", "foc0")].sent
@@ -93,7 +53,7 @@ def test_board_watchdog_latches_zero_torque_until_an_armed_command():
 
     def step(t_s: float, commands=()):
         latest = {"rotor": [_rotor(0, t_s)], "command": [None]}
-        node.step(_tick(node, round(t_s * 1e3), t_s, {"command": list(commands)}, latest))
+        node.step(node_tick(node, round(t_s * 1e3), t_s, {"command": list(commands)}, latest))
 
     step(1.000, [_command(1.000, arm=True)])
     assert board.torque_cmd == (0.05, 0.0)
@@ -111,20 +71,20 @@ def test_board_watchdog_latches_zero_torque_until_an_armed_command():
 
 
 def test_board_without_a_watchdog_never_trips_lockstep():
-    bus = _Bus("foc0")
+    bus = RecordingBus("foc0")
     node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=None)
     for t_s in (0.0, 10.0):  # a 10 s gap between commands (a slow machine in lockstep)
         latest = {"rotor": [_rotor(0, t_s)], "command": [None]}
-        node.step(_tick(node, 0, t_s, {"command": [_command(t_s)] if t_s == 0 else []}, latest))
+        node.step(node_tick(node, 0, t_s, {"command": [_command(t_s)] if t_s == 0 else []}, latest))
     assert not node.tripped
 
 
 def test_board_waits_for_the_first_rotor_state_and_ends_with_the_session():
-    bus = _Bus("foc0")
+    bus = RecordingBus("foc0")
     node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=0.05)
     latest = {"rotor": [None], "command": [None]}
-    assert node.step(_tick(node, 0, 1.0, {"command": []}, latest)) == "running"
-    assert node.step(_tick(node, 1, 1.001, {}, latest, ending="physics ended")) == "done"
+    assert node.step(node_tick(node, 0, 1.0, {"command": []}, latest)) == "running"
+    assert node.step(node_tick(node, 1, 1.001, {}, latest, ending="physics ended")) == "done"
     assert not bus.pubs[keys.encoder("hn", 0)].sent  # nothing without a rotor state
 
 
@@ -133,7 +93,7 @@ def _encoders(t_s: float) -> list[m.EncoderReading]:
 
 
 def _coordinator_node():
-    bus = _Bus("coordinator")
+    bus = RecordingBus("coordinator")
     ctl = Coordinator(P, SCENARIO.task, SCENARIO.dt_s)
     node = CoordinatorNode(bus, bus.log, ctl, SCENARIO, stale_s=0.1)
     return node, bus
@@ -144,15 +104,15 @@ def test_coordinator_stops_the_task_on_stale_readings_and_a_vanished_board():
     events = bus.pubs[keys.event("hn", "coordinator")].sent
     cmds = bus.pubs[keys.command("hn", 0)].sent
     old = _encoders(1.0)
-    assert node.step(_tick(node, 0, 1.05, {}, {"encoder": old}, received_s=1.0)) == "running"
+    assert node.step(node_tick(node, 0, 1.05, {}, {"encoder": old}, received_s=1.0)) == "running"
     assert not node.ctl.stopped
     # 200 ms of the loop's own running time without a new reading
-    assert node.step(_tick(node, 5, 1.2, {}, {"encoder": old}, received_s=1.0)) == "fault"
+    assert node.step(node_tick(node, 5, 1.2, {}, {"encoder": old}, received_s=1.0)) == "fault"
     assert node.ctl.stopped and cmds[-1].torque_nm == (0.0, 0.0)
     faults = [e.detail for e in events if e.kind == m.EventKind.FAULT]
     assert len(faults) == 1 and "foc0: no new reading for 200 ms" in faults[0]
     node2, bus2 = _coordinator_node()
-    gone = _tick(node2, 0, 1.0, {}, {"encoder": _encoders(1.0)}, lost=frozenset({"foc1"}))
+    gone = node_tick(node2, 0, 1.0, {}, {"encoder": _encoders(1.0)}, lost=frozenset({"foc1"}))
     assert node2.step(gone) == "fault"
     details = [e.detail for e in bus2.pubs[keys.event("hn", "coordinator")].sent]
     assert any("foc1 vanished" in d for d in details)
@@ -160,13 +120,13 @@ def test_coordinator_stops_the_task_on_stale_readings_and_a_vanished_board():
 
 def test_coordinator_ends_a_session_at_zero_torque_with_a_stop_event():
     node, bus = _coordinator_node()
-    node.step(_tick(node, 0, 1.0, {}, {"encoder": _encoders(1.0)}, ending="SIGTERM received"))
+    node.step(node_tick(node, 0, 1.0, {}, {"encoder": _encoders(1.0)}, ending="SIGTERM received"))
     assert all(bus.pubs[keys.command("hn", f)].sent[-1].torque_nm == (0.0, 0.0) for f in range(2))
     stops = [e for e in bus.pubs[keys.event("hn", "coordinator")].sent if e.kind == "stop"]
     assert len(stops) == 1 and "SIGTERM received" in stops[0].detail
     # before every finger has reported there is nothing to command, even at the end
     node2, bus2 = _coordinator_node()
-    assert node2.step(_tick(node2, 0, 1.0, {}, {"encoder": [None, None]})) == "running"
+    assert node2.step(node_tick(node2, 0, 1.0, {}, {"encoder": [None, None]})) == "running"
     assert not bus2.pubs[keys.command("hn", 0)].sent
 
 

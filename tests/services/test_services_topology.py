@@ -33,6 +33,19 @@ def test_services_and_order() -> None:
     assert topo["router"].depends_on == ()
 
 
+def test_the_viewer_is_optional_under_its_profile() -> None:
+    assert "viewer" not in t.load_topology({})
+    assert "viewer" not in t.load_topology({}, profiles=("other",))
+    topo = t.load_topology({"QDD_VIEW_PORT": "9999"}, profiles=("view",))
+    assert set(topo) == EXPECTED | {"viewer"}
+    v = topo["viewer"]
+    assert v.command == ("qddhand", "service", "viewer")
+    assert v.depends_on == ("router",)
+    assert v.environment["QDD_VIEW_PORT"] == "9999"
+    # like the router it runs until stopped: nobody waits for it to end
+    assert [n for n, s in topo.items() if not s.attach] == ["router", "viewer"]
+
+
 def test_commands() -> None:
     topo = t.load_topology({})
     for name, spec in topo.items():
@@ -159,3 +172,21 @@ def test_missing_topology_file(tmp_path: Path) -> None:
     p = tmp_path / "absent.yaml"
     with pytest.raises(ConfigError, match="cannot read the topology"):
         t.load_topology({}, p)
+
+
+def test_the_emulated_boards_are_optional_and_made_ready_first() -> None:
+    """Profile `serial` (`qddhand run --serial-boards`): a board emulator per finger, whose
+    pseudo-terminal link (x-ready-file) its foc bridge opens at start."""
+    assert t.load_topology({})["foc0"].command[-2:] == ("--serial", "")  # simulated
+    env = {"QDD_SERIAL0": "/x/b0", "QDD_SERIAL1": "/x/b1", "QDD_SERIAL_BOARDS": "true"}
+    topo = t.load_topology(env, profiles=("serial",))
+    assert {n: s.ready_file for n, s in topo.items() if s.ready_file} == {
+        "board0": "/x/b0",
+        "board1": "/x/b1",
+    }
+    for f in (0, 1):
+        board, foc = topo[f"board{f}"], topo[keys.foc_service(f)]
+        assert board.command == ("qddhand", "service", "board", "--finger", str(f),
+                                 "--serial", f"/x/b{f}")  # fmt: skip
+        assert foc.command[-2:] == ("--serial", f"/x/b{f}")
+        assert board.environment["QDD_SERIAL_BOARDS"] == "true" and board.attach

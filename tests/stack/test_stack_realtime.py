@@ -25,7 +25,9 @@ from helpers import (
 from proto import keys
 from proto import messages as m
 from proto.malformed import MALFORMED
+from recorder.plot import figure
 from recorder.reader import open_recording
+from recorder.tools import info
 
 pytestmark = [pytest.mark.stack, pytest.mark.serial]
 
@@ -55,6 +57,69 @@ def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
         assert all(h.rejected_stale == 0 for h in health), service
 
 
+def nominal_hz(session: dict, key: str) -> float | None:
+    """The rate a stream of a press is published at (None: not periodic)."""
+    tick_hz = 1.0 / session["dt_s"]
+    stream = keys.split(key)[1]
+    if stream.startswith("health/"):
+        return session["health_hz"]
+    if stream in ("rotor", "truth") or stream.endswith("/encoder"):
+        return tick_hz / (session["config"]["truth_every"] if stream == "truth" else 1)
+    if stream.endswith("/command") or stream == "coordinator/state":
+        return tick_hz / session["impedance_every"]
+    return None
+
+
+def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
+    """A realtime press: log time is wall epoch ns on one clock for every message (router
+    and recorder health included), so info's duration is the scenario's, every stream's
+    rate its nominal one and the plot's time axis spans the run; forged stamps far in the
+    future or before the session are refused and do not stretch the timeline."""
+    duration_s = 3.0
+    wall0 = time.time_ns()
+    with realtime_run(hand_id, port, tmp_path, duration_s, "rt.mcap") as (p, rec):
+        with client_when_up(port) as s:
+            for t_ns in (time.monotonic_ns() + 3600 * 10**9, 0):
+                forged = m.Event(1, t_ns, "coordinator", "phase", -1, "forged stamp")
+                s.put(keys.event(hand_id, "coordinator"), forged.encode())
+        out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0, out
+    r = open_recording(rec)
+    assert r.session["time_base"]["log_time"] == "wall_epoch_ns"
+    assert wall0 - 10**9 < r.origin_ns < r.start_ns < r.end_ns < time.time_ns()
+    assert r.session_s(r.end_ns) < duration_s + 10  # start-up and shutdown, not forged hours
+    for key in r.channels:  # every stream on the one clock: no stamp from boot or 1970
+        first, last = r.session_s(r.start_ns), r.session_s(r.end_ns)
+        for _, t, _, _ in r.messages([key]):
+            assert first <= r.session_s(t) <= last, key
+    events = [e.detail for _, _, e in r.decoded([keys.event(hand_id, "coordinator")])]
+    assert "forged stamp" not in events and events
+    stats = r.metadata["receive_stats"][keys.event(hand_id, "coordinator")]
+    assert stats["rejected"] == 2
+    text = info(rec)
+    line = next(ln for ln in text.splitlines() if ln.startswith("duration"))
+    assert float(line.split()[1]) == pytest.approx(duration_s, rel=0.10), line
+    rates = {
+        ln.split()[0]: float(ln.split()[-2])
+        for ln in text.splitlines()
+        if ln.startswith("  hand/") and ln.endswith("Hz")
+    }
+    checked = 0
+    for key, hz in rates.items():
+        want = nominal_hz(r.session, key)
+        if want is not None:
+            assert hz == pytest.approx(want, rel=0.10), (key, hz, want)
+            checked += 1
+    assert checked >= 12, rates  # rotor, truth, 2 encoders, 2 commands, state, 5 health
+    fig, _ = figure(r)
+    truth = [r.session_s(t) for _, t, _, _ in r.messages([keys.truth(hand_id)])]
+    for ax in fig.axes:
+        if ax.get_xlabel() == "time since session start (s)":
+            lo, hi = ax.get_xlim()
+            assert lo <= truth[0] and truth[-1] <= hi, (lo, hi, truth[0], truth[-1])
+            assert hi - lo < (truth[-1] - truth[0]) * 1.5, (lo, hi)  # the run fills the axis
+
+
 def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tmp_path):
     with realtime_run(hand_id, port, tmp_path, 8, "stall.mcap") as (p, rec):
         time.sleep(2.0)  # the press is under way
@@ -73,8 +138,8 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
         assert replies and replies[0].accepted
         p.communicate(timeout=60)
     r = open_recording(rec)
-    events = [
-        (e.source, e.kind, t) for _, t, e in r.decoded([keys.event(hand_id, n) for n in FOCS])
+    events = [  # on the senders' monotonic stamps (log time is wall time in realtime)
+        (e.source, e.kind, e.t_ns) for _, _, e in r.decoded([keys.event(hand_id, n) for n in FOCS])
     ]
     trips = [t for src, kind, t in events if kind == m.EventKind.WATCHDOG]
     rearms = [t for src, kind, t in events if kind == m.EventKind.REARMED]
@@ -88,8 +153,8 @@ def test_stalled_coordinator_trips_the_watchdogs_until_rearmed(hand_id, port, tm
     for f in range(2):
         tripped = [
             a
-            for _, t, a in r.decoded([keys.encoder(hand_id, f)])
-            if max(trips) + 5e6 < t < min(rearms)
+            for _, _, a in r.decoded([keys.encoder(hand_id, f)])
+            if max(trips) + 5e6 < a.t_ns < min(rearms)
         ]
         assert tripped and all(abs(x) < 1e-3 for a in tripped for x in a.applied_torque_nm)
     wait_for(lambda: p.returncode is not None, 5, "the launcher to exit")

@@ -11,6 +11,8 @@ watch liveliness tokens. *Writing* is granted per identity, on key suffixes unde
 - ``focN``: finger N's encoder readings (with the applied torques; both keys) and events
   (watchdog trips);
 - ``recorder``, ``router``: nothing more;
+- ``viewer`` (``qddhand view``, the live Foxglove bridge): reads only; it publishes nothing,
+  not even health or a token, and sends no query;
 - ``operator`` (the CLI: ``qddhand run``'s follower, ``status``, ``health``, ``control``):
   queries the ``control`` queryable, publishes nothing.
 
@@ -26,13 +28,16 @@ from hand_model.params import N_FINGERS
 from proto import keys
 
 OPERATOR = "operator"
-# the services of compose.yaml (a test keeps the two equal) and the operator
+VIEWER = "viewer"
+# the services of compose.yaml, its optional ones included (a test keeps the two equal), and
+# the operator
 SERVICES = (
     "router",
     "recorder",
     "physics",
     *keys.foc_services(N_FINGERS),
     "coordinator",
+    VIEWER,
 )
 IDENTITIES = (*SERVICES, OPERATOR)
 _ANY_HAND = f"{keys.ROOT}/*"
@@ -44,11 +49,12 @@ _PUBLISHES: dict[str, tuple[str, ...]] = {
 }
 _SERVES = {"coordinator": ("control",)}  # queryables: declare, receive queries, reply
 _QUERIES = {OPERATOR: ("control",)}  # queries sent, replies received
+_READ_ONLY = (OPERATOR, VIEWER)  # no health, no token, no publication
 
 
 def publishes(identity: str) -> tuple[str, ...]:
     """Key suffixes (under ``hand/*/``) that ``identity`` may publish on."""
-    if identity == OPERATOR:
+    if identity in _READ_ONLY:
         return ()
     own = (f"health/{identity}",)
     n = keys.foc_finger(identity)

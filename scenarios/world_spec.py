@@ -58,14 +58,16 @@ from hand_model.tables import (
     table,
     vector,
 )
-from services.physics.wrist_motion import ShakeSpec
+from scenarios.errors import ScenarioError
+from scenarios.wrist_motion import ShakeSpec
 
 SHAPES = ("box", "sphere", "cylinder")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
 
 
-class WorldSpecError(TableError):
-    """An invalid world description; the message names the field."""
+class WorldSpecError(ScenarioError, TableError):
+    """An invalid world description; the message names the field (a scenario error, and a
+    table error for :func:`~hand_model.tables.raising`)."""
 
 
 @dataclass(frozen=True)
@@ -196,7 +198,7 @@ class WristSpec:
     """Palm-centre trajectory in the world frame: piecewise linear between keyframes
     (t_s, x, y, z) with strictly increasing times, held constant before the first and after
     the last keyframe; plus an optional shake (``[world.wrist.shake]``, see
-    :mod:`services.physics.wrist_motion`) added on top."""
+    :mod:`scenarios.wrist_motion`) added on top."""
 
     keyframes: tuple[tuple[float, float, float, float], ...] = ((0.0, *DEFAULT_WRIST_M),)
     shake: ShakeSpec | None = None

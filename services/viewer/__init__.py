@@ -1,0 +1,1 @@
+"""The viewer process: one hand's streams, live, in Foxglove (``qddhand view``)."""
