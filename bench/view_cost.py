@@ -9,7 +9,8 @@ In one invocation, interleaved, ``--repeat`` times each:
      misses (period > 1.5 x nominal) and p99 jitter, from the recorded stamps
      (bench/realtime_jitter).
 With the viewer a client (tests/foxglove_client.py, in this process) subscribes to every
-channel as it is advertised, as the Foxglove app would, and drains it. The viewer's own CPU
+channel as it is advertised and drains it (``view@N``), or only to a typical layout's
+topics (``panels@N``: PANELS). The viewer's own CPU
 (% of one core while it bridged) is from its log. Prints medians per configuration and the
 ratios to the baseline.
 
@@ -42,13 +43,20 @@ from qddhand.launcher import free_port  # noqa: E402
 LOOPS = ("physics (1 kHz)", "foc0 (1 kHz)", "foc1 (1 kHz)", "coordinator (200 Hz)")
 
 
+#: What a typical layout subscribes to: a 3D panel, a plot of one finger's currents and a
+#: State Transitions panel of the task phases (the "panels@N" configurations).
+PANELS = ("/tf", "/scene", "/desired", "finger/0/encoder", "coordinator/state")
+
+
 class Watcher:
     """A Foxglove client in a thread: connects whenever a viewer serves on ``port``,
-    subscribes to every channel as it is advertised and counts the data messages of the last
-    connection (the measured run: a short run for the start-up CPU precedes it)."""
+    subscribes to every channel as it is advertised (or, with ``panels``, to those ending in
+    one of PANELS) and counts the data messages of the last connection (the measured run: a
+    short run for the start-up CPU precedes it)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, panels: bool = False) -> None:
         self.port = port
+        self.panels = panels
         self.messages = 0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -68,6 +76,8 @@ class Watcher:
                         if client.receive(0.2) is not None:
                             self.messages += 1
                         new = sorted(set(client.channels) - set(client.topics.values()))
+                        if self.panels:
+                            new = [t for t in new if t.endswith(PANELS)]
                         if new:
                             client.subscribe(*new)
                 except ConnectionClosed:
@@ -93,7 +103,7 @@ def lockstep(config: str, max_hz: str | None, duration_s: float, tmp: Path, i: i
     if max_hz is None:
         return per_sim_s(REPO, duration_s, tmp, tag, cli="qddhand", mode="auto")
     port = free_port()
-    watcher = Watcher(port)
+    watcher = Watcher(port, panels=config.startswith("panels"))
     try:
         out = per_sim_s(
             REPO,
@@ -120,7 +130,7 @@ def realtime(config: str, max_hz: str | None, duration_s: float, tmp: Path, i: i
         return {"loops": loops}
     os.environ["QDD_VIEW_MAX_HZ"] = max_hz
     port = free_port()
-    watcher = Watcher(port)
+    watcher = Watcher(port, panels=config.startswith("panels"))
     try:
         loops = stack(duration_s, d, view=True, view_port=port)
     finally:
@@ -143,6 +153,7 @@ def main() -> None:
         raise SystemExit("error: --duration must be more than 0.2 s")
     configs: dict[str, str | None] = {"no viewer": None}
     configs |= {f"view@{hz}": hz for hz in a.max_hz.split(",")}
+    configs |= {f"panels@{hz}": hz for hz in a.max_hz.split(",")[:1]}
     ls: dict[str, list[dict]] = {c: [] for c in configs}
     rt: dict[str, list[dict]] = {c: [] for c in configs}
     with tempfile.TemporaryDirectory() as d:
@@ -170,7 +181,8 @@ def report(ls: dict[str, list[dict]], rt: dict[str, list[dict]], a: argparse.Nam
     print()
     print(
         f"lockstep press, {a.duration:g} simulated s, medians of {a.repeat} "
-        "(view@N: the viewer at --max-hz N, 0 = all; a client subscribed to everything)"
+        "(view@N: the viewer at --max-hz N, 0 = all, a client subscribed to everything; "
+        "panels@N: a client subscribed to PANELS only)"
     )
     print(
         f"{'config':12s} {'RTF':>6s} {'RTF/base':>9s} {'stack CPU':>10s} {'CPU/base':>9s} "

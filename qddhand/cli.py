@@ -43,7 +43,7 @@ def _service_body(name: str) -> Callable:
     elif name == "coordinator":
         from services.coordinator.service import body
     elif name == "viewer":
-        from services.viewer.service import body
+        from recorder.viewer import body
     else:
         from recorder.service import body
     return body
@@ -114,9 +114,9 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_view(a: argparse.Namespace) -> int:
+    from recorder.viewer import bridge, scene_inputs
     from services.shell.bus import Bus
     from services.shell.log import service_log
-    from services.viewer.service import bridge, scene_inputs
 
     env = {f"{cfgmod.ENV_PREFIX}STARTUP_TIMEOUT_S": str(VIEW_WAIT_S), **os.environ}
     cfg = cfgmod.resolve("viewer", a, env=env, flags=VIEW_FLAGS)

@@ -24,7 +24,6 @@ ALLOWED: dict[str, tuple[str, ...] | None] = {
     "qddhand": None,
     "recorder": (*_SHELL, "services.coordinator"),  # resim re-runs the coordinator's step
     **dict.fromkeys(PROCESSES, _SHELL),
-    "services.viewer": (*_SHELL, "recorder"),  # serves the export's Foxglove translation
     "services.shell": ("services.errors", *_BASE),
     "services.errors": (),
     "services": (),  # its __init__ only: a module below belongs to one of the above

@@ -27,6 +27,7 @@ from proto import messages as m
 from proto.malformed import MALFORMED
 from recorder.plot import figure
 from recorder.reader import open_recording
+from recorder.timebase import PAST_S
 from recorder.tools import info
 
 pytestmark = [pytest.mark.stack, pytest.mark.serial]
@@ -86,7 +87,8 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
     assert p.returncode == 0, out
     r = open_recording(rec)
     assert r.session["time_base"]["log_time"] == "wall_epoch_ns"
-    assert wall0 - 10**9 < r.origin_ns < r.start_ns < r.end_ns < time.time_ns()
+    assert wall0 - 10**9 < r.origin_ns < r.end_ns < time.time_ns()
+    assert r.start_ns >= r.origin_ns - PAST_S * 1e9  # a sender's queue at the recorder's start
     assert r.session_s(r.end_ns) < duration_s + 10  # start-up and shutdown, not forged hours
     for key in r.channels:  # every stream on the one clock: no stamp from boot or 1970
         first, last = r.session_s(r.start_ns), r.session_s(r.end_ns)

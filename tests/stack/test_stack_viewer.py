@@ -1,4 +1,4 @@
-"""`qddhand view` (services/viewer): a Foxglove WebSocket client during a real run sees what
+"""`qddhand view` (recorder/viewer.py): a Foxglove WebSocket client during a real run sees what
 was published on Zenoh; a busy port and a silent hand are one `error:` line each."""
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidSta
 from proto import keys
 from proto import messages as m
 from qddhand.launcher import free_port
-from services.viewer.service import Throttle
+from recorder.viewer import Throttle
 
 pytestmark = pytest.mark.stack
 

@@ -1,1 +1,0 @@
-"""The viewer process: one hand's streams, live, in Foxglove (``qddhand view``)."""
