@@ -14,7 +14,8 @@ def cmd_board_emulator(a: argparse.Namespace) -> int:
 
     if not a.pty:
         raise ConfigError("board-emulator needs --pty (a pseudo-terminal is its one line)")
-    return run_board(cfgmod.resolve("board", a, finger=a.finger), a.link or "")
+    cfg = cfgmod.resolve("board", a, env=cfgmod.realtime_default(), finger=a.finger)
+    return run_board(cfg, a.link or "")
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:
@@ -27,9 +28,9 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         "(Commander motors A and B, monitoring) driving the foc service's board model. Its "
         "rotor state comes from physics over Zenoh and the torque it applies goes back to "
         "physics on finger/N/board (physics with QDD_SERIAL_BOARDS=true; `qddhand run "
-        "--serial-boards` starts it all). Realtime only. SIGUSR1 resets the board (boot "
-        "banner, motors off); exiting closes the line, as an unplugged cable. Runs until "
-        "physics ends or SIGTERM.",
+        "--serial-boards` starts it all). Realtime only (the default clock here). SIGUSR1 "
+        "resets the board (boot banner, motors off); exiting closes the line, as an "
+        "unplugged cable. Runs until physics ends or SIGTERM.",
     )
     s.add_argument("--finger", type=int, help="finger index (its board)")
     s.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")

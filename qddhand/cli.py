@@ -52,7 +52,9 @@ def _service_body(name: str) -> Callable:
 def cmd_service(a: argparse.Namespace) -> int:
     from services.shell.runner import run_service
 
-    cfg = cfgmod.resolve(a.name, a, finger=a.finger)
+    serial = a.name == "board" or (a.name == "foc" and getattr(a, "serial", None))
+    env = cfgmod.realtime_default() if serial else None
+    cfg = cfgmod.resolve(a.name, a, env=env, finger=a.finger)
     if a.name == "board":  # `qddhand board-emulator`, its link at --serial
         from services.foc.emulator import run_board
 

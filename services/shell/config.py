@@ -275,6 +275,12 @@ def add_arguments(parser: argparse.ArgumentParser, names: Sequence[str] | None =
             parser.add_argument(flag, help=o.help + extra)
 
 
+def realtime_default() -> dict[str, str]:
+    """The environment with the realtime clock as the default, for a board on a serial
+    line (it runs its own loop); an explicit ``--clock`` or ``QDD_CLOCK`` still decides."""
+    return {f"{ENV_PREFIX}CLOCK": "realtime", **os.environ}
+
+
 def resolve(
     service: str,
     args: argparse.Namespace | None = None,

@@ -236,8 +236,8 @@ def test_binary_frames_with_a_wrong_crc_are_refused_and_counted():
 
 
 def _start_bridge(hand_id: str, port_path: str, *extra: str) -> tuple[int, str, float]:
-    """``qddhand service foc --finger 0 --serial PORT`` with no router anywhere; its exit
-    code, output and how long it took."""
+    """``qddhand service foc --finger 0 --serial PORT`` with no router anywhere (on its
+    default clock with a serial port: realtime); its exit code, output and how long it took."""
     t0 = time.monotonic()
     p = qddhand(
         "service",
@@ -246,8 +246,6 @@ def _start_bridge(hand_id: str, port_path: str, *extra: str) -> tuple[int, str, 
         "0",
         "--serial",
         port_path,
-        "--clock",
-        "realtime",
         "--connect",
         f"tcp/127.0.0.1:{free_port()}",
         *extra,
@@ -325,7 +323,10 @@ def test_the_commands_say_what_they_do_and_refuse_what_cannot_work(capsys, monke
             assert text in out, (argv, text)
     for argv, mentions in (
         (["board-emulator", "--finger", "0"], "needs --pty"),
-        (["board-emulator", "--finger", "0", "--pty"], "realtime clock only"),
+        (
+            ["board-emulator", "--finger", "0", "--pty", "--clock", "lockstep"],
+            "realtime clock only",
+        ),
         (["board-emulator", "--finger", "5", "--pty", "--clock", "realtime"], "--finger N"),
         (["run", "press", "--serial-boards"], "needs --clock realtime"),
         (["run", "press", "--serial-boards", "--clock", "realtime", "--profile", "secure"], "open"),
