@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -40,6 +41,7 @@ def test_docker_compose_end_to_end(tmp_path: Path) -> None:
         for k, v in os.environ.items()
         if not k.startswith("QDD_") or k.startswith("QDD_E2E_") or k == "QDD_DOCKER_E2E"
     }
+    env.setdefault("QDD_E2E_PYTHON", sys.executable)  # the viewer step's Foxglove client
     log = tmp_path / "docker-e2e.log"
     with log.open("w") as out:
         try:
@@ -62,6 +64,7 @@ def test_docker_compose_end_to_end(tmp_path: Path) -> None:
     assert "docker-e2e: PASSED" in text
     assert "the stopped run's recording is complete" in text
     assert "secured run (mutual TLS, default-deny ACL) passed" in text
+    assert "the viewer (profile view) served the run's scene" in text
     assert '"passed": true' in text
 
 
