@@ -62,6 +62,7 @@ class RunOptions:
     view: bool = False  # also the viewer (compose profile `view`): live Foxglove
     view_port: int = 8765
     serial_boards: bool = False  # boards emulated behind serial lines (compose profile `serial`)
+    stop: threading.Event | None = None  # set: stop the stack, as SIGINT would (batch threads)
 
 
 @dataclasses.dataclass
@@ -275,6 +276,9 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         say(f"stack up on {link}/127.0.0.1:{port} (hand {opts.hand_id}), logs in {log_dir}/")
         finals = [n for n, spec in topo.items() if spec.attach]
         while not interrupted:
+            if opts.stop is not None and opts.stop.is_set():
+                interrupted.append(signal.SIGINT)
+                break
             codes = {n: stack.procs[n].poll() for n in finals}
             bad = [n for n, c in codes.items() if c not in (None, 0)]
             if bad and not failed:

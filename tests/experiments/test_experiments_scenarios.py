@@ -11,7 +11,8 @@ from helpers import run_scenario as stack_run
 
 from hand_model.params import DEFAULT_PARAMS
 from proto import keys
-from qddhand.batch import run_batch, sample_overrides, wilson_interval
+from qddhand.batch import run_batch
+from qddhand.batch_plan import sample_overrides, wilson_interval
 from qddhand.force_plot import plot, stages
 from scenarios.loader import load_scenario
 from scenarios.world_spec import WorldSpec, WorldSpecError
@@ -80,6 +81,7 @@ def test_batch_of_randomised_trials(tmp_path):
         seed=7,
         jobs=2,
         sets=["world.wrist.dip.speed_m_s=0.95"],
+        out=tmp_path / "results.jsonl",
         log_root=str(tmp_path),
     )
     assert s["trials"] == 3
