@@ -56,6 +56,12 @@ def first(evs, source: str, kind: str, after_ns: int = 0, text: str = "") -> m.E
     )
 
 
+def serial_run(hand_id: str, port: int, tmp_path, duration_s: float, rec):
+    """A realtime `qddhand run press --serial-boards` in the background, recorded to rec."""
+    sets = ("--set", f"duration_s={duration_s}", "--record-path", str(rec))
+    return start_run(hand_id, port, tmp_path, "--clock", "realtime", "--serial-boards", *sets)
+
+
 def test_the_press_passes_through_the_serial_line(hand_id, tmp_path):
     res = run_scenario(
         "press", hand_id, tmp_path, "duration_s=2.0", clock="realtime", serial_boards=True
@@ -76,18 +82,7 @@ def test_a_port_that_goes_away_is_a_fault_and_the_coordinator_safe_within_100ms(
     hand_id, port, tmp_path
 ):
     rec = tmp_path / "lost.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--serial-boards",
-        "--set",
-        "duration_s=5",
-        "--record-path",
-        str(rec),
-    )
+    p = serial_run(hand_id, port, tmp_path, 5, rec)
     try:
         time.sleep(2.0)  # the press is under way
         pid = service_pid(hand_id, "service board --finger 0")
@@ -118,18 +113,7 @@ def test_a_port_that_goes_away_is_a_fault_and_the_coordinator_safe_within_100ms(
 
 def test_a_board_reset_is_reported_re_configured_and_safe_until_re_armed(hand_id, port, tmp_path):
     rec = tmp_path / "reset.mcap"
-    p = start_run(
-        hand_id,
-        port,
-        tmp_path,
-        "--clock",
-        "realtime",
-        "--serial-boards",
-        "--set",
-        "duration_s=7",
-        "--record-path",
-        str(rec),
-    )
+    p = serial_run(hand_id, port, tmp_path, 7, rec)
     try:
         time.sleep(2.0)
         t_reset = time.monotonic_ns()
