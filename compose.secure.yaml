@@ -9,6 +9,14 @@
 # and the CA certificate, read-only; nothing secret is in the image. Services run as your
 # uid/gid, so that they can read the keys `qddhand certs init` made readable by you only.
 # QDD_CERTS_DIR: the credentials directory (default ./certs).
+#
+# Several hands, rights per hand: expand this overlay as compose.yaml (each hand's copy of
+# a service authenticates as NAME.ID, with rights on hand/ID/ only; the router gets
+# QDD_ACL_HANDS):
+#   qddhand certs init certs --hands 2
+#   qddhand compose --hands 2 -o compose.hands.yaml
+#   qddhand compose --hands 2 --file compose.secure.yaml -o compose.hands.secure.yaml
+#   docker compose -f compose.hands.yaml -f compose.hands.secure.yaml up
 
 x-secure: &secure
   QDD_PROFILE: secure

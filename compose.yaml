@@ -12,12 +12,20 @@
 # Recordings are written as ${QDD_UID}:${QDD_GID}; pass your own ids so the files are yours:
 #   mkdir -p recordings && QDD_UID=$(id -u) QDD_GID=$(id -g) docker compose up
 # Watch it live: add `--profile view` and open ws://127.0.0.1:8765 (QDD_VIEW_PORT) in Foxglove.
+#
+# This file is the two-finger, one-hand stack. For another finger count or several hands on
+# this one router, generate the expanded file (foc/board services copied from foc1/board1,
+# one copy NAME-ID of every service but the router per hand) and run that instead:
+#   qddhand compose --fingers 3 --hands 2 -o compose.hands.yaml
+#   QDD_SCENARIO=press3 docker compose -f compose.hands.yaml up
+# (`qddhand run --hands 2` starts the same services locally; README "Several hands".)
 name: qddhand
 
 x-env: &env
   QDD_HAND_ID: ${QDD_HAND_ID:-h0}
   QDD_SCENARIO: ${QDD_SCENARIO:-press}
   QDD_CLOCK: ${QDD_CLOCK:-lockstep}
+  QDD_STAMP_CLOCK: ${QDD_STAMP_CLOCK:-monotonic}
   QDD_SEED: ${QDD_SEED:-0}
   QDD_SET: ${QDD_SET:-}
   QDD_CONNECT: tcp/127.0.0.1:${QDD_PORT:-7447}
@@ -27,6 +35,7 @@ x-env: &env
   QDD_LOG_LEVEL: ${QDD_LOG_LEVEL:-info}
   QDD_VIEW_PORT: ${QDD_VIEW_PORT:-8765}
   QDD_SERIAL_BOARDS: ${QDD_SERIAL_BOARDS:-false}
+  QDD_ROUTER_LINKS: ${QDD_ROUTER_LINKS:-} # router: other routers to link to (docs/deployment.md)
 
 # Healthchecks run `qddhand health NAME` inside the container: it opens its own Zenoh
 # session (QDD_CONNECT, QDD_HAND_ID from the environment above) and passes only when NAME's

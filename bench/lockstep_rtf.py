@@ -141,19 +141,24 @@ def stack_run(
     *,
     cli: str,
     mode: str,
+    scenario: str = "press",
+    hands: int = 1,
     extra: Sequence[str] = (),
     env_extra: Mapping[str, str] | None = None,
 ) -> dict[str, float]:
-    """One recorded lockstep press of the source tree ``tree`` (``python -m CLI run``, plus
-    ``extra`` arguments and ``env_extra`` environment); physics' final figures, the whole
-    stack's CPU (``cpu_s``: user + system of every process it started, from ``wait4``) and,
-    where health carries it, each service's CPU per simulated second (``cpu_NAME``)."""
+    """One recorded lockstep run of ``scenario`` (``hands`` hands on one router) of the
+    source tree ``tree`` (``python -m CLI run``, plus ``extra`` arguments and ``env_extra``
+    environment); physics' final figures (of the first hand; ``rtf_min``: the slowest
+    hand's real-time factor), the whole stack's CPU (``cpu_s``: user + system of every
+    process it started, from ``wait4``) and, where health carries it, each service's CPU
+    per simulated second (``cpu_NAME``, one hand only)."""
     log_dir = tmp / f"logs_{tag}"
     rec = tmp / f"{tag}.mcap"
     env = {**os.environ, "PYTHONPATH": str(tree), **(env_extra or {})}
     if tree == REPO:
         env["QDD_MODE"] = mode  # an older tree runs its own default (client)
-    argv = [sys.executable, "-m", cli, "run", "press", "--hand-id", f"b{abs(hash(tag)) % 10**6}"]
+    ids = ",".join(f"b{abs(hash(tag)) % 10**6}x{i}" for i in range(hands))
+    argv = [sys.executable, "-m", cli, "run", scenario, "--hand-id", ids]
     argv += ["--set", f"duration_s={duration_s:g}", "--record-path", str(rec)]
     argv += ["--log-dir", str(log_dir), *extra]
     proc = subprocess.Popen(
@@ -163,17 +168,22 @@ def stack_run(
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode not in (0, 1) or (proc.returncode and duration_s > 1):  # 1: failed verdict
         raise SystemExit(f"stack run of {tree} failed (exit {proc.returncode}); logs in {log_dir}")
-    done = [ln for ln in (log_dir / "physics.log").read_text().splitlines() if 'msg="done"' in ln][
-        -1
-    ]
-    out = {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
+    dones = [physics_done(p) for p in sorted(log_dir.glob("physics*.log"))]
+    out = dict(dones[0])
+    out["rtf_min"] = min(d["real_time_factor"] for d in dones)
     out["cpu_s"] = usage.ru_utime + usage.ru_stime
     try:
-        cpu = cpu_per_sim_s(rec, out["real_time_factor"])
+        cpu = cpu_per_sim_s(rec, out["real_time_factor"]) if hands == 1 else {}
     except (KeyError, AttributeError, ValueError):
         cpu = {}  # an older tree: its health has no cpu_s
     out |= {f"cpu_{k}": v for k, v in cpu.items()}
     return out
+
+
+def physics_done(log: Path) -> dict[str, float]:
+    """The figures of physics' final ``done`` log line (real_time_factor, per-tick times)."""
+    done = [ln for ln in log.read_text().splitlines() if 'msg="done"' in ln][-1]
+    return {k: float(v) for k, v in re.findall(r"(\w+)=([0-9.]+)", done) if k != "passed"}
 
 
 def per_sim_s(

@@ -65,12 +65,17 @@ def bare_loop(duration_s: float, period_s: float, priority: int, spin: str) -> d
     return stats(stamps, period_s)
 
 
-def stack(duration_s: float, tmp: Path, **opts) -> dict[str, dict[str, float]]:
-    """A recorded realtime press (``opts``: more RunOptions); each loop's jitter stats."""
+def stack(
+    duration_s: float, tmp: Path, scenario: str = "press", hands: int = 1, **opts
+) -> dict[str, dict[str, float]]:
+    """A recorded realtime run of ``scenario`` (``hands`` hands on one router; ``opts``:
+    more RunOptions); the jitter stats of each loop of each hand."""
+    ids = tuple(f"rtbench{i}" for i in range(hands)) if hands > 1 else ()
     res = run(
         RunOptions(
-            scenario="press",
+            scenario=scenario,
             hand_id="rtbench",
+            hands=ids,
             clock="realtime",
             sets=(f"duration_s={duration_s}",),
             record_path=str(tmp / "rt.mcap"),
@@ -83,18 +88,17 @@ def stack(duration_s: float, tmp: Path, **opts) -> dict[str, dict[str, float]]:
     )
     if res.failed:
         raise SystemExit(f"realtime run failed: {res.failed}; logs in {res.log_dir}")
-    rec = open_recording(res.record_path)
-    h = "rtbench"
-    loops = {
-        "physics (1 kHz)": (keys.rotor(h), 1e-3),
-        "foc0 (1 kHz)": (keys.encoder(h, 0), 1e-3),
-        "foc1 (1 kHz)": (keys.encoder(h, 1), 1e-3),
-        "coordinator (200 Hz)": (keys.command(h, 0), 5e-3),
-    }
     out = {}
-    for name, (key, nominal) in loops.items():
-        stamps = [msg.t_ns for _, _, msg in rec.decoded([key])]
-        out[name] = stats(stamps, nominal)
+    for h in res.hands or ():
+        rec = open_recording(h.record_path)
+        of = f" {h.hand_id}" if ids else ""
+        loops = {f"physics{of} (1 kHz)": (keys.rotor(h.hand_id), 1e-3)}
+        for f in range(rec.n_fingers):
+            loops[f"foc{f}{of} (1 kHz)"] = (keys.encoder(h.hand_id, f), 1e-3)
+        loops[f"coordinator{of} (200 Hz)"] = (keys.command(h.hand_id, 0), 5e-3)
+        for name, (key, nominal) in loops.items():
+            stamps = [msg.t_ns for _, _, msg in rec.decoded([key])]
+            out[name] = stats(stamps, nominal)
     return out
 
 

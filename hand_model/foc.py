@@ -66,23 +66,31 @@ class PIController:
 
     def step(self, error: float, dt: float) -> float:
         """One update with `error` over `dt` s; returns the limited output."""
-        limit = self.limit
-        proportional = self.kp * error
-        integral = self._integral + self.ki * dt * error
-        output = proportional + integral
-        if (output > limit and error > 0.0) or (output < -limit and error < 0.0):
-            integral = self._integral
-            output = proportional + integral
-        if integral > limit:
-            integral = limit
-        elif integral < -limit:
-            integral = -limit
-        self._integral = integral
-        if output > limit:
-            return limit
-        if output < -limit:
-            return -limit
+        output, self._integral = pi_step(error, self.kp, self.ki * dt, self._integral, self.limit)
         return output
+
+
+def pi_step(
+    error: float, kp: float, ki_dt: float, integral: float, limit: float
+) -> tuple[float, float]:
+    """One PIController update as a function: ``(output, integral)`` after ``error`` with
+    gains kp and ki * dt, the previous ``integral`` and the output limit (MotorDrive's hot
+    path calls it with its state in locals)."""
+    proportional = kp * error
+    new = integral + ki_dt * error
+    output = proportional + new
+    if (output > limit and error > 0.0) or (output < -limit and error < 0.0):
+        new = integral
+        output = proportional + new
+    if new > limit:
+        new = limit
+    elif new < -limit:
+        new = -limit
+    if output > limit:
+        return limit, new
+    if output < -limit:
+        return -limit, new
+    return output, new
 
 
 class LowPassFilter:
@@ -140,16 +148,22 @@ class MotorElectricalModel:
         self._z = 0j
         self._power = 0.0
 
-    def step(
-        self, v_alpha: float, v_beta: float, theta_e: float, omega_e: float, dt: float
-    ) -> None:
-        """Apply (v_alpha, v_beta) V for dt s; theta_e (rad, best the mid-step angle) maps
-        it into the rotor frame; omega_e (rad/s electrical) sets back-EMF and coupling."""
+    def prepare(self, dt: float, omega_e: float) -> tuple[complex, complex]:
+        """The exact step of the RL part over ``dt`` s at ``omega_e`` rad/s (electrical):
+        ``(decay, gain)`` with z_next = decay z + gain (v_dq - j omega_e lambda); cached."""
         if (dt, omega_e) != self._key:
             self._key = (dt, omega_e)
             sigma = complex(-self._resistance / self._inductance, -omega_e)
             self._step_decay = cmath.exp(sigma * dt)
             self._step_gain = (self._step_decay - 1.0) / (sigma * self._inductance)
+        return self._step_decay, self._step_gain
+
+    def step(
+        self, v_alpha: float, v_beta: float, theta_e: float, omega_e: float, dt: float
+    ) -> None:
+        """Apply (v_alpha, v_beta) V for dt s; theta_e (rad, best the mid-step angle) maps
+        it into the rotor frame; omega_e (rad/s electrical) sets back-EMF and coupling."""
+        self.prepare(dt, omega_e)
         v_dq = complex(v_alpha, v_beta) * complex(math.cos(theta_e), -math.sin(theta_e))
         z = self._z
         z_next = self._step_decay * z + self._step_gain * (v_dq - 1j * omega_e * self._lambda)
@@ -297,23 +311,50 @@ class MotorDrive:
         theta_meas = p * measured_angle_rad
         advance = omega_e * h
         i_q_ref = self._i_q_ref
-        loop_step = self.loop.step
-        model = self.model
-        model_step = model.step
-        phase_currents = model.phase_currents
+        loop, model = self.loop, self.model
+        # The hot path: CurrentLoop.step and MotorElectricalModel.phase_currents / step
+        # written out here operation for operation, the PIs through pi_step, every
+        # attribute in a local (the same floating-point results, bit for bit:
+        # tests/hand_model/test_hand_model_foc.py). The method calls cost about a third of
+        # the tick (33 -> 24 us per motor and tick, 10 sub-steps, this VM).
+        decay, gain = model.prepare(h, omega_e)
+        emf = 1j * omega_e * model._lambda
+        pi_d, pi_q = loop._pi_d, loop._pi_q
+        kp_d, kdt_d, lim_d, int_d = pi_d.kp, pi_d.ki * h, pi_d.limit, pi_d._integral
+        kp_q, kdt_q, lim_q, int_q = pi_q.kp, pi_q.ki * h, pi_q.limit, pi_q._integral
+        v_max_sq = loop._v_max_sq
+        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+        z = model._z
+        power = model._power
         i_q_sum = 0.0
         power_sum = 0.0
-        i_q_before = model.i_q
-        # The model's fields are read directly (same module): property calls cost ~10 %.
+        i_q_before = z.imag
         for _ in range(substeps):
-            v_alpha, v_beta = loop_step(i_q_ref, *phase_currents(theta), theta_meas, h)
-            model_step(v_alpha, v_beta, theta + 0.5 * advance, omega_e, h)
-            i_q_after = model._z.imag
+            i_ab = z * complex(cos(theta), sin(theta))  # model.phase_currents(theta)
+            i_a = i_ab.real
+            i_b = _HALF_SQRT3 * i_ab.imag - 0.5 * i_a
+            rotor = complex(cos(theta_meas), sin(theta_meas))  # loop.step from here
+            i_dq = complex(i_a, (i_a + 2.0 * i_b) * _INV_SQRT3) * rotor.conjugate()
+            v_d, int_d = pi_step(-i_dq.real, kp_d, kdt_d, int_d, lim_d)
+            lim_q = sqrt(max(v_max_sq - v_d * v_d, 1e-12))  # d priority
+            v_q, int_q = pi_step(i_q_ref - i_dq.imag, kp_q, kdt_q, int_q, lim_q)
+            v_ab = complex(v_d, v_q) * rotor
+            tm = theta + 0.5 * advance  # model.step at the mid-step angle
+            v_dq = v_ab * complex(cos(tm), -sin(tm))
+            z_next = decay * z + gain * (v_dq - emf)
+            mean = z + z_next
+            power = 0.75 * (v_dq.real * mean.real + v_dq.imag * mean.imag)
+            i_q_after = z_next.imag
             i_q_sum += i_q_before + i_q_after
             i_q_before = i_q_after
-            power_sum += model._power
+            power_sum += power
+            z = z_next
             theta += advance
             theta_meas += advance
+        model._z = z
+        model._power = power
+        pi_d._integral, pi_q._integral, pi_q.limit = int_d, int_q, lim_q
+        phase_currents = model.phase_currents
         self.loop.measure(*phase_currents(theta), theta_meas)
         self._torque_nm = self._kt * i_q_sum / (2.0 * substeps)
         self._bus_current_a = power_sum / substeps * self._inv_bus_v

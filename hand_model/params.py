@@ -1,24 +1,34 @@
 """Physical parameters of the hand, validated, with a TOML loader.
 
 HAND FRAME (fixed; other code relies on it): origin at the centre of the palm surface, X
-horizontal between the fingers (toward finger 1), Y vertical up; the fingers hang toward -Y.
-Joint zero = finger straight down; positive joint angles close the finger toward the centre.
-A finger is a planar 2R chain in its local frame
+horizontal between the fingers (toward finger 1), Y vertical up (the palm normal); the
+fingers hang toward -Y. Joint zero = finger straight down; positive joint angles close the
+finger toward the centre. A finger is a planar 2R chain in its local frame
     x_l = L1 cos t1 + L2 cos(t1 + t2),   y_l = L1 sin t1 + L2 sin(t1 + t2)
-mapped into the hand frame as x = base_x + side * y_l, y = base_y - x_l.
+mapped into its plane's coordinates as x = base_x + side * y_l, y = base_y - x_l.
+A finger's plane is the hand's X-Y plane turned about Y by its ``yaw_rad`` (0 for both of
+the paper's fingers): every per-finger (x, y) (kinematics, messages, tasks, scenarios) is
+in that finger's own plane coordinates, x along the turned X axis.
+
+The finger count is the length of ``HandParams.fingers``: 2 for the paper's hand, 1 to
+MAX_FINGERS accepted. Packaged hands: ``hand_model/hands/NAME.toml`` (load_params(NAME)).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from hand_model.errors import ParamError
+from hand_model.maths import Vec3
 from hand_model.tables import integer, number, raising, vector
 
 
@@ -122,7 +132,8 @@ class MotorParams:
 
 @dataclass(frozen=True)
 class FingerParams:
-    """One planar 2R finger; see the module docstring for the frame and sign conventions."""
+    """One planar 2R finger; see the module docstring for the frame and sign conventions.
+    ``base_xy_m`` and every (x, y) of this finger are in its own plane's coordinates."""
 
     # m; the paper gives only the total 105.31 mm; chosen split 55.00 + 50.31 mm
     link1_m: float = 0.055
@@ -135,10 +146,31 @@ class FingerParams:
     # kg, each link (3D-printed, light; centre of mass at mid-length); chosen
     link_mass_kg: float = 0.015
     tip_mass_kg: float = 0.002  # kg, fingertip pad at the end of link 2; chosen
+    # rad, the finger's plane turned about the palm normal (hand Y = world Z, counter-
+    # clockwise seen from above) from the hand's X-Y plane; within [-2 pi, 2 pi]
+    yaw_rad: float = 0.0
+
+    @property
+    def plane_axis(self) -> tuple[float, float]:
+        """The plane's x axis in the palm, (cos yaw, sin yaw) along (world X, world Y)."""
+        return (math.cos(self.yaw_rad), math.sin(self.yaw_rad))
+
+    def in_palm(self, xy_m: Sequence[float]) -> Vec3:
+        """A point (x, y) of this finger's plane in the palm frame (world axes at the wrist
+        point: X, Y horizontal, Z = hand Y), m."""
+        c, s = self.plane_axis
+        x = float(xy_m[0])
+        return (c * x, s * x, float(xy_m[1]))
+
+    def in_plane(self, palm_m: Sequence[float]) -> tuple[float, float]:
+        """A palm-frame point (m) projected onto this finger's plane: (x, y) there."""
+        c, s = self.plane_axis
+        return (c * palm_m[0] + s * palm_m[1], palm_m[2])
 
     def __post_init__(self) -> None:
         for name in ("link1_m", "link2_m", "link_mass_kg", "tip_mass_kg"):
             _field(self, name, positive=True)
+        _field(self, "yaw_rad", minimum=-2.0 * math.pi, maximum=2.0 * math.pi)
         _field(self, "base_xy_m", vector, n=2)
         side = self.side
         if isinstance(side, bool) or side not in (1, -1):
@@ -153,28 +185,29 @@ class FingerParams:
                 )
 
 
-N_FINGERS = 2  # the paper's hand; every service and stream is sized by it
+MAX_FINGERS = 4  # the most fingers a hand may have (every per-finger array: 1 to 4 rows)
 
 
-def finger_index(value: object, path: str) -> int:
-    """A finger number from a table at ``path``: 0 .. N_FINGERS - 1 (1.0 counts as 1: a
+def finger_index(value: object, path: str, n_fingers: int) -> int:
+    """A finger number from a table at ``path``: 0 .. n_fingers - 1 (1.0 counts as 1: a
     control request's parameters are all numbers)."""
-    return integer(value, path, minimum=0, maximum=N_FINGERS - 1, whole_floats=True)
+    return integer(value, path, minimum=0, maximum=n_fingers - 1, whole_floats=True)
 
 
-def _default_fingers() -> tuple[FingerParams, FingerParams]:
+def _default_fingers() -> tuple[FingerParams, ...]:
     return (FingerParams(), FingerParams(base_xy_m=(0.040, 0.0), side=-1))
 
 
 @dataclass(frozen=True)
 class HandParams:
-    """The whole hand: transmission, encoder, motor and the two fingers."""
+    """The whole hand: transmission, encoder, motor and 1 to MAX_FINGERS fingers (the
+    paper's two by default)."""
 
     n1: float = 2.57  # belt reduction; paper
     n2: float = 1.0  # bevel gear reduction of joint 2; paper
     encoder_cpr: int = 16384  # counts per motor revolution; paper
-    motor: MotorParams = field(default_factory=MotorParams)  # all four motors alike
-    fingers: tuple[FingerParams, FingerParams] = field(default_factory=_default_fingers)
+    motor: MotorParams = field(default_factory=MotorParams)  # every motor alike
+    fingers: tuple[FingerParams, ...] = field(default_factory=_default_fingers)
     base_size_m: tuple[float, float] = (0.133, 0.120)  # m, palm width along X x depth; paper
     # rad, posture defining the max fingertip force: tip 90 mm below the palm near the
     # centre line, joint 2 bent so the vertical force has a moment arm L2 sin(0.8) on both
@@ -188,9 +221,9 @@ class HandParams:
         if not isinstance(self.motor, MotorParams):
             raise ParamError(f"motor must be MotorParams (got {self.motor!r})")
         fingers = self.fingers
-        if not isinstance(fingers, tuple | list) or len(fingers) != N_FINGERS:
+        if not isinstance(fingers, tuple | list) or not 1 <= len(fingers) <= MAX_FINGERS:
             raise ParamError(
-                f"fingers must be a sequence of {N_FINGERS} FingerParams (got {fingers!r})"
+                f"fingers must be a sequence of 1 to {MAX_FINGERS} FingerParams (got {fingers!r})"
             )
         for i, finger in enumerate(fingers):
             if not isinstance(finger, FingerParams):
@@ -198,6 +231,11 @@ class HandParams:
         object.__setattr__(self, "fingers", tuple(fingers))
         _field(self, "base_size_m", vector, n=2, positive=True)
         _field(self, "press_reference_joint_rad", vector, n=2)
+
+    @property
+    def n_fingers(self) -> int:
+        """The finger count (1 to MAX_FINGERS); every per-finger array has this many rows."""
+        return len(self.fingers)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (tuples as lists), JSON-able, for recording metadata."""
@@ -227,12 +265,17 @@ def _merge(base: dict[str, Any], update: Mapping[str, Any], prefix: str) -> None
                 raise ParamError(f"{name} must be a table (got {value!r})")
             _merge(current, value, f"{name}.")
         elif key == "fingers" and not prefix:
-            if not isinstance(value, list) or len(value) != len(current):
-                raise ParamError(f"fingers must be an array of {len(current)} tables")
+            if not isinstance(value, list) or not 1 <= len(value) <= MAX_FINGERS:
+                raise ParamError(f"fingers must be an array of 1 to {MAX_FINGERS} tables")
+            # finger i starts from the default hand's finger i, extra ones from finger 0's
+            fingers = [
+                copy.deepcopy(current[i if i < len(current) else 0]) for i in range(len(value))
+            ]
             for i, entry in enumerate(value):
                 if not isinstance(entry, Mapping):
                     raise ParamError(f"fingers[{i}] must be a table (got {entry!r})")
-                _merge(current[i], entry, f"fingers[{i}].")
+                _merge(fingers[i], entry, f"fingers[{i}].")
+            base[key] = fingers
         else:
             base[key] = value
 
@@ -268,25 +311,58 @@ def _build(data: dict[str, Any]) -> HandParams:
             fingers.append(FingerParams(**entry))
         except ParamError as exc:
             raise ParamError(f"fingers[{i}].{exc}") from None
-    return HandParams(motor=motor, fingers=(fingers[0], fingers[1]), **data)
+    return HandParams(motor=motor, fingers=tuple(fingers), **data)
+
+
+def hands_dir() -> Path:
+    """The packaged hands, ``NAME.toml`` each."""
+    return Path(str(resources.files("hand_model.hands")))
+
+
+def packaged_hands() -> list[str]:
+    """The names of the packaged hands, sorted."""
+    return sorted(p.stem for p in hands_dir().glob("*.toml"))
+
+
+def hand_path(name_or_path: str | os.PathLike[str]) -> Path:
+    """The file of a packaged hand's name (``three_finger``), else the path itself: a name
+    has no ``/`` and no ``.toml`` suffix."""
+    text = os.fspath(name_or_path)
+    if "/" in text or text.endswith(".toml"):
+        return Path(text)
+    path = hands_dir() / f"{text}.toml"
+    if not path.is_file():
+        raise ParamError(f"unknown hand {text!r} (packaged: {', '.join(packaged_hands())})")
+    return path
+
+
+def params_from_table(table: Mapping[str, Any]) -> HandParams:
+    """Defaults overlaid with a nested table like a parameter file's (e.g. a recording's
+    ``hand_params`` record, whose ``fingers`` list sets the finger count)."""
+    data = DEFAULT_PARAMS.to_dict()
+    _merge(data, table, "")
+    return _build(data)
 
 
 def load_params(
     path: str | os.PathLike[str] | None = None,
     overrides: Mapping[str, object] | None = None,
 ) -> HandParams:
-    """Defaults, then the TOML file at `path` (tables mirror the dataclasses, `[[fingers]]`
-    holds two finger tables merged onto the default fingers), then flat dotted `overrides`.
+    """Defaults, then the TOML file at `path` or the packaged hand of that name (tables
+    mirror the dataclasses; `[[fingers]]` holds 1 to MAX_FINGERS finger tables, the hand's
+    fingers: table i is merged onto the default hand's finger i, or onto finger 0's defaults
+    beyond the second), then flat dotted `overrides` (``fingers.2.link1_m``).
     Raises ParamError naming the field on unknown keys, wrong types and invalid values."""
     data = DEFAULT_PARAMS.to_dict()
     if path is not None:
+        file = hand_path(path)
         try:
-            with open(path, "rb") as f:
+            with open(file, "rb") as f:
                 table = tomllib.load(f)
         except OSError as exc:
-            raise ParamError(f"{os.fspath(path)}: cannot read: {exc.strerror}") from None
+            raise ParamError(f"{file}: cannot read: {exc.strerror}") from None
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise ParamError(f"{os.fspath(path)}: invalid TOML: {exc}") from None
+            raise ParamError(f"{file}: invalid TOML: {exc}") from None
         _merge(data, table, "")
     for dotted, value in (overrides or {}).items():
         _apply_override(data, dotted, value)

@@ -124,11 +124,13 @@ class Str:
 
 @dataclass(frozen=True)
 class Array:
-    """A fixed-length array (``length``) or bounded list (``max_len``) of one item kind."""
+    """A fixed-length array (``length``) or bounded list (``min_len`` to ``max_len``) of one
+    item kind."""
 
     item: Any
     length: int | None = None
     max_len: int = 64
+    min_len: int = 0
 
     def check(self, v: Any, where: str) -> tuple:
         if type(v) is not list and type(v) is not tuple:
@@ -138,6 +140,8 @@ class Array:
             raise _fail(where, f"must have exactly {self.length} items", n)
         if n > self.max_len:
             raise _fail(where, f"must have at most {self.max_len} items", n)
+        if n < self.min_len:
+            raise _fail(where, f"must have at least {self.min_len} items", n)
         check = self.item.check
         if type(self.item) is Float:  # hot path: inline the finite-float test
             bound = self.item.bound
@@ -154,12 +158,17 @@ class Array:
             s["minItems"] = s["maxItems"] = self.length
         else:
             s["maxItems"] = self.max_len
+            if self.min_len:
+                s["minItems"] = self.min_len
         return s
 
     def annotation(self) -> Any:
         item = self.item.annotation()
         if self.length is not None:
             return tuple[(item,) * self.length]
+        if self.min_len:
+            meta = Meta(min_length=self.min_len, max_length=self.max_len)
+            return Annotated[tuple[item, ...], meta]
         return Annotated[tuple[item, ...], Meta(max_length=self.max_len)]
 
 
@@ -218,8 +227,3 @@ class Nested:
 def vec(n: int, bound: float = 1e12) -> Array:
     """A fixed-length vector of finite floats."""
     return Array(Float(bound), length=n)
-
-
-def mat(rows: int, cols: int, bound: float = 1e12) -> Array:
-    """A rows × cols matrix of finite floats (array of rows)."""
-    return Array(Array(Float(bound), length=cols), length=rows)

@@ -16,6 +16,10 @@ refuses another version, a missing or unknown field, a wrong type, NaN/inf where
 number is required, a wrong array length, a payload over ``max_bytes`` and bytes that are
 not msgpack — always with :class:`~proto.errors.ProtoError`, never anything else.
 
+A message with per-finger arrays names them (``rows=``, kept as ``ROWS``): each holds one row
+per finger, and a decoder refuses a message whose arrays disagree on the number of rows, or
+(``decode(payload, n_fingers=n)``: a reader whose hand has n fingers) that number is not n.
+
 Two validators come from the one declaration: msgspec decodes and validates a payload in C
 (the hot path, docs/design.md §2); only a payload it refuses goes through the field
 kinds' own ``check`` (:mod:`proto.fields`), which words the refusal, naming the field.
@@ -73,7 +77,9 @@ def field(kind: Any, doc: str = "") -> Any:
     return dataclasses.field(metadata={"kind": kind, "doc": doc})
 
 
-def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
+def _declare(
+    cls: type, name: str, version: int | None, max_bytes: int, rows: tuple[str, ...] = ()
+) -> type:
     doc = (cls.__doc__ or "").strip()
     specs = [(n, cls.__dict__[n].metadata) for n in cls.__annotations__]
     kinds = tuple((n, meta["kind"]) for n, meta in specs)
@@ -93,6 +99,8 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     extra = sorted(set(vars(cls)) - {n for n, _ in kinds} - _PLAIN_CLASS)
     if extra:  # defstruct keeps the fields only
         raise TypeError(f"message {name}: only fields may be declared (not {', '.join(extra)})")
+    if not names.issuperset(rows):
+        raise TypeError(f"message {name}: rows names no field {sorted(set(rows) - names)}")
     fast_decode = None
     if version is not None:  # what msgspec decodes: the fields, then the version, required
         wire = msgspec.defstruct(
@@ -109,6 +117,26 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     head, head_v = _map_header(n), _map_header(n + 1)
     tail_v = msgpack.packb(VERSION_KEY) + msgpack.packb(version)
 
+    def check_rows(x: Any, where: str, n_fingers: int | None = None) -> Any:
+        """``x`` if its per-finger arrays have as many rows each (and ``n_fingers``)."""
+        if not rows:
+            return x
+        first = rows[0]
+        n = len(getattr(x, first))
+        for r in rows[1:]:
+            got = len(getattr(x, r))
+            if got != n:
+                raise ProtoError(
+                    f"{where}.{r}: must have one row per finger, as many as {where}.{first}"
+                    f" ({n}) (got {got})"
+                )
+        if n_fingers is not None and n != n_fingers:
+            raise ProtoError(
+                f"{where}.{first}: must have one row per finger of this hand ({n_fingers})"
+                f" (got {n})"
+            )
+        return x
+
     def from_mapping(klass: type, m: Any, where: str = qual) -> Any:
         """Validate a decoded map field by field (the wording of every refusal)."""
         if len(m) != len(allowed) or not allowed.issuperset(m):
@@ -118,7 +146,7 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
             missing = sorted(allowed - set(m))
             raise ProtoError(f"{where}.{missing[0]}: missing field")
         vals = [kind.check(m[n], f"{where}.{n}") for n, kind in kinds]
-        return klass(*vals)
+        return check_rows(klass(*vals), where)
 
     def decode_by_fields(klass: type, payload: bytes | bytearray | memoryview) -> Any:
         """The field kinds' decoder: what msgspec refused is worded here (and the tests
@@ -134,13 +162,17 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
             raise ProtoError(f"{qual}: unsupported schema version {v!r} (this reader: {version})")
         return from_mapping(klass, m)
 
-    def decode(klass: type, payload: bytes | bytearray | memoryview) -> Any:
+    def decode(
+        klass: type, payload: bytes | bytearray | memoryview, n_fingers: int | None = None
+    ) -> Any:
         if len(payload) > max_bytes:
             raise ProtoError(f"{qual}: payload of {len(payload)} bytes exceeds {max_bytes}")
         try:
-            return klass(*astuple(fast_decode(payload))[:-1])
+            x = klass(*astuple(fast_decode(payload))[:-1])
         except Exception as e:  # msgspec.ValidationError, DecodeError, or deeper trouble
             why = str(e)
+        else:
+            return check_rows(x, qual, n_fingers) if rows else x
         decode_by_fields(klass, payload)
         raise ProtoError(f"{qual}: {why}")  # the kinds accepted what msgspec did not
 
@@ -182,6 +214,10 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
         if top:
             out = {"$schema": "https://json-schema.org/draft/2020-12/schema", **out}
             out["description"] = doc
+            if rows:
+                out["description"] += (
+                    f" {', '.join(rows)}: one row per finger, as many rows in each."
+                )
         return out
 
     cls = struct
@@ -189,6 +225,7 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     cls.VERSION = version
     cls.MAX_BYTES = max_bytes
     cls.KINDS = kinds
+    cls.ROWS = rows
     cls.from_mapping = classmethod(from_mapping)
     cls.decode = classmethod(decode)
     cls.decode_by_fields = classmethod(decode_by_fields)
@@ -199,9 +236,10 @@ def _declare(cls: type, name: str, version: int | None, max_bytes: int) -> type:
     return cls
 
 
-def message(name: str, version: int, max_bytes: int = 16384):
-    """Class decorator declaring a top-level wire message (see module docstring)."""
-    return lambda cls: _declare(cls, name, version, max_bytes)
+def message(name: str, version: int, max_bytes: int = 16384, rows: tuple[str, ...] = ()):
+    """Class decorator declaring a top-level wire message (see module docstring); ``rows``:
+    its per-finger arrays."""
+    return lambda cls: _declare(cls, name, version, max_bytes, rows)
 
 
 def record(cls: type) -> type:

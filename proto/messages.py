@@ -8,14 +8,29 @@ in realtime). Fields named ``wall_*`` are wall-clock readings and are left out o
 from __future__ import annotations
 
 import enum
+from typing import Any
 
-from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, mat, vec
+from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, vec
 from proto.message import T_NS, TICK, field, message, record
 
-FINGER = Int(0, 7)
+#: The most fingers a hand may have (hand_model.params.MAX_FINGERS, which proto may not import;
+#: a test checks that the two agree).
+MAX_FINGERS = 4
+FINGER = Int(0, MAX_FINGERS - 1)
+#: A finger index or -1 for none / every finger.
+FINGER_OR_NONE = Int(-1, MAX_FINGERS - 1)
 NAME = Str(64)
 #: Bound on every physical quantity: refuses absurd values that are finite.
 PHYS = 1e9
+
+
+def per_finger(item: Any) -> Array:
+    """One row per finger of the hand: 1 to MAX_FINGERS items (a message's ``rows``)."""
+    return Array(item, min_len=1, max_len=MAX_FINGERS)
+
+
+#: A per-finger pair (x, y), (q1, q2), (theta1, theta2), ...
+PAIRS = per_finger(vec(2, PHYS))
 
 
 class Status(enum.IntFlag):
@@ -45,15 +60,15 @@ class EventKind(enum.StrEnum):
     REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latch (watchdog, disarmed)
 
 
-@message("rotor", version=2)
+@message("rotor", version=2, rows=("angle_rad", "velocity_rad_s"))
 class RotorState:
     """physics -> every foc: true rotor angle and velocity of every finger's two motors at
     tick k, row = finger (v2: one message per hand and tick; v1 had one per finger)."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)
-    angle_rad: tuple = field(mat(2, 2, PHYS), "rotor angles (q1, q2) per finger (multi-turn)")
-    velocity_rad_s: tuple = field(mat(2, 2, PHYS), "rotor velocities per finger")
+    angle_rad: tuple = field(PAIRS, "rotor angles (q1, q2) per finger (multi-turn)")
+    velocity_rad_s: tuple = field(PAIRS, "rotor velocities per finger")
 
 
 @message("encoder", version=2)
@@ -100,21 +115,26 @@ class ObjectState:
     contact_force_n: float = field(Float(PHYS), "normal force from the hand on it")
 
 
-@message("truth", version=1, max_bytes=65536)
+@message(
+    "truth",
+    version=1,
+    max_bytes=65536,
+    rows=("fingertip_m", "joint_angle_rad", "finger_contact_force_n"),
+)
 class GroundTruth:
     """physics -> recorder only: the simulated world's truth. The coordinator never reads it."""
 
     tick: int = field(TICK)
     t_ns: int = field(T_NS)
     wrist_position_m: tuple[float, float, float] = field(vec(3, PHYS), "palm centre, world")
-    fingertip_m: tuple = field(mat(2, 2, PHYS), "fingertip (x, y) per finger, hand frame")
-    joint_angle_rad: tuple = field(mat(2, 2, PHYS), "(theta1, theta2) per finger")
+    fingertip_m: tuple = field(PAIRS, "fingertip (x, y) per finger, in the finger's plane")
+    joint_angle_rad: tuple = field(PAIRS, "(theta1, theta2) per finger")
     scale_force_n: float = field(Float(PHYS), "normal force on the scale object(s)")
-    finger_contact_force_n: tuple[float, float] = field(vec(2, PHYS), "contact load per finger")
+    finger_contact_force_n: tuple = field(per_finger(Float(PHYS)), "contact load per finger")
     objects: tuple = field(Array(Nested(ObjectState), max_len=32), "scenario objects")
 
 
-@message("state", version=1)
+@message("state", version=1, rows=("space", "x_m", "x_d_m", "k", "b", "theta_rad", "tau_nm"))
 class CoordinatorState:
     """coordinator: task, phase and each finger's impedance state at an impedance tick."""
 
@@ -122,13 +142,13 @@ class CoordinatorState:
     t_ns: int = field(T_NS)
     task: str = field(NAME, "task name")
     phase: str = field(NAME, "task phase")
-    space: tuple[str, str] = field(Array(Str(16, ("cartesian", "joint")), length=2))
-    x_m: tuple = field(mat(2, 2, PHYS), "fingertip estimate from encoders, hand frame")
-    x_d_m: tuple = field(mat(2, 2, PHYS), "desired fingertip (cartesian) / FK(theta_d)")
-    k: tuple = field(mat(2, 2, PHYS), "stiffness diagonal: N/m (cartesian) or N*m/rad (joint)")
-    b: tuple = field(mat(2, 2, PHYS), "damping diagonal: N*s/m or N*m*s/rad")
-    theta_rad: tuple = field(mat(2, 2, PHYS), "joint angles from encoders")
-    tau_nm: tuple = field(mat(2, 2, PHYS), "motor torque commands")
+    space: tuple = field(per_finger(Str(16, ("cartesian", "joint"))), "per finger")
+    x_m: tuple = field(PAIRS, "fingertip estimate from encoders, in the finger's plane")
+    x_d_m: tuple = field(PAIRS, "desired fingertip (cartesian) / FK(theta_d)")
+    k: tuple = field(PAIRS, "stiffness diagonal: N/m (cartesian) or N*m/rad (joint)")
+    b: tuple = field(PAIRS, "damping diagonal: N*s/m or N*m*s/rad")
+    theta_rad: tuple = field(PAIRS, "joint angles from encoders")
+    tau_nm: tuple = field(PAIRS, "motor torque commands")
 
 
 @message("event", version=1)
@@ -139,7 +159,7 @@ class Event:
     t_ns: int = field(T_NS)
     source: str = field(NAME, "service name")
     kind: str = field(NAME, "event kind, e.g. phase, contact, fault, watchdog")
-    finger: int = field(Int(-1, 7), "finger concerned, -1 for none")
+    finger: int = field(FINGER_OR_NONE, "finger concerned, -1 for none")
     detail: str = field(Str(1024), "human-readable detail")
 
 
@@ -197,7 +217,7 @@ class ControlRequest:
     t_ns: int = field(T_NS)
     op: str = field(Str(16, ("set_task", "set_gains", "stop")))
     task: str = field(NAME)
-    finger: int = field(Int(-1, 7), "-1: every finger")
+    finger: int = field(FINGER_OR_NONE, "-1: every finger")
     params: dict = field(StrMap(Float(PHYS)))
 
 

@@ -49,6 +49,7 @@ def plan_study(
     """The study and its scenario file's text, once every grid cell's scenario builds:
     ConfigError / ScenarioError otherwise, before anything starts."""
     from qddhand.scenario_check import check_scenario
+    from scenarios.loader import load_scenario
     from services.shell.config import resolve
     from services.shell.params import hand_params
 
@@ -58,7 +59,8 @@ def plan_study(
     if trials < 1:
         raise ConfigError("--trials must be >= 1")
     base = dict(s.split("=", 1) for s in sets)
-    params = hand_params(resolve("operator"))  # what the services will load
+    # what the services will load: --params, else the scenario's hand
+    params = hand_params(resolve("operator"), load_scenario(scenario, base))
     sc = check_scenario(scenario, base, params)
     ranges = sc.raw.get("random", {})
     if not isinstance(ranges, dict):

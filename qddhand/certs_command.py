@@ -5,14 +5,25 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from hand_model.params import MAX_FINGERS
 from qddhand.certs import init_certs
+from qddhand.hand_options import add_hand_options, hand_ids
 from services.shell.security import acl
 from services.shell.security.credentials import loose_files
 
 
+def _identities(a: argparse.Namespace) -> tuple[str, ...]:
+    """Every service's and the operator's identity (any finger count) and, with --hands /
+    --hand-id, each hand's own (NAME.ID)."""
+    if a.hands is None and a.hand_id is None:
+        return acl.IDENTITIES
+    scoped = acl.identities(MAX_FINGERS, hand_ids(a))
+    return (*acl.IDENTITIES, *(i for i in scoped if i not in acl.IDENTITIES))
+
+
 def cmd_init(a: argparse.Namespace) -> int:
     hosts = ("localhost", "127.0.0.1", *(a.router_host or ()))
-    made = init_certs(a.dir, acl.IDENTITIES, hosts, force=a.force)
+    made = init_certs(a.dir, _identities(a), hosts, force=a.force)
     d = Path(a.dir)
     if made:
         print(f"{d}/: CA and credentials for {', '.join(made)}")
@@ -28,9 +39,10 @@ def cmd_init(a: argparse.Namespace) -> int:
 
 def cmd_check(a: argparse.Namespace) -> int:
     d = Path(a.dir)
+    idents = _identities(a)
     missing = [
         f"{i}{ext}"
-        for i in acl.IDENTITIES
+        for i in idents
         for ext in (".crt", ".key", ".password")
         if not (d / f"{i}{ext}").is_file()
     ]
@@ -43,7 +55,7 @@ def cmd_check(a: argparse.Namespace) -> int:
     if missing or loose:
         print(f"fix with `qddhand certs init {d}`" + (" --force" if loose else ""))
         return 1
-    print(f"{d}/: complete for {', '.join(acl.IDENTITIES)}")
+    print(f"{d}/: complete for {', '.join(idents)}")
     return 0
 
 
@@ -52,9 +64,12 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         "certs",
         help="create or check the credentials of the secured profile",
         description="Credentials of the secured profile (`qddhand run NAME --profile secure`): "
-        "a project CA, and for each identity (every service of compose.yaml and the operator, "
-        "i.e. the CLI) an EC certificate and key for mutual TLS and a password for the "
-        "user/password alternative.",
+        "a project CA, and for each identity (every service of compose.yaml, for up to "
+        f"{MAX_FINGERS} fingers, and the operator, i.e. the CLI) an EC certificate and key for "
+        "mutual TLS and a password for the user/password alternative. With --hands N or "
+        "--hand-id A,B: also each hand's own identities, NAME.ID for every service but the "
+        "router (coordinator.h1: rights on hand/h1/ only), for a router serving those hands "
+        "(`qddhand run --hands`, the router's QDD_ACL_HANDS).",
     )
     cs = p.add_subparsers(dest="certs_command", required=True, metavar="ACTION")
     s = cs.add_parser(
@@ -73,6 +88,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         "127.0.0.1 are always included)",
     )
     s.add_argument("--force", action="store_true", help="replace the CA and every credential")
+    add_hand_options(s, "also make the per-hand identities of")
     s.set_defaults(fn=cmd_init)
     s = cs.add_parser(
         "check",
@@ -81,4 +97,5 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         "is readable by other users; else list what is wrong and exit 1.",
     )
     s.add_argument("dir", nargs="?", default="certs", help="directory (default certs)")
+    add_hand_options(s, "also check the per-hand identities of")
     s.set_defaults(fn=cmd_check)

@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 
+from qddhand.hand_options import add_hand_options
 from recorder.errors import RecordingError
 from scenarios.errors import ScenarioError
 from services.errors import ServiceError
@@ -38,8 +39,6 @@ def _service_body(name: str) -> Callable:
         from services.router.service import body
     elif name == "physics":
         from services.physics.service import body
-    elif name == "foc":
-        from services.foc.service import body
     elif name == "coordinator":
         from services.coordinator.service import body
     elif name == "viewer":
@@ -59,24 +58,29 @@ def cmd_service(a: argparse.Namespace) -> int:
         from services.foc.emulator import run_board
 
         return run_board(cfg, cfg.serial)
-    body = _service_body(a.name)
-    if a.name == "foc" and cfg.serial:  # the bridge: its board is configured before the bus
-        from services.foc.bridge import connect
+    if a.name == "foc":  # before the bus: its hand loaded, --finger checked (and the
+        from services.foc.bridge import connect  # bridge's board configured)
+        from services.foc.service import prepare
 
-        body = connect(cfg)
+        body = (connect if cfg.serial else prepare)(cfg)
+    else:
+        body = _service_body(a.name)
     return run_service(cfg, lambda bus, log: body(cfg, bus, log), router=a.name == "router")
 
 
 def cmd_run(a: argparse.Namespace) -> int:
     from qddhand import launcher
+    from qddhand.hand_options import hand_ids
     from qddhand.scenario_check import check_scenario
+    from scenarios.loader import load_scenario
     from services.shell.params import hand_params
 
     if a.view and not 0 < a.view_port < 65536:
         raise ServiceError(f"--view-port {a.view_port}: expected a TCP port, 1 to 65535")
     sets = tuple(a.set or ())
     overrides = dict(s.split("=", 1) for s in sets if "=" in s)
-    check_scenario(a.scenario, overrides, hand_params(cfgmod.resolve("operator")))
+    scenario = load_scenario(a.scenario, overrides)
+    check_scenario(a.scenario, overrides, hand_params(cfgmod.resolve("operator"), scenario))
     bad = [s for s in sets if "=" not in s]
     if bad:
         raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")
@@ -84,9 +88,13 @@ def cmd_run(a: argparse.Namespace) -> int:
         raise ServiceError("--serial-boards needs --clock realtime (a serial board is not stepped)")
     if a.serial_boards and a.profile == "secure":
         raise ServiceError("--serial-boards runs in the open profile (no `board` identity)")
+    hands = hand_ids(a)
+    if a.view and len(hands) > 1:
+        raise ServiceError("--view watches one hand: run without --hands (or `qddhand view`)")
     opts = launcher.RunOptions(
         scenario=a.scenario,
-        hand_id=a.hand_id,
+        hand_id=hands[0],
+        hands=hands if len(hands) > 1 else (),
         port=a.port,
         clock=a.clock,
         seed=a.seed,
@@ -104,13 +112,15 @@ def cmd_run(a: argparse.Namespace) -> int:
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = launcher.run(opts)
-    if res.verdict is not None:
-        v = res.verdict
-        print(f"verdict: {'PASS' if v.passed else 'FAIL'} - {v.reason}")
-        for k, val in sorted(v.metrics.items()):
-            print(f"  {k} = {val:.6g}")
-    if res.record_path:
-        print(f"recording: {res.record_path}")
+    for h in res.hands:
+        of = f" (hand {h.hand_id})" * bool(opts.hands)
+        if h.verdict is not None:
+            v = h.verdict
+            print(f"verdict{of}: {'PASS' if v.passed else 'FAIL'} - {v.reason}")
+            for k, val in sorted(v.metrics.items()):
+                print(f"  {k} = {val:.6g}")
+        if h.record_path:
+            print(f"recording{of}: {h.record_path}")
     print(f"logs: {res.log_dir}/")
     return res.code
 
@@ -176,9 +186,12 @@ def cmd_health(a: argparse.Namespace) -> int:
 
 
 def cmd_status(a: argparse.Namespace) -> int:
-    from qddhand.status import status
+    from qddhand.status import hand_services, status
+    from services.shell.params import hand_params
 
-    return status(cfgmod.resolve("probe", a), a.once, a.interval)
+    cfg = cfgmod.resolve("probe", a)
+    services = hand_services(hand_params(cfg).n_fingers)  # the scenario's (or --params) hand
+    return status(cfg, a.once, a.interval, expected=services)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -193,20 +206,27 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser(
         "run",
         help="run a scenario on a local stack (the services of compose.yaml) and judge it",
-        description="Start router, physics, foc per finger, coordinator and recorder as local "
-        "processes, run SCENARIO in lockstep, print the verdict and the recording's path. "
-        "Exit 0 on a passed verdict, 1 on a failed one, 2 on an error.",
+        description="Start router, physics, foc per finger (as many as the scenario's hand "
+        "has), coordinator and recorder as local processes, run SCENARIO in lockstep, print "
+        "the verdict and the recording's path. With --hands N (or --hand-id A,B,...): one "
+        "router, and per hand its own physics, foc boards, coordinator and recorder; one "
+        "verdict and one recording per hand; a hand whose service fails stops alone. Exit 0 "
+        "on a passed verdict (every hand's), 1 on a failed one, 2 on an error.",
     )
     s.add_argument("scenario", help="scenario name (see `qddhand scenarios`) or TOML path")
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     s.add_argument("--clock", choices=cfgmod.CLOCKS, default="lockstep", help="clock mode")
-    s.add_argument("--hand-id", default="h0", help="hand id, the key prefix (default h0)")
+    add_hand_options(s, "run the scenario on")
     s.add_argument(
         "--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)"
     )
     s.add_argument("--no-record", action="store_true", help="do not record the session")
-    s.add_argument("--record-path", help="MCAP path (default recordings/DATE_SCENARIO_HAND.mcap)")
+    s.add_argument(
+        "--record-path",
+        help="MCAP path (default recordings/DATE_SCENARIO_HAND.mcap); with several hands "
+        "one per hand: {hand} in it is the hand id, else _ID is added before .mcap",
+    )
     s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
     s.add_argument("--timeout-s", type=float, default=10.0, help="longest wait for one message")
     s.add_argument(
@@ -328,9 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
         "params",
         help="print the hand parameters (the paper's hand, or FILE) and derived values",
         description="Print the hand parameters as JSON: the paper's hand by default, or FILE "
-        "(a TOML file overriding any of them), plus derived values (K_t, torque limit).",
+        "(a TOML file overriding any of them, or a packaged hand's name such as "
+        "three_finger), plus derived values (K_t, torque limit).",
     )
-    s.add_argument("file", nargs="?", help="hand parameter TOML file")
+    s.add_argument("file", nargs="?", help="hand parameter TOML file or packaged hand name")
     s.set_defaults(fn=cmd_params)
 
     s = sub.add_parser(
@@ -349,23 +370,28 @@ def build_parser() -> argparse.ArgumentParser:
         help="live table of a running stack's services (loop rate, jitter, misses, faults)",
         description="Follow one hand's health messages, liveliness tokens and fault events and "
         "show a table per service: state, alive, loop rate, period p50/p99/max, deadline misses, "
-        "rejected messages, queue drops, age of the last health message, last fault. Refreshes "
-        "until Ctrl-C; --once prints one table (exit 1 if nothing answers).",
+        "rejected messages, queue drops, age of the last health message, last fault. The hand "
+        "of --scenario (or --params) gives physics, one foc per finger and the coordinator a "
+        "row from the start. Refreshes until Ctrl-C; --once prints one table (exit 1 if "
+        "nothing answers).",
     )
     s.add_argument("--once", action="store_true", help="print one table and exit")
     s.add_argument("--interval", type=float, default=0.5, help="refresh period, s (default 0.5)")
-    cfgmod.add_arguments(s, names=TOOL_OPTIONS)
+    # the hand's services have rows from the start: one foc per finger of its hand
+    cfgmod.add_arguments(s, names=(*TOOL_OPTIONS, "scenario", "params"))
     s.set_defaults(fn=cmd_status)
 
     from qddhand.batch import add_command as add_batch
     from qddhand.board_emulator_command import add_command as add_board_emulator
     from qddhand.certs_command import add_command as add_certs
+    from qddhand.compose_command import add_command as add_compose
     from qddhand.control import add_command as add_control
     from qddhand.force_plot import add_command as add_force_plot
     from recorder.cli import add_commands
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)
+    add_compose(sub)
     add_batch(sub)
     add_force_plot(sub)
     add_board_emulator(sub)

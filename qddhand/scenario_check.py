@@ -24,8 +24,8 @@ def check_scenario(name_or_path: str, overrides: Mapping[str, str], params: Hand
     ScenarioError naming the offending dotted key."""
     sc = load_scenario(name_or_path, overrides)
     try:
-        WorldSpec.from_dict(sc.world).check_joint_limits(params)
-        make_task(sc.task)
+        WorldSpec.from_dict(sc.world, n_fingers=params.n_fingers).check_joint_limits(params)
+        make_task(sc.task, params.n_fingers)
         make_judge(sc.success, sc.dt_s, task=sc.task, params=params)
     except (ValueError, ConfigError) as e:
         raise ScenarioError(f"scenario {sc.name}: {e}") from None

@@ -1,7 +1,9 @@
 """`qddhand status`: a live table of every service of a running stack.
 
 Follows one hand's health messages, liveliness tokens and fault events through its own Zenoh
-session; redraws every ``interval_s`` until Ctrl-C (or prints once with ``once``).
+session; redraws every ``interval_s`` until Ctrl-C (or prints once with ``once``). One row
+per service heard from, and one per service of the hand (:func:`hand_services`: a foc per
+finger) even before it answers.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import contextlib
 import sys
 import threading
 import time
+from collections.abc import Iterable
 from typing import TextIO
 
 import zenoh
@@ -42,10 +45,17 @@ COLUMNS = (
 )
 
 
-class StackView:
-    """What the operator knows of one hand's services (fed by Zenoh callbacks)."""
+def hand_services(n_fingers: int) -> tuple[str, ...]:
+    """The services every stack of an ``n_fingers`` hand runs."""
+    return ("physics", *keys.foc_services(n_fingers), "coordinator")
 
-    def __init__(self) -> None:
+
+class StackView:
+    """What the operator knows of one hand's services (fed by Zenoh callbacks); the
+    ``expected`` ones have a row from the start."""
+
+    def __init__(self, expected: Iterable[str] = ()) -> None:
+        self.expected = frozenset(expected)
         self.lock = threading.Lock()
         self.health: dict[str, tuple[m.Health, float]] = {}
         self.alive: set[str] = set()
@@ -70,7 +80,7 @@ class StackView:
     def table(self) -> str:
         now = time.monotonic()
         with self.lock:
-            names = sorted(set(self.health) | self.alive)
+            names = sorted(set(self.health) | self.alive | self.expected)
             rows = [" ".join(f"{t:<{w}}" if w else t for t, w in COLUMNS)]
             for n in names:
                 h, seen = self.health.get(n, (None, now))
@@ -102,9 +112,14 @@ class StackView:
 
 
 def status(
-    cfg: ServiceConfig, once: bool, interval_s: float = 0.5, out: TextIO = sys.stdout
+    cfg: ServiceConfig,
+    once: bool,
+    interval_s: float = 0.5,
+    out: TextIO = sys.stdout,
+    expected: Iterable[str] = (),
 ) -> int:
-    view = StackView()
+    """The table of hand ``cfg.hand_id``'s services, ``expected`` ones included."""
+    view = StackView(expected)
     h = cfg.hand_id
     with open_session(cfg) as session:
         session.declare_subscriber(keys.health_all(h), view.on_health)

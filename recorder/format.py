@@ -4,13 +4,16 @@
 - one schema per message type, encoding ``jsonschema``, name ``qddhand.<NAME>``, data the
   type's ``json_schema()`` as JSON (its ``v`` property is the schema version);
 - log time = the message's control time ``t_ns``; publish time = wall clock ns (see writer);
-- metadata records map str -> str; every value is JSON text (``"press"``, ``0``, ``{...}``).
+- metadata records map str -> str; every value is JSON text (``"press"``, ``0``, ``{...}``);
+- every per-finger array has one row per finger of the recorded hand (:func:`n_fingers`).
 """
 
 from __future__ import annotations
 
 import json
 from typing import Any
+
+from hand_model.params import DEFAULT_PARAMS
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "msgpack"
@@ -30,6 +33,13 @@ def schema_name(msg_type: type) -> str:
 
 def schema_data(msg_type: type) -> bytes:
     return json.dumps(msg_type.json_schema(), sort_keys=True).encode()
+
+
+def n_fingers(hand_params: Any) -> int:
+    """The finger count of a ``hand_params`` record: its fingers, else (a record that does
+    not list them, or none) the paper's hand's."""
+    fingers = hand_params.get("fingers") if isinstance(hand_params, dict) else None
+    return len(fingers) if isinstance(fingers, list) and fingers else DEFAULT_PARAMS.n_fingers
 
 
 def encode_metadata(d: dict[str, Any]) -> dict[str, str]:

@@ -121,7 +121,11 @@ class FoxgloveLog:
     ) -> None:
         self.context = context
         self.params = params
-        self.world = WorldSpec.from_dict(scenario.world) if scenario else WorldSpec()
+        self.world = (
+            WorldSpec.from_dict(scenario.world, n_fingers=params.n_fingers)
+            if scenario
+            else WorldSpec()
+        )
         self.truth_key = keys.truth(hand_id)
         self.state_key = keys.state(hand_id)
         self.scene_period_ns = int(scene_period_ns)
@@ -225,7 +229,7 @@ class FoxgloveLog:
                         scene.finger_frame(f, role),
                         "sphere",
                         d,
-                        scene.Pose(scene.in_palm(xy)),
+                        scene.Pose(self.params.fingers[f].in_palm(xy)),
                         role,
                     ),
                 )

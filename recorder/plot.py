@@ -11,6 +11,7 @@ Panels (``what``), each one or two stacked axes, control time on the x axis exce
 - ``timing``: loop period p50/p99 and loop rate per service vs wall time (health);
 - ``force``: scale force and per-finger contact force (ground truth).
 
+One line (colour) per finger of the recorded hand (:attr:`Recording.n_fingers`).
 Coordinator events (phase changes, contacts, faults) are drawn as thin vertical lines.
 """
 
@@ -30,14 +31,15 @@ from recorder.reader import Recording, open_recording
 
 PANELS = ("joints", "fingertips", "torques", "currents", "timing", "force")
 FORMATS = (".png", ".svg", ".pdf")
-_FINGER_COLORS = ("tab:blue", "tab:orange")
+_FINGER_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red")  # one per finger
 _MOTOR_STYLES = ("-", "--")
 
 
 @dataclasses.dataclass
 class _Series:
-    """Columns decoded from the recording (times in s)."""
+    """Columns decoded from the recording (times in s) of a hand of ``n_fingers``."""
 
+    n_fingers: int
     state_t: list[float] = dataclasses.field(default_factory=list)
     state: list[m.CoordinatorState] = dataclasses.field(default_factory=list)
     truth_t: list[float] = dataclasses.field(default_factory=list)
@@ -102,7 +104,7 @@ def check_output(out: str | os.PathLike[str]) -> Path:
 
 
 def _collect(rec: Recording) -> _Series:
-    s = _Series()
+    s = _Series(rec.n_fingers)
     for key, log_ns, msg in rec.decoded():
         t = rec.session_s(log_ns)
         try:
@@ -155,7 +157,7 @@ def _events(ax, s: _Series, label: bool) -> None:
 
 
 def _joints(ax, s: _Series) -> None:
-    for f in range(2):
+    for f in range(s.n_fingers):
         c = _FINGER_COLORS[f]
         for j in range(2):
             if s.state:
@@ -182,7 +184,7 @@ def _joints(ax, s: _Series) -> None:
 
 def _fingertips(axes, s: _Series) -> None:
     for j, (ax, name) in enumerate(zip(axes, ("x", "y"), strict=True)):
-        for f in range(2):
+        for f in range(s.n_fingers):
             c = _FINGER_COLORS[f]
             if s.state:
                 ax.plot(
@@ -208,12 +210,12 @@ def _fingertips(axes, s: _Series) -> None:
                     label=f"finger {f} {name} (truth)",
                 )
         ax.set_ylabel(f"fingertip {name} (mm)")
-        ax.set_title(f"Fingertip {name} (hand frame): estimate vs desired vs truth")
+        ax.set_title(f"Fingertip {name} (finger plane): estimate vs desired vs truth")
 
 
 def _per_motor(ax, data, ylabel: str, title: str, unit_label: str) -> None:
     for f, (ts, vs) in sorted(data.items()):
-        c = _FINGER_COLORS[f % 2]
+        c = _FINGER_COLORS[f]
         for j in range(2):
             ax.step(
                 ts,
@@ -260,7 +262,7 @@ def _timing(axes, s: _Series, start_wall_ns: int | None) -> None:
 
 def _force(ax, s: _Series) -> None:
     ax.plot(s.truth_t, [x.scale_force_n for x in s.truth], color="k", label="scale force")
-    for f in range(2):
+    for f in range(s.n_fingers):
         ax.plot(
             s.truth_t,
             [x.finger_contact_force_n[f] for x in s.truth],

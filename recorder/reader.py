@@ -187,6 +187,17 @@ class Recording:
         return self.metadata[fmt.SESSION]
 
     @property
+    def hand_params(self) -> dict[str, Any]:
+        """The recorded hand's parameters ({} in a recording without them)."""
+        return self.metadata.get(fmt.HAND_PARAMS) or {}
+
+    @property
+    def n_fingers(self) -> int:
+        """The recorded hand's finger count (:func:`recorder.format.n_fingers`): every
+        per-finger array has this many rows."""
+        return fmt.n_fingers(self.hand_params)
+
+    @property
     def outcome(self) -> dict[str, Any] | None:
         """The verdict written at finish; None when the session had none (or was salvaged)."""
         return self.metadata.get(fmt.OUTCOME) or None
@@ -219,10 +230,12 @@ class Recording:
         start_ns: int | None = None,
         end_ns: int | None = None,
     ) -> Iterator[tuple[str, int, Any]]:
-        """(key, log_time_ns, message) with the validating decoder; RecordingError if invalid."""
+        """(key, log_time_ns, message) with the validating decoder (per-finger arrays of the
+        recorded hand's :attr:`n_fingers`); RecordingError if invalid."""
+        n = self.n_fingers
         for key, log_ns, _, data in self.messages(topics, start_ns=start_ns, end_ns=end_ns):
             try:
-                yield key, log_ns, self.channels[key].msg_type.decode(data)
+                yield key, log_ns, self.channels[key].msg_type.decode(data, n_fingers=n)
             except ProtoError as e:
                 raise RecordingError(f"{self.path}: {key} at {log_ns} ns: {e}") from None
 

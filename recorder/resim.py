@@ -173,24 +173,10 @@ def _scenario_attachment(rec: Recording, name: str) -> tuple[str, bytes] | None:
     return None
 
 
-def _flatten_params(v: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict:
-    """Nested hand-parameter dict -> dotted leaves (``fingers.0.link1_m``) for load_params."""
-    out = {} if out is None else out
-    if isinstance(v, dict):
-        for k, x in v.items():
-            _flatten_params(x, f"{prefix}.{k}" if prefix else str(k), out)
-    elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-        for i, x in enumerate(v):
-            _flatten_params(x, f"{prefix}.{i}", out)
-    else:
-        out[prefix] = v
-    return out
-
-
 def hand_params_of(rec: Recording, notes: list[str] | None = None):
     """The recording's hand parameters (defaults overlaid with the ``hand_params`` record)."""
     from hand_model.errors import HandModelError
-    from hand_model.params import load_params
+    from hand_model.params import load_params, params_from_table
 
     recorded = rec.metadata.get("hand_params")
     if not isinstance(recorded, dict) or not recorded:
@@ -198,7 +184,7 @@ def hand_params_of(rec: Recording, notes: list[str] | None = None):
             notes.append("no hand_params metadata: using the default (paper) hand")
         return load_params(None)
     try:
-        return load_params(None, _flatten_params(recorded))
+        return params_from_table(recorded)  # its fingers list: the recorded hand's count
     except (HandModelError, TypeError) as e:
         raise RecordingError(f"{rec.path}: its hand_params metadata is not usable: {e}") from None
 
@@ -271,7 +257,6 @@ def resim(
     tolerance_nm: float = 0.0,
 ) -> ResimResult:
     """Re-run the coordinator on ``path``'s encoder readings; see the module docstring."""
-    from hand_model.params import N_FINGERS
     from services.coordinator.controller import Coordinator
 
     if not (isinstance(tolerance_nm, int | float) and math.isfinite(tolerance_nm)) or (
@@ -304,20 +289,21 @@ def resim(
         notes.append(
             f"session ran with impedance_every={rec_every}, resim uses {scenario.impedance_every}"
         )
-    encoders, commands = _inputs(rec, N_FINGERS)
+    n = params.n_fingers
+    encoders, commands = _inputs(rec, n)
     every = scenario.impedance_every
     ticks = sorted(k for k in set(encoders) | set(commands) if k % every == 0)
     for k in ticks:
         encs = encoders.get(k, {})
-        if len(encs) < N_FINGERS:
+        if len(encs) < n:
             res.missing_encoders.append(k)
             continue
         try:
-            out = coordinator.step(k, [encs[f] for f in range(N_FINGERS)])
+            out = coordinator.step(k, [encs[f] for f in range(n)])
         except (ValueError, ArithmeticError) as e:
             raise RecordingError(f"the coordinator failed at tick {k}: {e}") from None
         recorded = commands.get(k, {})
-        if len(recorded) < N_FINGERS:
+        if len(recorded) < n:
             res.missing_commands.append(k)
         res.ticks += 1
         for cmd in out.commands:

@@ -2,13 +2,15 @@
 truth: pure geometry for the Foxglove views (recorder.foxglove_log). Metres, quaternions
 (x, y, z, w).
 
-Geometry as physics builds it (services/physics/bodies.py): world Z up, the finger plane
-is world X-Z. The palm does not rotate: its frame is the world's axes at the wrist point
-(the palm-surface centre), so a hand-frame point (x, y) is (x, 0, y) in it (:func:`in_palm`).
-Frame ``fingerN`` sits at joint 1 (hand ``base_xy_m``); ``fingerN/link1`` turns about
-(0, -side, 0) by theta1 there, ``fingerN/link2`` by theta2 at L1 down link 1, and
-``fingerN/tip`` is L2 down link 2 (FK's point, the fingertip sphere's centre). Links are
-boxes hanging from their joint, the palm a plate on top of the palm surface.
+Geometry as physics builds it (services/physics/bodies.py): world Z up, a finger's plane
+is world X-Z turned about world Z by its ``yaw_rad``. The palm does not rotate: its frame is
+the world's axes at the wrist point (the palm-surface centre), so a point (x, y) of finger
+f's plane is (x cos yaw, x sin yaw, y) in it (FingerParams.in_palm; (x, 0, y) for yaw 0).
+Frame ``fingerN`` sits at joint 1 (its ``base_xy_m``), turned by yaw about the palm's z;
+in it ``fingerN/link1`` turns about (0, -side, 0) by theta1, ``fingerN/link2`` by theta2
+at L1 down link 1, and ``fingerN/tip`` is L2 down link 2 (FK's point, the fingertip
+sphere's centre). Links are boxes hanging from their joint, the palm a plate on top of the
+palm surface.
 """
 
 from __future__ import annotations
@@ -17,13 +19,12 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
-from hand_model.maths import Vec3
+from hand_model.maths import Quat, Vec3, yaw_quaternion
 from hand_model.params import HandParams
 from hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
 from proto import messages as m
 from scenarios.world_spec import ObjectSpec, WorldSpec
 
-Quat = tuple[float, float, float, float]
 IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
 WORLD = "world"
 PALM = "palm"
@@ -99,11 +100,6 @@ def _joint(side: int, theta_rad: float) -> Quat:
     return (0.0, math.sin(half), 0.0, math.cos(half))
 
 
-def in_palm(xy_m: Sequence[float]) -> Vec3:
-    """A hand-frame point (x, y) in the palm frame."""
-    return (float(xy_m[0]), 0.0, float(xy_m[1]))
-
-
 def hand_frames(
     params: HandParams, wrist_m: Sequence[float], joint_angle_rad: Sequence[Sequence[float]]
 ) -> tuple[Frame, ...]:
@@ -111,9 +107,9 @@ def hand_frames(
     out = [Frame(WORLD, PALM, Pose((float(wrist_m[0]), float(wrist_m[1]), float(wrist_m[2]))))]
     for f, finger in enumerate(params.fingers):
         t1, t2 = (float(a) for a in joint_angle_rad[f])
-        base = (finger.base_xy_m[0], 0.0, finger.base_xy_m[1])
+        base = Pose(finger.in_palm(finger.base_xy_m), yaw_quaternion(finger.yaw_rad))
         out += [
-            Frame(PALM, finger_frame(f), Pose(base)),
+            Frame(PALM, finger_frame(f), base),
             Frame(
                 finger_frame(f),
                 finger_frame(f, "link1"),

@@ -4,8 +4,9 @@ One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python cal
 message: docs/design.md §9); the liveliness token is declared after it, so physics (which
 waits for the recorder) starts only once the recorder is subscribed. The file is flushed
 every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
-``DRAIN_S``) or when every watched service seen alive is gone and the verdict arrived (or
-``GRACE_S`` after they are all gone). Log time follows the session's time base
+``DRAIN_S``) or when every watched service (:func:`watched`: one foc per finger of the
+session's hand) seen alive is gone and the verdict arrived (or ``GRACE_S`` after they are
+all gone). Log time follows the session's time base
 (recorder.timebase: control time in lockstep, wall epoch ns in realtime); a stamp outside
 the session is refused like a malformed message. Publishes nothing but its health and token.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import zenoh
 
-from hand_model.params import N_FINGERS
+from hand_model.params import HandParams, hand_path
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
@@ -32,9 +33,9 @@ from services.shell.bus import WAKE, Bus
 from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.log import ServiceLog
-from services.shell.params import hand_params
+from services.shell.params import hand_params, hand_source
+from services.shell.stamps import StampClock
 
-WATCHED = frozenset({"physics", *keys.foc_services(N_FINGERS), "coordinator"})
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone
@@ -57,7 +58,12 @@ def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = No
     return p
 
 
-def session_records(cfg: ServiceConfig, scenario: Scenario) -> dict[str, dict]:
+def watched(n_fingers: int) -> frozenset[str]:
+    """The services of a hand of ``n_fingers`` whose end ends the session."""
+    return frozenset({"physics", *keys.foc_services(n_fingers), "coordinator"})
+
+
+def session_records(cfg: ServiceConfig, scenario: Scenario, params: HandParams) -> dict[str, dict]:
     """The ``session`` and ``hand_params`` metadata records (units in names)."""
     return {
         fmt.SESSION: {
@@ -72,20 +78,23 @@ def session_records(cfg: ServiceConfig, scenario: Scenario) -> dict[str, dict]:
             "overrides": cfg.overrides(),
             "config": cfg.to_dict(),
         },
-        fmt.HAND_PARAMS: hand_params(cfg).to_dict(),
+        fmt.HAND_PARAMS: params.to_dict(),
     }
 
 
-def time_base(cfg: ServiceConfig, scenario: Scenario) -> TimeBase:
-    """Lockstep: control time up to the scenario's end; realtime: this moment as the start."""
+def time_base(cfg: ServiceConfig, scenario: Scenario, stamps: StampClock) -> TimeBase:
+    """Lockstep: control time up to the scenario's end; realtime: this moment as the start,
+    the stamps on ``stamps`` (the bus's)."""
     if cfg.clock == "realtime":
-        return TimeBase.realtime()
+        return TimeBase.realtime(stamps=stamps)
     return TimeBase.lockstep(scenario.duration_s)
 
 
 def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes]]:
-    """The scenario TOML and the hand parameter file (if any), by file name."""
-    files = [Path(scenario.source)] + ([Path(cfg.params)] if cfg.params else [])
+    """The scenario TOML and the hand parameter file (if any: ``--params`` or the scenario's
+    ``hand``), by file name."""
+    hand = hand_source(cfg, scenario)
+    files = [Path(scenario.source)] + ([hand_path(hand)] if hand else [])
     try:
         return [(p.name, p.read_bytes()) for p in files]
     except OSError as e:
@@ -94,6 +103,7 @@ def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
+    params = hand_params(cfg, scenario)
     path = output_path(cfg, scenario.name)
     sub = bus.session.declare_subscriber(
         keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(QUEUE)
@@ -101,16 +111,16 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     try:
         writer = SessionWriter(
             path,
-            session_records(cfg, scenario),
+            session_records(cfg, scenario, params),
             attachments(cfg, scenario),
-            time_base(cfg, scenario),
+            time_base(cfg, scenario, bus.stamps),
         )
     except RecordingError as e:
         raise ServiceError(str(e)) from None
     log.info("recording", path=str(path))
     try:
         with writer:
-            outcome = _record(cfg, bus, log, sub, writer)
+            outcome = _record(cfg, bus, log, sub, writer, services=watched(params.n_fingers))
             writer.finish(outcome)
     except RecordingError as e:
         raise ServiceError(str(e)) from None
@@ -122,13 +132,20 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
 
 
 def _record(
-    cfg: ServiceConfig, bus: Bus, log: ServiceLog, sub: zenoh.Subscriber, w: SessionWriter
+    cfg: ServiceConfig,
+    bus: Bus,
+    log: ServiceLog,
+    sub: zenoh.Subscriber,
+    w: SessionWriter,
+    *,
+    services: frozenset[str],
 ) -> dict | None:
-    """The receive loop; returns the verdict as a dict (None if none arrived)."""
+    """The receive loop until ``services`` have ended; returns the verdict as a dict (None
+    if none arrived)."""
     stats = LoopStats()
     recorded = [0]
     health = HealthReporter(bus, stats, extra_counts=lambda: {"recorded": recorded[0]})
-    bus.watch(WATCHED)
+    bus.watch(services)
     bus.declare_token()
     verdict_key = keys.verdict(cfg.hand_id)
     verdict: m.Verdict | None = None
@@ -171,7 +188,7 @@ def _record(
         if bus.stop.is_set():
             log.info("stopping", reason=bus.stop_reason or "stop requested")
             break
-        alive = bus.alive & WATCHED
+        alive = bus.alive & services
         seen |= alive
         if seen and not alive:
             gone_since = now if gone_since is None else gone_since

@@ -48,6 +48,7 @@ def info(path: str | os.PathLike[str]) -> str:
             f"{k}={s.get(k)}"
             for k in ("scenario", "seed", "clock", "hand_id", "start_wall_utc", "git_revision")
         ),
+        f"hand       {rec.n_fingers} fingers",
         "versions   " + " ".join(f"{k}={v}" for k, v in (s.get("versions") or {}).items()),
         "outcome    " + _outcome_line(rec.outcome),
     ]

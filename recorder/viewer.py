@@ -75,7 +75,8 @@ def serve(context: foxglove.Context, host: str, port: int, name: str) -> foxglov
 
 def scene_inputs(cfg: ServiceConfig) -> tuple[HandParams, Scenario]:
     """The hand and the scenario the 3D scene is drawn from (errors before any connection)."""
-    return hand_params(cfg), load_scenario(cfg.scenario, cfg.overrides())
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    return hand_params(cfg, scenario), scenario
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:

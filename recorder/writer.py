@@ -152,6 +152,7 @@ class SessionWriter:
         time_base: TimeBase | None = None,
     ) -> None:
         self.time_base = time_base
+        self.n_fingers = fmt.n_fingers(metadata.get(fmt.HAND_PARAMS))
         self.out = McapOut(path)
         self.path = self.out.path
         self.stats: dict[str, ChannelStats] = {}
@@ -217,8 +218,9 @@ class SessionWriter:
             st.max_latency = rx - publish_time_ns
 
     def record(self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None) -> str:
-        """Record a received payload if it validates against its message declaration (so a
-        recording holds only valid messages); returns "" when written, else why it was
+        """Record a received payload if it validates against its message declaration, with
+        the hand's :attr:`n_fingers` rows (so a recording holds only valid messages, and
+        only those of its hand); returns "" when written, else why it was
         skipped (and counts it). A stream published on two keys is filed on one channel
         (``keys.recorded``: lockstep's ``encoder/between`` on ``encoder``)."""
         key = keys.recorded(key)
@@ -227,14 +229,14 @@ class SessionWriter:
             self._stats(key).rejected += 1
             return "key outside the wire contract"
         try:
-            msg = cls.decode(payload)
+            msg = cls.decode(payload, n_fingers=self.n_fingers)
         except ProtoError as e:
             self._stats(key).rejected += 1
             return str(e)
         t_ns = msg.t_ns
         log_ns = t_ns
         if (base := self.time_base) is not None:
-            why = base.admit(t_ns, time.monotonic_ns())
+            why = base.admit(t_ns, base.now_ns())
             if why:
                 self._stats(key).rejected += 1
                 return why

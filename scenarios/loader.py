@@ -5,6 +5,8 @@ A scenario is one TOML file in ``scenarios/`` (or any path). Top-level keys::
     name = "press"                  # shown in recordings and verdicts
     description = "one line shown by `qddhand scenarios`"
     duration_s = 3.0
+    hand = "three_finger"           # optional: a packaged hand (hand_model/hands/) or a TOML
+                                    # path; default the paper's two-finger hand
     [clock]   dt_s = 0.001, impedance_every = 5
     [world]   objects, wrist keyframes, initial joint angles (physics only)
     [task]    kind = "hold" | "press" | ...  plus the task's parameters (coordinator only)
@@ -26,7 +28,17 @@ from typing import Any
 
 from scenarios.errors import ScenarioError
 
-_ALLOWED = {"name", "description", "duration_s", "clock", "world", "task", "success", "random"}
+_ALLOWED = {
+    "name",
+    "description",
+    "duration_s",
+    "hand",
+    "clock",
+    "world",
+    "task",
+    "success",
+    "random",
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,6 +53,7 @@ class Scenario:
     success: Mapping[str, Any]
     source: str
     raw: Mapping[str, Any]
+    hand: str = ""  # the hand parameters: a packaged hand's name or a path; "" = the paper's
 
     @property
     def n_ticks(self) -> int:
@@ -139,6 +152,9 @@ def load_scenario(name_or_path: str, overrides: Mapping[str, str] | None = None)
     for table in ("task", "success"):
         if not isinstance(raw.get(table), dict) or "kind" not in raw[table]:
             raise ScenarioError(f"scenario {path}: [{table}] with a kind is required")
+    hand = raw.get("hand", "")
+    if not isinstance(hand, str):
+        raise ScenarioError(f"scenario {path}: hand must be a hand's name or path (got {hand!r})")
     return Scenario(
         name=str(raw.get("name", path.stem)),
         description=str(raw.get("description", "")),
@@ -150,4 +166,5 @@ def load_scenario(name_or_path: str, overrides: Mapping[str, str] | None = None)
         success=raw["success"],
         source=str(path),
         raw=raw,
+        hand=hand,
     )

@@ -5,13 +5,14 @@ The dict is the ``[world]`` table of a scenario TOML file (parsed elsewhere)::
     gravity_m_s2 = 9.81
     gravity_dir = [0.0, 0.0, -1.0]  # world frame, normalised; e.g. [-1, 0, 0]: the arm
                                     # holds the hand turned palm-vertical (coin pick)
-    initial_joint_rad = [[0.0, 0.5], [0.0, 0.5]]   # per finger (theta1, theta2)
+    initial_joint_rad = [[0.0, 0.5], [0.0, 0.5]]   # per finger of the hand (theta1, theta2);
+                                                    # default (0.0, 0.5) for every finger
     [[objects]]                                     # zero or more
     name = "scale"              # unique, [a-z0-9_]+
     shape = "box"               # box | sphere | cylinder
     size_m = [0.12, 0.06, 0.02] # box: full extents along world x, y, z
     radius_m = 0.03             # sphere, cylinder
-    length_m = 0.06             # cylinder; its axis is world Y (normal to the finger plane)
+    length_m = 0.06             # cylinder; its axis is world Y (normal to a yaw-0 finger plane)
     position_m = [0.0, 0.0, -0.1]   # world frame, centre of the object
     mass_kg = 0.0               # 0 = static (fixed) object
     friction = 0.8              # lateral
@@ -19,17 +20,19 @@ The dict is the ``[world]`` table of a scenario TOML file (parsed elsewhere)::
     spinning_friction = 0.0
     restitution = 0.0
     scale = false               # its contact normal force is reported as the scale reading
-    planar = false              # constrain to the finger plane (X-Z translation, rotation
-                                # about Y); needs mass_kg > 0
+    planar = false              # constrain to world X-Z, a yaw-0 finger plane (translation
+                                # in it, rotation about Y); needs mass_kg > 0
     [wrist]                     # palm centre, world frame, piecewise linear, held after the
     keyframes = [[0.0, 0.0, 0.0, 0.25], [1.0, 0.0, 0.0, 0.20]]   # [t_s, x_m, y_m, z_m]
     [wrist.shake]               # optional sinusoidal shake on top (wrist_motion.py)
 
 World frame: Z up, gravity along -Z; the finger plane is world X-Z (hand X = world X, hand
-Y = world Z, offset by the wrist position). Required per object: ``name``, ``shape``, its
-dimensions and ``position_m``; everything else has the defaults above. Unknown keys are
-errors (they are nearly always typos). Every error is a :class:`WorldSpecError` whose message
-starts with the dotted path of the offending field, e.g.
+Y = world Z, offset by the wrist position); a finger with ``yaw_rad`` has its plane turned
+about world Z (hand_model.params). ``planar`` objects stay in the world X-Z plane.
+Required per object: ``name``, ``shape``, its dimensions and ``position_m``; everything
+else has the defaults above. Unknown keys are errors (they are nearly always typos). Every
+error is a :class:`WorldSpecError` whose message starts with the dotted path of the
+offending field, e.g.
 ``world.objects[2].radius_m must be > 0 (got -0.01)``.
 """
 
@@ -45,7 +48,7 @@ from typing import Any
 
 from hand_model.errors import TableError
 from hand_model.maths import Vec3
-from hand_model.params import N_FINGERS, HandParams
+from hand_model.params import HandParams
 from hand_model.tables import (
     array,
     boolean,
@@ -341,15 +344,19 @@ class WorldSpec:
 
     gravity_m_s2: float = 9.81
     gravity_dir: Vec3 = (0.0, 0.0, -1.0)  # unit vector, world frame
-    initial_joint_rad: tuple[tuple[float, float], tuple[float, float]] = ((0.0, 0.5), (0.0, 0.5))
+    initial_joint_rad: tuple[tuple[float, float], ...] = ((0.0, 0.5), (0.0, 0.5))
     objects: tuple[ObjectSpec, ...] = ()
     wrist: WristSpec = field(default_factory=WristSpec)
     disturbances: tuple[DisturbanceSpec, ...] = ()
 
     @staticmethod
     @raising(WorldSpecError)
-    def from_dict(d: Mapping[str, Any] | None = None, path: str = "world") -> WorldSpec:
-        """Validate and build; raises WorldSpecError naming the field (``path`` prefix)."""
+    def from_dict(
+        d: Mapping[str, Any] | None = None, path: str = "world", n_fingers: int = 2
+    ) -> WorldSpec:
+        """Validate and build for a hand of ``n_fingers`` fingers (per-finger arrays have as
+        many rows; the paper's 2 by default); raises WorldSpecError naming the field
+        (``path`` prefix)."""
         t = table({} if d is None else d, path)
         reject_unknown(
             t,
@@ -371,10 +378,10 @@ class WorldSpec:
 
         ipath = f"{path}.initial_joint_rad"
         ij = array(
-            t.get("initial_joint_rad", WorldSpec.initial_joint_rad),
+            t.get("initial_joint_rad", ((0.0, 0.5),) * n_fingers),
             ipath,
-            "[theta1, theta2] pairs",
-            n=N_FINGERS,
+            "[theta1, theta2] pairs (one per finger of the hand)",
+            n=n_fingers,
         )
         initial = tuple(vector(q, f"{ipath}[{f}]", 2) for f, q in enumerate(ij))
 
@@ -423,7 +430,12 @@ class WorldSpec:
         )
 
     def check_joint_limits(self, params: HandParams) -> None:
-        """Every initial joint angle lies within its finger's joint limits (rad)."""
+        """One initial posture per finger of the hand, within its joint limits (rad)."""
+        n = len(self.initial_joint_rad)
+        if n != params.n_fingers:
+            raise WorldSpecError(
+                f"world.initial_joint_rad has {n} pairs for a hand of {params.n_fingers} fingers"
+            )
         for f, finger in enumerate(params.fingers):
             for j in range(2):
                 theta = self.initial_joint_rad[f][j]

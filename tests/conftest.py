@@ -4,15 +4,11 @@ helpers they use are in helpers.py."""
 
 from __future__ import annotations
 
-import contextlib
-import os
-import signal
-import time
 import uuid
 from pathlib import Path
 
 import pytest
-from helpers import cmdline, processes_with_env, recorded_run
+from helpers import left_behind, recorded_run
 
 from qddhand.launcher import free_port
 
@@ -23,13 +19,8 @@ def hand_id() -> str:
     hid = "t" + uuid.uuid4().hex[:10]
     yield hid
     # services stop by themselves within a moment of losing their launcher; give them 3 s
-    deadline = time.monotonic() + 3.0
-    while (left := processes_with_env("QDD_HAND_ID", hid)) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    for pid in left:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGKILL)
-    assert not left, f"processes left behind: {[cmdline(p) for p in left]}"
+    left = left_behind([hid])
+    assert not left, f"processes left behind: {left}"
 
 
 @pytest.fixture

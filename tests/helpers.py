@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -18,6 +20,8 @@ import zenoh
 
 from proto import messages as m
 from qddhand.launcher import RunOptions, free_port, run
+from services.shell.bus import open_session
+from services.shell.config import resolve
 from services.shell.node import Tick
 
 REPO = Path(__file__).resolve().parents[1]
@@ -129,6 +133,13 @@ def realtime_run(
         p.wait()
 
 
+def secure_session(port: int, certs, ident: str) -> zenoh.Session:
+    """A session of the secure profile as ``ident`` (its credentials in ``certs``, mutual
+    TLS), a client of the router on 127.0.0.1:``port``."""
+    env = {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs), "QDD_IDENTITY": ident}
+    return open_session(resolve("operator", env={**env, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"}))
+
+
 def client(port: int) -> zenoh.Session:
     """A test's own Zenoh client session to the stack's router."""
     conf = zenoh.Config.from_json5(
@@ -154,6 +165,22 @@ def service_pid(hand_id: str, needle: str) -> int | None:
         if needle in cmdline(pid):
             return pid
     return None
+
+
+def left_behind(hand_ids, grace_s: float = 3.0) -> list[str]:
+    """Command lines of the processes of ``hand_ids`` still there after ``grace_s`` (then
+    killed): a test of several hands asserts there are none."""
+    deadline = time.monotonic() + grace_s
+    while True:
+        left = [p for h in hand_ids for p in processes_with_env("QDD_HAND_ID", h)]
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    lines = [cmdline(p) for p in left]
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    return lines
 
 
 def run_scenario(
@@ -252,6 +279,53 @@ def standalone_router(log_path: Path, *args: str, env: dict | None = None):
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait(timeout=5)
+
+
+_ACL_LINE = re.compile(
+    r"ThreadId\((\d+)\) zenoh::net::routing::interceptor::access_control: (.*)$", re.M
+)
+_DECISION = re.compile(
+    r"(?:Using cached result: )?(\w+) (?:on \S*(?:CertCommonName|Username)\(([^)]+)\)\S* )?"
+    r"is (authorized|unauthorized) to (.+) on (\S+)$"
+)
+
+
+def acl_decisions(log: Path) -> Counter[tuple[str, str, str, str]]:
+    """The ACL decisions a router logged on the messages it received or sent, counted by
+    (identity, authorized|unauthorized, message and flow, key); the identity: the session's
+    certificate common name or user name, else its zid. Left out: the permissions
+    of every message kind it computes once for a key a session declares (the lines after
+    "caching permissions for", up to the last kind, Declare Liveliness Subscriber)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", log.read_text())
+    who: dict[str, str] = {}
+    caching: set[str] = set()  # threads computing a key's permissions
+    out: Counter[tuple[str, str, str, str]] = Counter()
+    for thread, msg in _ACL_LINE.findall(text):
+        if "caching permissions for" in msg:
+            caching.add(thread)
+        elif d := _DECISION.match(msg):
+            zid, ident, verdict, what, key = d.groups()
+            if ident:
+                who[zid] = ident
+            if thread not in caching:
+                out[(who.get(zid, zid), verdict, what, key)] += 1
+            elif what.startswith("Declare Liveliness Subscriber"):
+                caching.discard(thread)
+    return out
+
+
+def acl_denied(log: Path) -> set[tuple[str, str, str, str]]:
+    """:func:`acl_decisions`' keys of the messages a router's ACL denied."""
+    return {d for d in acl_decisions(log) if d[1] == "unauthorized"}
+
+
+BALL_REST_Z_M = 0.18  # the ball's centre resting on its stand (scenarios/hold_ball.toml)
+
+
+def holds_ball(truth: m.GroundTruth) -> bool:
+    """Ground truth: the ball off its stand, every fingertip pressing on it."""
+    (ball,) = (o for o in truth.objects if o.name == "ball")
+    return ball.position_m[2] - BALL_REST_Z_M > 0.001 and min(truth.finger_contact_force_n) > 0.5
 
 
 def phase_changes(res) -> list[str]:

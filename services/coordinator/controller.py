@@ -11,7 +11,7 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.params import N_FINGERS, HandParams
+from hand_model.params import HandParams
 from proto import messages as m
 from services.coordinator.impedance import ImpedanceCore
 from services.coordinator.tasks import Task, make_task
@@ -27,9 +27,11 @@ class StepOutput:
 class Coordinator:
     def __init__(self, params: HandParams, task_spec: Mapping[str, Any], dt_s: float) -> None:
         self.core = ImpedanceCore(params)
+        self.n_fingers = params.n_fingers
+        self.fingers = range(self.n_fingers)
         self.dt_s = dt_s
         self.task_spec = dict(task_spec)
-        self.task: Task = make_task(task_spec)
+        self.task: Task = make_task(task_spec, self.n_fingers)
         self.started = False
         self.stopped = False  # after a `stop` request: zero torque until a new task is set
         self.pending: list[m.Event] = []
@@ -44,13 +46,14 @@ class Coordinator:
     def step(
         self, tick: int, encoders: Sequence[m.EncoderReading], t_ns: int | None = None
     ) -> StepOutput:
-        """One impedance step at ``tick`` from every finger's encoder reading of that tick.
+        """One impedance step at ``tick`` from every finger's encoder reading of that tick
+        (in finger order, one per finger of the hand).
 
         ``t_ns`` stamps the outputs (default: the tick's control time; realtime passes the
-        sender's monotonic clock). The control law only uses ``tick``."""
+        sender's stamp clock, services.shell.stamps). The control law only uses ``tick``."""
         t_s = tick * self.dt_s
         t_ns = round(t_s * 1e9) if t_ns is None else t_ns
-        est = [self.core.estimate(f, encoders[f]) for f in range(N_FINGERS)]
+        est = [self.core.estimate(f, encoders[f]) for f in self.fingers]
         events, self.pending = self.pending, []
         arm = not self.started  # a (re)started task re-arms the boards' watchdogs
         if not self.started:
@@ -66,21 +69,21 @@ class Coordinator:
         grav, down = self.task.gravity_comp, self.task.down_hand
         taus = [
             (0.0, 0.0) if self.stopped else self.core.torques(f, est[f], goals[f], grav, down)
-            for f in range(N_FINGERS)
+            for f in self.fingers
         ]
         commands = [
             m.TorqueCommand(tick=tick, t_ns=t_ns, finger=f, torque_nm=taus[f], arm=arm)
-            for f in range(N_FINGERS)
+            for f in self.fingers
         ]
         state = m.CoordinatorState(
             tick=tick,
             t_ns=t_ns,
             task=self.task.name,
             phase="stopped" if self.stopped else self.task.phase,
-            space=(goals[0].space, goals[1].space),
+            space=tuple(g.space for g in goals),
             x_m=tuple(tuple(map(float, e.x_m)) for e in est),
             x_d_m=tuple(
-                tuple(map(float, self.core.target_point(f, goals[f]))) for f in range(N_FINGERS)
+                tuple(map(float, self.core.target_point(f, goals[f]))) for f in self.fingers
             ),
             k=tuple(g.k for g in goals),
             b=tuple(g.b for g in goals),
@@ -111,7 +114,7 @@ class Coordinator:
                 detail = f"gains {dict(req.params)} finger {req.finger}"
             elif req.op == "set_task":  # no task name: the scenario's own task, restarted
                 base = {"kind": req.task} if req.task else self.task_spec
-                new = make_task({**base, **req.params})
+                new = make_task({**base, **req.params}, self.n_fingers)
                 self.task = new
                 self.started = False
                 self.stopped = False

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 
-from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
@@ -45,13 +44,14 @@ class CoordinatorNode(Node):
         h = bus.cfg.hand_id
         self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
         self.period_ticks = scenario.impedance_every
-        self.focs = keys.foc_services(N_FINGERS)
+        fingers = ctl.fingers
+        self.focs = keys.foc_services(len(fingers))
         self.inputs = (
             Input(
                 "encoder",
                 keys.encoder_all(h),
                 m.EncoderReading,
-                tuple(range(N_FINGERS)),
+                tuple(fingers),
                 dict(enumerate(self.focs)),
                 every=scenario.impedance_every,
                 sampled=True,
@@ -60,7 +60,7 @@ class CoordinatorNode(Node):
             ),
         )
         self.control: Queryable = bus.queryable(keys.control(h))
-        self.commands = [bus.publisher(keys.command(h, f)) for f in range(N_FINGERS)]
+        self.commands = [bus.publisher(keys.command(h, f)) for f in fingers]
         self.state = bus.publisher(keys.state(h))
         self.events = bus.publisher(keys.event(h, "coordinator"))
 

@@ -33,13 +33,12 @@ from services.foc.board_link import RUNNING, BoardLink
 from services.foc.commander import BoardSample, Refused
 from services.foc.link_budget import budget, capacity_bps
 from services.foc.serial_port import LinkLost, SerialPort
-from services.foc.service import CommandGate, command_input
+from services.foc.service import CommandGate, board_params, command_input
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Node, Tick
-from services.shell.params import hand_params
 
 START_TIMEOUT_S = 1.0
 REOPEN_S = 0.25  # a lost port is tried again this often (a re-plugged adapter)
@@ -300,7 +299,7 @@ def connect(cfg: ServiceConfig) -> Callable[[ServiceConfig, Bus, ServiceLog], No
             "its own FOC loop and cannot be stepped in lockstep (--clock realtime)"
         )
     scenario = load_scenario(cfg.scenario, cfg.overrides())
-    params = hand_params(cfg)
+    params = board_params(cfg, scenario)
     _check_budget(cfg, params, scenario)
     binary = cfg.serial_mode == "binary"
     steps = commander.configuration(params.motor.current_limit_a, scenario.impedance_every, binary)

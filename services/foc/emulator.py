@@ -27,13 +27,12 @@ from services.errors import ConfigError
 from services.foc.board import FocBoard
 from services.foc.commander import BoardSample, MotorSample
 from services.foc.firmware import BANNER, Firmware
-from services.foc.service import RotorSide, rotor_input
+from services.foc.service import RotorSide, board_params, rotor_input
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import Node, Tick
-from services.shell.params import hand_params
 from services.shell.runner import run_service
 
 
@@ -106,7 +105,7 @@ class EmulatedBoardNode(Node):
         self.board, self.firmware, self.pty = board, firmware, pty
         self.kt = board.params.motor.kt_nm_per_a
         self.linger_for = keys.foc_service(f)  # its bridge: it disables the motors last
-        self.inputs = (rotor_input(h, f),)
+        self.inputs = (rotor_input(h, f, board.params.n_fingers),)
         report = bus.publisher(keys.board(h, f))
         self.rotor = RotorSide(board, scenario, report, report)
         self.reset = threading.Event()  # set by SIGUSR1
@@ -145,20 +144,24 @@ def run_board(cfg: ServiceConfig, link: str = "") -> int:
     printed, the service run on it; the pseudo-terminal closed on every way out."""
     if cfg.clock != "realtime":
         raise ConfigError("the board emulator runs on the realtime clock only (--clock realtime)")
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    board = FocBoard(board_params(cfg, scenario), cfg.finger)
     pty = Pty(link)
     print(pty.path, flush=True)
     try:
-        return run_service(cfg, lambda bus, log: body(cfg, bus, log, pty))
+        return run_service(
+            cfg, lambda bus, log: body(cfg, bus, log, pty, board=board, scenario=scenario)
+        )
     finally:
         pty.close()
 
 
-def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog, pty: Pty) -> None:
-    """The service on an open ``pty``."""
-    scenario = load_scenario(cfg.scenario, cfg.overrides())
-    params = hand_params(cfg)
-    firmware = Firmware(params.motor.current_limit_a)
-    node = EmulatedBoardNode(bus, FocBoard(params, cfg.finger), firmware, pty, scenario)
+def body(
+    cfg: ServiceConfig, bus: Bus, log: ServiceLog, pty: Pty, *, board: FocBoard, scenario: Scenario
+) -> None:
+    """The service of ``board`` on an open ``pty``."""
+    firmware = Firmware(board.params.motor.current_limit_a)
+    node = EmulatedBoardNode(bus, board, firmware, pty, scenario)
     driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
     driver.health.extra_counts = pty.counts
     old = signal.signal(signal.SIGUSR1, lambda n, f: node.reset.set())

@@ -15,16 +15,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 
+from hand_model.params import HandParams
 from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
+from services.errors import ConfigError
 from services.foc.board import FocBoard
 from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input, Node, Tick
-from services.shell.params import hand_params
+from services.shell.params import hand_params, hand_source
 
 
 def command_input(hand_id: str, finger: int, on_refuse, **kw) -> Input:
@@ -40,8 +42,9 @@ def command_input(hand_id: str, finger: int, on_refuse, **kw) -> Input:
     )
 
 
-def rotor_input(hand_id: str, finger: int) -> Input:
-    """The rotor state physics publishes (hand-level: this board reads its finger's row)."""
+def rotor_input(hand_id: str, finger: int, n_fingers: int) -> Input:
+    """The rotor state physics publishes (hand-level: this board reads its finger's row; a
+    state of another finger count than its hand's ``n_fingers`` is refused)."""
     return Input(
         "rotor",
         keys.rotor(hand_id),
@@ -50,6 +53,7 @@ def rotor_input(hand_id: str, finger: int) -> Input:
         {finger: "physics"},
         after_barrier=True,
         hand_level=True,
+        n_fingers=n_fingers,
     )
 
 
@@ -156,7 +160,7 @@ class BoardNode(Node):
         f, h = board.finger, bus.cfg.hand_id
         self.board = board
         self.inputs = (
-            rotor_input(h, f),
+            rotor_input(h, f, board.params.n_fingers),
             command_input(h, f, board.refuse, lag=1, every=scenario.impedance_every),
         )
         encoder: Publisher = bus.publisher(keys.encoder(h, f))
@@ -181,12 +185,32 @@ class BoardNode(Node):
         return "fault" if self.tripped else "running"
 
 
-def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+def board_params(cfg: ServiceConfig, scenario: Scenario) -> HandParams:
+    """The hand parameters of the board of finger ``cfg.finger`` (:func:`hand_params`);
+    ConfigError when the hand has no such finger."""
+    params = hand_params(cfg, scenario)
+    n = params.n_fingers
+    if cfg.finger >= n:
+        hand = hand_source(cfg, scenario) or "the paper's hand"
+        raise ConfigError(
+            f"{cfg.service} --finger {cfg.finger}: the hand ({hand}) has {n} fingers"
+            f" (--finger 0 to {n - 1})"
+        )
+    return params
+
+
+def prepare(cfg: ServiceConfig) -> Callable[[ServiceConfig, Bus, ServiceLog], None]:
+    """Before the Zenoh session: load the scenario and the board of its finger of the hand
+    (ConfigError: one line); the service body that runs it."""
     scenario = load_scenario(cfg.scenario, cfg.overrides())
-    board = FocBoard(hand_params(cfg), cfg.finger)
-    realtime = cfg.clock == "realtime"
-    node = BoardNode(bus, log, board, scenario, cfg.watchdog_s if realtime else None)
-    driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
-    bus.declare_token()
-    log.info("running", finger=cfg.finger, ticks=scenario.n_ticks, clock=cfg.clock)
-    driver.run()
+    board = FocBoard(board_params(cfg, scenario), cfg.finger)
+
+    def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+        realtime = cfg.clock == "realtime"
+        node = BoardNode(bus, log, board, scenario, cfg.watchdog_s if realtime else None)
+        driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
+        bus.declare_token()
+        log.info("running", finger=cfg.finger, ticks=scenario.n_ticks, clock=cfg.clock)
+        driver.run()
+
+    return body

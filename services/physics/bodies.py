@@ -1,22 +1,25 @@
-"""Construction of the PyBullet bodies: the hand (palm + two planar 2R fingers as one
-multibody) and the scenario objects. No files on disk, no URDF.
+"""Construction of the PyBullet bodies: the hand (palm + its planar 2R fingers, 1 to
+MAX_FINGERS, as one multibody) and the scenario objects. No files on disk, no URDF.
 
-Geometry (world: Z up; the finger plane is world X-Z; hand X = world X, hand Y = world Z):
+Geometry (world: Z up; a finger's plane is world X-Z turned about world Z by its yaw_rad;
+hand X = world X for yaw 0, hand Y = world Z):
 
 * palm: box ``base_size_m`` (133 x 120 mm, X x Y) and PALM_THICKNESS_M thick, sitting on top
   of the hand-frame origin (the palm surface is the plane through the wrist point). The
   base's link frame and inertial frame coincide with the wrist point (palm surface centre)
   so that getBasePositionAndOrientation() returns the wrist directly; the palm is driven
   kinematically, so where its centre of mass sits does not change the finger dynamics.
-* finger i: link 1 frame at joint 1 = wrist + (base_x, 0, base_y); link 2 frame at joint 2,
+* finger i: link 1 frame at joint 1 = wrist + FingerParams.in_palm(base_xy_m), turned
+  about world Z by yaw_rad (identity for yaw 0), so the whole chain below lies in the
+  finger's plane and every local coordinate is the yaw-0 one; link 2 frame at joint 2,
   L1 below link 1 along the link; a fixed "tip" link whose frame is the centre of the
   fingertip sphere, L2 below joint 2 along link 2. So FingerKinematics' link-2 length ends
   at the tip sphere's centre: FK(theta) is the sphere centre, and the contact point with a
   flat surface is TIP_RADIUS_M further along the surface normal.
-* joint axes: (0, -side, 0) in the link frames (parallel to world Y). A rotation by +theta
+* joint axes: (0, -side, 0) in the link frames (world Y turned by yaw). A rotation by +theta
   about (0, -side, 0) turns "straight down" into (side sin theta, 0, -cos theta), exactly
   the hand model's convention, so PyBullet joint angles equal hand_model's theta.
-* links are boxes LINK_THICKNESS_M (in plane) x LINK_WIDTH_M (world Y) x link length; their
+* links are boxes LINK_THICKNESS_M (in plane) x LINK_WIDTH_M (across it) x link length; their
   centres of mass at mid-length; the tip sphere is its own light fixed link.
 """
 
@@ -28,6 +31,7 @@ from dataclasses import dataclass
 
 import pybullet as p
 
+from hand_model.maths import yaw_quaternion
 from hand_model.params import FingerParams, HandParams
 from hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
 from scenarios.world_spec import ObjectSpec
@@ -41,8 +45,22 @@ HAND_FRICTION = 0.5
 # Link indices of the hand multibody: finger f has joint-1 link 3f, joint-2 link 3f + 1 and
 # the fixed tip link 3f + 2. Link -1 is the palm.
 LINKS_PER_FINGER = 3
-REVOLUTE_JOINTS = (0, 1, 3, 4)
-TIP_LINKS = (2, 5)
+
+
+def revolute_joints(n_fingers: int) -> tuple[int, ...]:
+    """The joint-1 and joint-2 links of every finger, in finger order."""
+    return tuple(LINKS_PER_FINGER * f + j for f in range(n_fingers) for j in (0, 1))
+
+
+def tip_links(n_fingers: int) -> tuple[int, ...]:
+    """The fingertip link of every finger."""
+    return tuple(LINKS_PER_FINGER * f + 2 for f in range(n_fingers))
+
+
+def finger_of_link(n_fingers: int) -> tuple[int, ...]:
+    """The finger of hand link ``l`` at index ``l + 1`` (-1: the palm)."""
+    return (-1, *(f for f in range(n_fingers) for _ in range(LINKS_PER_FINGER)))
+
 
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
 # rotates a PyBullet cylinder's local Z axis onto world Y
@@ -95,6 +113,7 @@ def create_hand(
         **kw,
     )
     masses, shapes, positions, inertial_pos, parents, types, axes = [], [], [], [], [], [], []
+    orientations = []
     for f, finger in enumerate(params.fingers):
         l1, l2 = finger.link1_m, finger.link2_m
         half = [LINK_THICKNESS_M / 2.0, LINK_WIDTH_M / 2.0]
@@ -109,7 +128,8 @@ def create_hand(
         base = LINKS_PER_FINGER * f
         masses += [finger.link_mass_kg, finger.link_mass_kg, finger.tip_mass_kg]
         shapes += [s1, s2, tip]
-        positions += [[finger.base_xy_m[0], 0.0, finger.base_xy_m[1]], [0, 0, -l1], [0, 0, -l2]]
+        positions += [list(finger.in_palm(finger.base_xy_m)), [0, 0, -l1], [0, 0, -l2]]
+        orientations += [yaw_quaternion(finger.yaw_rad), _IDENTITY, _IDENTITY]
         inertial_pos += [[0, 0, -l1 / 2.0], [0, 0, -l2 / 2.0], [0, 0, 0]]
         parents += [0, base + 1, base + 2]  # 1-based parent indices; 0 = the palm
         types += [p.JOINT_REVOLUTE, p.JOINT_REVOLUTE, p.JOINT_FIXED]
@@ -125,7 +145,7 @@ def create_hand(
         linkCollisionShapeIndices=shapes,
         linkVisualShapeIndices=[-1] * n,
         linkPositions=positions,
-        linkOrientations=[_IDENTITY] * n,
+        linkOrientations=orientations,
         linkInertialFramePositions=inertial_pos,
         linkInertialFrameOrientations=[_IDENTITY] * n,
         linkParentIndices=parents,

@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 import time
 
-from hand_model.params import N_FINGERS
 from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
@@ -52,18 +51,19 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
     )
 
 
-def boards(cfg: ServiceConfig) -> tuple[str, ...]:
-    """Whose reports carry the applied torques: the foc services, or (``serial_boards``)
-    the emulated boards behind their bridges' serial lines."""
+def boards(cfg: ServiceConfig, n_fingers: int) -> tuple[str, ...]:
+    """Whose reports carry the applied torques, one per finger: the foc services, or
+    (``serial_boards``) the emulated boards behind their bridges' serial lines."""
     if cfg.serial_boards:
-        return tuple(keys.board_service(f) for f in range(N_FINGERS))
-    return keys.foc_services(N_FINGERS)
+        return tuple(keys.board_service(f) for f in range(n_fingers))
+    return keys.foc_services(n_fingers)
 
 
-def participants(cfg: ServiceConfig) -> list[str]:
-    """Who physics waits for before tick 0."""
-    bridges = list(keys.foc_services(N_FINGERS)) if cfg.serial_boards else []
-    return [*boards(cfg), *bridges, "coordinator"] + (["recorder"] if cfg.record else [])
+def participants(cfg: ServiceConfig, n_fingers: int) -> list[str]:
+    """Who physics waits for before tick 0 (a hand of ``n_fingers``)."""
+    bridges = list(keys.foc_services(n_fingers)) if cfg.serial_boards else []
+    who = [*boards(cfg, n_fingers), *bridges, "coordinator"]
+    return who + (["recorder"] if cfg.record else [])
 
 
 class PhysicsNode(Node):
@@ -82,8 +82,9 @@ class PhysicsNode(Node):
         self.world, self.judge, self.scenario = world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
-        self.focs = boards(bus.cfg)
-        fingers = tuple(range(N_FINGERS))
+        n = world.n_fingers
+        self.focs = boards(bus.cfg, n)
+        fingers = tuple(range(n))
         key = keys.board_all(h) if bus.cfg.serial_boards else keys.encoder_every_tick_all(h)
         self.inputs = (
             Input("encoder", key, m.EncoderReading, fingers, dict(enumerate(self.focs))),
@@ -92,7 +93,7 @@ class PhysicsNode(Node):
         self.truth = bus.publisher(keys.truth(h))
         self.verdict_pub = bus.publisher(keys.verdict(h))
         self.events = EventPort(bus, bus.log, bus.name)
-        self.expired = [True] * N_FINGERS
+        self.expired = [True] * n
         self.zeroed = 0  # finger-ticks at zero torque for lack of a fresh one
         self.verdict: m.Verdict | None = None
 
@@ -147,10 +148,10 @@ class PhysicsNode(Node):
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
-    params = hand_params(cfg)
     scenario = load_scenario(cfg.scenario, cfg.overrides())
+    params = hand_params(cfg, scenario)
     try:
-        spec = WorldSpec.from_dict(scenario.world)
+        spec = WorldSpec.from_dict(scenario.world, n_fingers=params.n_fingers)
         spec.check_joint_limits(params)
     except WorldSpecError as e:
         raise ConfigError(f"scenario {scenario.name}: {e}") from None
@@ -161,8 +162,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         node = PhysicsNode(bus, world, judge, scenario, hold_s)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
         bus.declare_token()
-        log.info("waiting for participants", participants=",".join(participants(cfg)))
-        bus.wait_alive(participants(cfg), cfg.startup_timeout_s, publishers=[node.rotor])
+        who = participants(cfg, params.n_fingers)
+        log.info("waiting for participants", participants=",".join(who))
+        bus.wait_alive(who, cfg.startup_timeout_s, publishers=[node.rotor])
         log.info("running", scenario=scenario.name, ticks=scenario.n_ticks, clock=cfg.clock)
         t_start = time.monotonic()
         timing = driver.run()

@@ -1,5 +1,7 @@
-"""The PyBullet world of the physics process: the hand (palm + two planar 2R fingers), the
-scenario's objects and the wrist motion. Pure: no clock, no I/O; time is `tick`.
+"""The PyBullet world of the physics process: the hand (palm + its planar 2R fingers, as
+many as its parameters hold, each in its own plane turned by yaw_rad), the scenario's
+objects and the wrist motion. Pure: no clock, no I/O; time is `tick`. Every per-finger
+reading is a row per finger; fingertips are in each finger's own plane coordinates.
 
 Boundary (docs/design.md §1): electromagnetic rotor torques in, rotor angles/velocities
 out, once per tick. The rotors are not separate bodies: their inertia is reflected into
@@ -71,10 +73,11 @@ class WorldTruth:
 
     tick: int
     wrist_position_m: Vec3  # palm-surface centre, world frame (simulated, not commanded)
-    fingertip_m: tuple[tuple[float, float], tuple[float, float]]  # tip centres, hand frame
-    joint_angle_rad: tuple[tuple[float, float], tuple[float, float]]
+    # tip centres relative to the wrist, each in its finger's plane (x, y), per finger
+    fingertip_m: tuple[tuple[float, float], ...]
+    joint_angle_rad: tuple[tuple[float, float], ...]  # per finger
     scale_force_n: float  # sum of normal forces on the scale object(s); 0 if none
-    finger_contact_force_n: tuple[float, float]  # normal forces on each finger's links
+    finger_contact_force_n: tuple[float, ...]  # normal forces on each finger's links
     objects: tuple[ObjectTruth, ...]  # dynamic objects and scales, in spec order
 
 
@@ -89,6 +92,7 @@ class HandWorld:
         self.spec = spec
         self.dt_s = float(dt_s)
         self.tick = 0
+        self.n_fingers = params.n_fingers
         self._diff = Differential.from_params(params)
         # plain-float copies of the differential, for the per-tick path
         mt = self._diff.joint_torque_from_motor_torque
@@ -151,10 +155,10 @@ class HandWorld:
         self._by_name = {b.spec.name: b for b in self._objects}
         self._reported = [b for b in self._objects if b.spec.reported]
         self._scales = [b.body for b in self._objects if b.spec.scale]
-        # finger index of hand link l at [l + 1] (-1 = palm)
-        self._finger_of_link = (-1, 0, 0, 0, 1, 1, 1)
-        self._joints = list(bodies.REVOLUTE_JOINTS)
-        self._tips = list(bodies.TIP_LINKS)
+        n = self.n_fingers
+        self._finger_of_link = bodies.finger_of_link(n)
+        self._joints = list(bodies.revolute_joints(n))
+        self._tips = list(bodies.tip_links(n))
         self._pending: list[tuple[int, int, Sequence[float], Sequence[float]]] = []
         self._read_joints()
 
@@ -179,28 +183,32 @@ class HandWorld:
 
     def _read_joints(self) -> None:
         s = p.getJointStates(self._hand, self._joints, **self._kw)
-        self._pos = (s[0][0], s[1][0], s[2][0], s[3][0])
-        self._vel = (s[0][1], s[1][1], s[2][1], s[3][1])
+        self._pos = tuple(j[0] for j in s)  # theta1, theta2 of finger 0, then finger 1, ...
+        self._vel = tuple(j[1] for j in s)
 
     def wrist_target_m(self, t_s: float) -> Vec3:
         """Commanded wrist position at time t_s (world frame)."""
         return self.spec.wrist.position_at(t_s)
 
     def step(self, motor_torques_nm: Sequence[Sequence[float]], t_s: float) -> None:
-        """Advance one dt: apply the rotors' electromagnetic torques (per finger
-        (tau_q1, tau_q2), Nm) through the differential plus drive-train friction, move the
+        """Advance one dt: apply the rotors' electromagnetic torques (a row (tau_q1, tau_q2)
+        per finger, Nm) through the differential plus drive-train friction, move the
         wrist to its position at t_s + dt, step."""
+        if len(motor_torques_nm) != self.n_fingers:
+            raise ValueError(
+                f"{len(motor_torques_nm)} torque rows for a hand of {self.n_fingers} fingers"
+            )
         a, b, c, d = self._tq
-        (u1, u2), (w1, w2) = motor_torques_nm
         v = self._vel
         bv, tc, v0 = JOINT_VISCOUS_NMS_PER_RAD, JOINT_COULOMB_NM, COULOMB_V0_RAD_S
         tanh = math.tanh
-        forces = [
-            a * u1 + b * u2 - bv * v[0] - tc * tanh(v[0] / v0),
-            c * u1 + d * u2 - bv * v[1] - tc * tanh(v[1] / v0),
-            a * w1 + b * w2 - bv * v[2] - tc * tanh(v[2] / v0),
-            c * w1 + d * w2 - bv * v[3] - tc * tanh(v[3] / v0),
-        ]
+        forces = []
+        for f, (u1, u2) in enumerate(motor_torques_nm):
+            v1, v2 = v[2 * f], v[2 * f + 1]
+            forces += [
+                a * u1 + b * u2 - bv * v1 - tc * tanh(v1 / v0),
+                c * u1 + d * u2 - bv * v2 - tc * tanh(v2 / v0),
+            ]
         kw = self._kw
         p.setJointMotorControlArray(self._hand, self._joints, p.TORQUE_CONTROL, forces=forces, **kw)
         p.changeConstraint(
@@ -248,22 +256,15 @@ class HandWorld:
     def joint_state(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """Per finger ((theta1, theta2) rad, (theta1dot, theta2dot) rad/s)."""
         q, v = self._pos, self._vel
-        return [((q[0], q[1]), (v[0], v[1])), ((q[2], q[3]), (v[2], v[3]))]
+        return [((q[2 * f], q[2 * f + 1]), (v[2 * f], v[2 * f + 1])) for f in range(self.n_fingers)]
 
     def rotor_state(self) -> list[tuple[tuple[float, float], tuple[float, float]]]:
         """Per finger ((q1, q2) rad, (q1dot, q2dot) rad/s) = D^-1 (theta, thetadot): the
         rotor angles the motor encoders see (zero at joint zero)."""
         a, b, c, d = self._qj
-        q, v = self._pos, self._vel
         return [
-            (
-                (a * q[0] + b * q[1], c * q[0] + d * q[1]),
-                (a * v[0] + b * v[1], c * v[0] + d * v[1]),
-            ),
-            (
-                (a * q[2] + b * q[3], c * q[2] + d * q[3]),
-                (a * v[2] + b * v[3], c * v[2] + d * v[3]),
-            ),
+            ((a * q1 + b * q2, c * q1 + d * q2), (a * v1 + b * v2, c * v1 + d * v2))
+            for (q1, q2), (v1, v2) in self.joint_state()
         ]
 
     def truth(self) -> WorldTruth:
@@ -271,12 +272,12 @@ class HandWorld:
         hand = self._hand
         wrist = p.getBasePositionAndOrientation(hand, **kw)[0]
         tips = p.getLinkStates(hand, self._tips, computeForwardKinematics=1, **kw)
-        wx, wz = wrist[0], wrist[2]
-        fingertip = (
-            (tips[0][0][0] - wx, tips[0][0][2] - wz),
-            (tips[1][0][0] - wx, tips[1][0][2] - wz),
+        wx, wy, wz = wrist
+        fingertip = tuple(
+            finger.in_plane((tip[0][0] - wx, tip[0][1] - wy, tip[0][2] - wz))
+            for tip, finger in zip(tips, self.params.fingers, strict=True)
         )
-        finger_force = [0.0, 0.0]
+        finger_force = [0.0] * self.n_fingers
         on_object: dict[int, float] = {}
         fol = self._finger_of_link
         for c in p.getContactPoints(bodyA=hand, **kw):
@@ -318,8 +319,8 @@ class HandWorld:
             tick=self.tick,
             wrist_position_m=wrist,
             fingertip_m=fingertip,
-            joint_angle_rad=((q[0], q[1]), (q[2], q[3])),
+            joint_angle_rad=tuple((q[2 * f], q[2 * f + 1]) for f in range(self.n_fingers)),
             scale_force_n=scale,
-            finger_contact_force_n=(finger_force[0], finger_force[1]),
+            finger_contact_force_n=tuple(finger_force),
             objects=tuple(objects),
         )

@@ -17,7 +17,7 @@ import select
 import signal
 import threading
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from importlib import resources
 from typing import Any
 
@@ -29,9 +29,18 @@ from services.errors import ConfigError, ParticipantLost, ServiceError, Stopping
 from services.shell.config import ServiceConfig
 from services.shell.log import ServiceLog
 from services.shell.security import profile
+from services.shell.stamps import StampClock, is_off_clock
 
 WAKE = b"qdd-wake"
 _ALARM_PERIOD_S = 0.02
+#: Wall s between two log lines of stamps refused as on another clock (the first at once).
+CLOCK_LOG_S = 10.0
+#: A watched participant's loss fails a blocked wait only this long after its liveliness
+#: token went: its last messages may still be on their way, since Zenoh sends the token's
+#: removal at a higher priority than data (a lockstep coordinator's last command arrived
+#: after its token's removal, across routers). The realtime safety chain reads ``lost`` at
+#: once and does not wait.
+LOSS_GRACE_S = 0.5
 
 
 def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
@@ -52,6 +61,8 @@ def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
     eps = json.dumps(list(cfg.connect))
     if router:
         conf.insert_json5("listen/endpoints", eps)
+        if cfg.router_links:  # (else a --zenoh-config file's own links stand)
+            conf.insert_json5("connect/endpoints", json.dumps(list(cfg.router_links)))
     else:
         conf.insert_json5("mode", json.dumps(cfg.mode))
         conf.insert_json5("connect/endpoints", eps)
@@ -109,7 +120,14 @@ class Inbox:
     """A subscription read in the loop thread; ``get()`` returns the next *valid* message."""
 
     def __init__(
-        self, bus: Bus, key: str, msg_type: type, capacity: int, sources: Iterable[str]
+        self,
+        bus: Bus,
+        key: str,
+        msg_type: type,
+        capacity: int,
+        sources: Iterable[str],
+        *,
+        decode: Callable[[bytes], Any] | None = None,
     ) -> None:
         self.bus = bus
         self.sources = frozenset(sources)
@@ -118,7 +136,7 @@ class Inbox:
         self.waiting_for: frozenset[str] | None = None
         self.key = key
         self.msg_type = msg_type
-        self._decode = msg_type.decode
+        self._decode = decode or msg_type.decode
         self._sub = bus.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._recv = self._sub.recv
         self._try = self._sub.try_recv
@@ -188,13 +206,17 @@ class Bus:
         self.name = cfg.name
         self.stop = threading.Event()
         self.stop_reason = ""
+        self.stamps = StampClock(cfg.stamp_clock)  # realtime t_ns: read and compared on it
         self.rejected = 0
+        self.off_clock = 0
         self._reject_logged = 0.0
+        self._clock_logged = -CLOCK_LOG_S
         self.publishers: list[Publisher] = []
         self.inboxes: list[Inbox] = []
         self.alive: set[str] = set()
         self.watched: set[str] = set()
         self.lost: set[str] = set()
+        self._lost_at: dict[str, float] = {}  # monotonic s of each loss in ``lost``
         self._seen: set[str] = set()
         self._closed = False
         self._parent = int(os.environ.get("QDD_PARENT_PID") or 0)
@@ -216,10 +238,16 @@ class Bus:
         return p
 
     def inbox(
-        self, key: str, msg_type: type, sources: Iterable[str] = (), capacity: int = 1024
+        self,
+        key: str,
+        msg_type: type,
+        sources: Iterable[str] = (),
+        capacity: int = 1024,
+        decode: Callable[[bytes], Any] | None = None,
     ) -> Inbox:
-        """Subscribe ``key``; a blocked ``get()`` fails if one of ``sources`` vanishes."""
-        box = Inbox(self, key, msg_type, capacity, sources)
+        """Subscribe ``key``; a blocked ``get()`` fails if one of ``sources`` vanishes.
+        ``decode``: the validating decoder of a payload (``msg_type.decode`` by default)."""
+        box = Inbox(self, key, msg_type, capacity, sources, decode=decode)
         self.watch(box.sources)
         self.inboxes.append(box)
         return box
@@ -248,11 +276,18 @@ class Bus:
             self.alive.add(name)
             self._seen.add(name)  # (ended_by: it may be gone before the first call)
             self.lost.discard(name)  # back (e.g. restarted by compose)
+            self._lost_at.pop(name, None)
         else:
             self.alive.discard(name)
             if name in self.watched:
+                self._lost_at.setdefault(name, time.monotonic())
                 self.lost.add(name)
                 self._poke()
+
+    def gone(self, names: Iterable[str]) -> list[str]:
+        """Those of ``names`` lost at least :data:`LOSS_GRACE_S` ago, sorted."""
+        before = time.monotonic() - LOSS_GRACE_S
+        return sorted(n for n in self.lost & set(names) if self._lost_at.get(n, 0.0) <= before)
 
     def wait_alive(
         self, names: Iterable[str], timeout_s: float, publishers: Iterable[Publisher] = ()
@@ -280,10 +315,11 @@ class Bus:
         return name in self._seen and name in self.lost
 
     def check_stop(self, sources: Iterable[str] | None = None) -> None:
-        """Raise Stopping on a stop request, ParticipantLost if one of ``sources`` is gone."""
+        """Raise Stopping on a stop request, ParticipantLost if one of ``sources`` is
+        :meth:`gone`."""
         if self.stop.is_set():
             raise Stopping(self.stop_reason or "stop requested")
-        gone = sorted(self.lost & set(self.watched if sources is None else sources))
+        gone = self.gone(self.watched if sources is None else sources)
         if gone:
             raise ParticipantLost(f"participant {', '.join(gone)} vanished (liveliness lost)")
 
@@ -294,10 +330,17 @@ class Bus:
             raise WaitTimeout(f"no message on {box.key} for {box.timeout_s:g} s")
 
     def reject(self, key: str, err: Exception) -> None:
-        """Count a malformed message; log at most one line per second."""
+        """Count a malformed message; log at most one line per second. A stamp refused as
+        on another clock (services.shell.stamps) is counted in ``off_clock`` too and logged
+        apart: the first at once, then at most every ``CLOCK_LOG_S``."""
         self.rejected += 1
         now = time.monotonic()
-        if now - self._reject_logged > 1.0:
+        if is_off_clock(str(err)):
+            self.off_clock += 1
+            if now - self._clock_logged >= CLOCK_LOG_S:
+                self._clock_logged = now
+                self.log.warning(f"refused {err}", key=key, refused=self.off_clock)
+        elif now - self._reject_logged > 1.0:
             self._reject_logged = now
             self.log.warning("rejected message", key=key, error=str(err), rejected=self.rejected)
 
@@ -324,7 +367,7 @@ class Bus:
                 late = now - since > box.timeout_s
                 if late:
                     box.timed_out = True
-                if late or self.stop.is_set() or box.needed() & self.lost:
+                if late or self.stop.is_set() or self.gone(box.needed()):
                     self._wake(box)
 
     def _wake(self, box: Inbox) -> None:

@@ -17,10 +17,11 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hand_model.params import N_FINGERS
+from hand_model.params import MAX_FINGERS
 from proto.errors import ProtoError
 from proto.keys import check_hand_id
 from services.errors import ConfigError
+from services.shell.stamps import STAMP_CLOCKS
 
 ENV_PREFIX = "QDD_"
 CLOCKS = ("lockstep", "realtime")
@@ -118,6 +119,13 @@ OPTIONS: tuple[Option, ...] = (
     Option("hand_id", _hand_id, "h0", "hand id: every stream lives under hand/{id}/"),
     Option("connect", _endpoints, ("tcp/127.0.0.1:7447",), "Zenoh endpoint(s), comma-separated"),
     Option(
+        "router_links",
+        _endpoints,
+        (),
+        "router: other routers' endpoints it links to (a mesh of routers, one per host), "
+        "comma-separated; it still listens on --connect (docs/deployment.md)",
+    ),
+    Option(
         "mode",
         _choice(*MODES),
         "auto",
@@ -130,11 +138,33 @@ OPTIONS: tuple[Option, ...] = (
     Option("certs", str, "certs", "secure: credentials directory (`qddhand certs init DIR`)"),
     Option("auth", _choice("mtls", "userpass"), "mtls", "secure: client certificates or passwords"),
     Option("identity", str, "", "secure: identity to authenticate as (default: the service's)"),
+    Option(
+        "acl_hands",
+        lambda s: tuple(_hand_id(x.strip()) for x in s.split(",") if x.strip()),
+        (),
+        "secure: the hand ids of a stack whose identities are per hand (comma-separated): "
+        "the router grants NAME.ID rights on hand/ID/ only, and a service of hand ID "
+        "authenticates as NAME.ID (default: none, one identity per service for every hand)",
+    ),
     Option("clock", _choice(*CLOCKS), "lockstep", "lockstep (physics is the clock) or realtime"),
+    Option(
+        "stamp_clock",
+        _choice(*STAMP_CLOCKS),
+        "monotonic",
+        "realtime: the clock of every t_ns stamp and freshness check, monotonic (one "
+        "computer) or realtime (CLOCK_REALTIME: computers synchronised by PTP or chrony; "
+        "docs/deployment.md)",
+    ),
     Option("scenario", str, "press", "scenario name (see `qddhand scenarios`) or a TOML path"),
     Option("seed", int, 0, "random seed of the scenario's randomised ranges"),
     Option("set", _sets, (), "scenario overrides key=value, ';'-separated"),
-    Option("params", str, "", "hand parameter TOML file (default: the paper's hand)"),
+    Option(
+        "params",
+        str,
+        "",
+        "hand parameter TOML file or packaged hand name (default: the scenario's `hand`, "
+        "else the paper's two-finger hand)",
+    ),
     Option("record", _bool, True, "physics waits for the recorder before the first tick"),
     Option("record_dir", str, "recordings", "directory for the recorder's MCAP files"),
     Option("record_path", str, "", "exact MCAP output path (overrides record_dir)"),
@@ -211,13 +241,16 @@ class ServiceConfig:
     finger: int | None
     hand_id: str
     connect: tuple[str, ...]
+    router_links: tuple[str, ...]
     mode: str
     zenoh_config: str
     profile: str
     certs: str
     auth: str
     identity: str
+    acl_hands: tuple[str, ...]
     clock: str
+    stamp_clock: str
     scenario: str
     seed: int
     set: tuple[str, ...]
@@ -321,8 +354,9 @@ def resolve(
             values[o.name] = o.parse(str(v))
         except ValueError as e:
             raise ConfigError(f"invalid {o.name} from {src}: {e}") from None
-    if service in ("foc", "board") and (finger is None or not 0 <= finger < N_FINGERS):
-        raise ConfigError(f"{service} needs --finger N (0 to {N_FINGERS - 1} for this hand)")
+    if service in ("foc", "board") and (finger is None or not 0 <= finger < MAX_FINGERS):
+        # the hand's own count is checked where it is loaded (services.foc.service)
+        raise ConfigError(f"{service} needs --finger N (0 to {MAX_FINGERS - 1}, one of the hand's)")
     if values["mode"] == "auto":
         peer = values["profile"] == "open" and service in PEER_SERVICES
         values["mode"] = "peer" if peer else "client"

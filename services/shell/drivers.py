@@ -8,8 +8,9 @@ drives the node under the service's clock and returns the loop's timing summary:
   sender is named), step, mark. The timing splits a tick's wall time into waiting,
   stepping and publishing, and gives the loop thread's own CPU per step (logged by every
   node as ``loop done``).
-- realtime: paced by the monotonic clock (:class:`~services.shell.pacer.Pacer`); each
-  period drains every input, refuses stale, future and foreign-finger messages
+- realtime: paced by the monotonic clock (:class:`~services.shell.pacer.Pacer`), stamped
+  on the stamp clock (``bus.stamps``: services.shell.stamps); each period drains every
+  input, refuses stale, future, other-clock and foreign-finger messages
   (:func:`~services.shell.health.admit_input`), keeps the newest message per finger, and
   steps. The session ends after ``node.steps`` steps, when ``node.ends_with`` has gone, or
   on a stop signal (through one last step where the node asks for it).
@@ -44,11 +45,11 @@ class Driver:
         self.n_ticks = n_ticks
         self.period_s = dt_s * node.period_ticks
         self.boxes: dict[str, Inbox] = {
-            i.name: bus.inbox(i.key, i.msg_type, sources=i.sources.values(), capacity=i.capacity)
+            i.name: bus.inbox(i.key, i.msg_type, i.sources.values(), i.capacity, decode=i.decode)
             for i in node.inputs
         }
         self.stats = LoopStats(deadline_s=self.period_s * 1.5 if self.realtime else None)
-        self.inputs = InputStats()
+        self.inputs = InputStats(clock=bus.stamps.name)
         self.health = HealthReporter(bus, self.stats, inputs=self.inputs)
         self.latest = {i.name: [None] * len(i.fingers) for i in node.inputs}
         self.received_s = {i.name: [-math.inf] * len(i.fingers) for i in node.inputs}
@@ -172,7 +173,7 @@ class Driver:
         pacer = Pacer(self.period_s, self.stats, spin_s(cfg.spin_us))
         clock = ScheduledClock(max(MAX_GAP_PERIODS * self.period_s, 0.005))
         apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)
-        now_ns = time.monotonic_ns()
+        now_ns = bus.stamps.now_ns()
         node.start(self._tick(0, now_ns, {}, t_next_ns=now_ns, now_s=0.0))
         used = self.inputs.used
         step = 0
@@ -180,7 +181,7 @@ class Driver:
             now = clock.advance(pacer.wait())
             ending = self._ending()
             drained = {i.name: self.boxes[i.name].drain() for i in node.inputs}
-            now_ns = time.monotonic_ns()  # after the drains: nothing drained is newer than it
+            now_ns = bus.stamps.now_ns()  # after the drains: nothing drained is newer than it
             fresh = {i.name: self._admit(i, drained[i.name], now, now_ns) for i in node.inputs}
             k = step * node.period_ticks
             tick = self._tick(
@@ -199,7 +200,7 @@ class Driver:
                 self.log.info("session over", reason=ending)
                 break
             step += 1
-        self._end = (time.monotonic_ns(), clock.now_s)
+        self._end = (bus.stamps.now_ns(), clock.now_s)
         p50, p99, pmax = self.stats.percentiles_us()
         return {
             "period_p50_us": f"{p50:.0f}",

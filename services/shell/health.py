@@ -9,9 +9,10 @@ from collections.abc import Callable, Mapping
 
 from proto import keys
 from proto import messages as m
+from services.shell.stamps import off_clock
 
-#: Realtime senders stamp t_ns with this host's monotonic clock, the receiver's own clock
-#: (the coordinator's staleness check relies on it too); this much slack, no more, for a
+#: Realtime senders stamp t_ns on the stamp clock, the receiver's too (services.shell.stamps;
+#: the coordinator's staleness check relies on it too); this much slack, no more, for a
 #: message stamped after the receiver read its clock. It also bounds how long a forged
 #: future stamp can shadow a stream (later real messages are not newer than it).
 FUTURE_S = 0.01
@@ -58,16 +59,20 @@ class LoopStats:
 
 
 class InputStats:
-    """A realtime loop's inputs (time is an input, ns on the shared monotonic clock).
+    """A realtime loop's inputs (time is an input, ns on the stamp clock named ``clock``).
 
-    ``admit`` is the freshness rule per stream: a message must be newer than the newest one
+    ``admit`` is the freshness rule per stream: a message must be on the receiver's stamp
+    clock (:func:`~services.shell.stamps.off_clock`), newer than the newest one
     accepted on its stream (older: stale or replayed; equal: a duplicate) and at most
     ``future_s`` ahead of now; refusals are counted in ``refused``. ``used`` records the age
     of an input when the loop uses it (sliding window, like :class:`LoopStats`' periods).
     """
 
-    def __init__(self, window: int = 2000, future_s: float = FUTURE_S) -> None:
+    def __init__(
+        self, window: int = 2000, future_s: float = FUTURE_S, clock: str = "monotonic"
+    ) -> None:
         self.ages: deque[float] = deque(maxlen=window)
+        self.clock = clock
         self.future_ns = round(future_s * 1e9)
         self.newest: dict[object, int] = {}
         self.refused = 0
@@ -75,11 +80,12 @@ class InputStats:
     def admit(self, stream: object, t_ns: int, now_ns: int) -> str:
         """'' if the message is accepted (it becomes the stream's newest), else why not."""
         newest = self.newest.get(stream)
-        if newest is not None and t_ns <= newest:
+        why = off_clock(t_ns, now_ns, self.clock)
+        if not why and newest is not None and t_ns <= newest:
             why = f"t_ns {t_ns} not newer than the stream's newest {newest} (stale or replayed)"
-        elif t_ns > now_ns + self.future_ns:
+        if not why and t_ns > now_ns + self.future_ns:
             why = f"t_ns {t_ns} is {(t_ns - now_ns) * 1e-9:.3g} s in the future"
-        else:
+        if not why:
             self.newest[stream] = t_ns
             return ""
         self.refused += 1
@@ -130,8 +136,8 @@ class HealthReporter:
 
     def poll(self, tick: int, t_ns: int, state: str = "running", force: bool = False) -> None:
         """Publish if due (or ``force``). ``t_ns``: the loop's control time in lockstep; in
-        realtime a health message is stamped on the monotonic clock when it is published,
-        like every realtime message (recorder.timebase)."""
+        realtime a health message is stamped on the stamp clock when it is published, like
+        every realtime message (recorder.timebase)."""
         now = time.monotonic()
         if now < self.next_s and not force:
             return
@@ -150,7 +156,7 @@ class HealthReporter:
         self.pub.put(
             m.Health(
                 tick=tick,
-                t_ns=time.monotonic_ns() if self.realtime else t_ns,
+                t_ns=self.bus.stamps.now_ns() if self.realtime else t_ns,
                 service=self.bus.name,
                 state=state,
                 loop_hz=rate,

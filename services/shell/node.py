@@ -29,6 +29,8 @@ class Input:
     ``after_barrier``: the first message may take as long as physics' start barrier.
     ``hand_level``: one message per tick for the whole hand (no ``finger`` field), which
     fills the node's one finger slot (a foc's rotor state).
+    ``n_fingers``: the node's hand's finger count, which a message with per-finger arrays
+    (``msg_type.ROWS``) must have as rows (:meth:`decode`; None: any 1 to MAX_FINGERS).
     ``on_refuse`` is called for each realtime message refused (stale, future, wrong finger).
     """
 
@@ -44,10 +46,16 @@ class Input:
     hand_level: bool = False
     capacity: int = 1024
     on_refuse: Callable[[], None] | None = None
+    n_fingers: int | None = None
 
     def __post_init__(self) -> None:
         if self.hand_level and len(self.fingers) != 1:
             raise ValueError(f"input {self.name}: a hand-level input fills one finger slot")
+
+    def decode(self, payload: bytes) -> Any:
+        """A payload of the stream as its message: ProtoError (the driver's inbox counts it
+        rejected) for a malformed one and for per-finger rows of another hand."""
+        return self.msg_type.decode(payload, n_fingers=self.n_fingers)
 
     def finger_of(self, msg: Any) -> int:
         """The finger slot a message fills."""

@@ -62,10 +62,15 @@ def compose() -> list[str]:
 
 
 def _config(
-    compose: list[str], env: dict, tmp_path: Path, *overlays: str, profiles: tuple = ()
+    compose: list[str],
+    env: dict,
+    tmp_path: Path,
+    *overlays: str,
+    profiles: tuple = (),
+    file: Path = REPO / "compose.yaml",
 ) -> dict:
-    """The resolved model, with nothing but ``env`` (and no .env file) to interpolate from;
-    ``profiles``: the optional services' profiles to enable."""
+    """The resolved model of ``file`` and ``overlays``, with nothing but ``env`` (and no .env
+    file) to interpolate from; ``profiles``: the optional services' profiles to enable."""
     base = {"PATH": os.environ.get("PATH", "/usr/bin:/bin"), "HOME": str(tmp_path)}
     empty = tmp_path / "empty.env"
     empty.write_text("")
@@ -73,7 +78,7 @@ def _config(
         [
             *compose,
             "-f",
-            str(REPO / "compose.yaml"),
+            str(file),
             *(x for o in overlays for x in ("-f", str(REPO / o))),
             "--env-file",
             str(empty),
@@ -158,3 +163,42 @@ def test_the_secure_overlay_gives_each_service_only_its_own_credentials(
             assert v["type"] == "bind" and v["read_only"] is True, target
             assert not v.get("bind", {}).get("create_host_path", False), target
             assert Path(v["source"]) == credentials / Path(target).name
+
+
+def test_the_generated_files_for_three_fingers_and_two_hands(
+    compose: list[str], tmp_path, credentials
+) -> None:
+    """`qddhand compose --fingers 3 --hands 2` (and its secure overlay, --file
+    compose.secure.yaml) resolve in Compose to the launcher's topology, each hand's copy
+    authenticating as its own identity with only its own credentials."""
+    from qddhand import cli
+    from qddhand.topology import hand_var
+
+    gen, sec = tmp_path / "hands.yaml", tmp_path / "hands.secure.yaml"
+    args = ["compose", "--fingers", "3", "--hands", "2", "-o"]
+    assert cli.main([*args, str(gen)]) == 0
+    assert cli.main([*args, str(sec), "--file", str(REPO / "compose.secure.yaml")]) == 0
+    env = {**ENV, hand_var("QDD_RECORD_PATH", "h1"): "/recordings/h1.mcap"}
+    env |= {"QDD_CERTS_DIR": str(credentials)}
+    model = _config(compose, env, tmp_path, file=gen)
+    topo = load_topology(env, gen)
+    assert set(model["services"]) == set(topo)
+    assert {n for n in topo if n.startswith("foc")} == {
+        f"foc{f}-{h}" for f in range(3) for h in ("h0", "h1")
+    }
+    for name, spec in topo.items():
+        s = model["services"][name]
+        assert s["command"] == list(spec.command), name
+        got = {k: ("" if v is None else v) for k, v in (s.get("environment") or {}).items()}
+        assert got == dict(spec.environment), name
+        base = name.split("-")[0]
+        assert s["healthcheck"]["test"][:4] == ["CMD", "qddhand", "health", base], name
+    assert model["services"]["recorder-h1"]["environment"]["QDD_RECORD_PATH"].endswith("h1.mcap")
+    secured = _config(compose, env, tmp_path, str(sec), file=gen)["services"]
+    assert secured["router"]["environment"]["QDD_ACL_HANDS"] == "h0,h1"
+    for name, s in secured.items():
+        ident = name.replace("-", ".", 1)  # coordinator-h1 -> coordinator.h1
+        assert s["environment"]["QDD_IDENTITY"] == ident, name
+        own = {v["target"] for v in s["volumes"] if v["target"].startswith("/certs")}
+        secret = "users.txt" if name == "router" else f"{ident}.password"
+        assert own == {f"/certs/{f}" for f in ("ca.crt", f"{ident}.crt", f"{ident}.key", secret)}

@@ -53,7 +53,7 @@ def _truth(k, obj_y_m, tips_y_m):
 @pytest.mark.parametrize("case", ["pass", "no_reset", "dropped"])
 def test_regrasp_judge_measures_slide_reset_and_drop(case):
     task = load_scenario("palm_regrasp").task
-    make_task(task)  # the scenario's task table is valid
+    make_task(task, 2)  # the scenario's task table is valid
     judge = make_judge({"kind": "palm_regrasp", "object": "cylinder"}, 1e-3, task=task)
     schedule = palm_regrasp_schedule(task)
     for k in range(round(schedule[-1][3] * 1e3) + 10):

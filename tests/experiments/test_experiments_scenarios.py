@@ -17,6 +17,7 @@ from qddhand.force_plot import plot, stages
 from scenarios.loader import load_scenario
 from scenarios.world_spec import WorldSpec, WorldSpecError
 from services.physics.world import HandWorld
+from services.shell.stamps import StampClock
 
 
 def run_scenario(name, hand_id, tmp_path, *sets):
@@ -176,9 +177,10 @@ class _FakeBus:
 
     def __init__(self, cfg):
         self.cfg, self.name = cfg, "coordinator"
+        self.stamps = StampClock(cfg.stamp_clock)
         self.inboxes, self.queryables, self.pub_keys, self.publishers = [], [], [], []
 
-    def inbox(self, key, msg_type, sources=(), capacity=1024):
+    def inbox(self, key, msg_type, sources=(), capacity=1024, decode=None):
         self.inboxes.append((key, msg_type.__name__))
         return _FakeInbox(key, self)
 

@@ -1,4 +1,5 @@
 import math
+import random
 
 import numpy as np
 import pytest
@@ -186,3 +187,60 @@ def test_voltage_circle_limit_at_high_speed(speed: float, command: float, theta:
         assert math.hypot(v_alpha, v_beta) <= MOTOR.max_voltage_v * (1 + 1e-9)
         model.step(v_alpha, v_beta, theta + 0.5 * omega_e * h, omega_e, h)
         theta += omega_e * h
+
+
+def reference_tick(drive: MotorDrive, rotor, velocity, measured, *, tick_s, substeps):
+    """MotorDrive.step_tick as the composition of its parts (CurrentLoop.step driving
+    MotorElectricalModel.step each sub-step): what its written-out hot path must equal."""
+    h = tick_s / substeps
+    p = float(MOTOR.pole_pairs)
+    omega_e, theta, theta_meas = p * velocity, p * rotor, p * measured
+    advance = omega_e * h
+    model = drive.model
+    i_q_sum = power_sum = 0.0
+    i_q_before = model.i_q
+    for _ in range(substeps):
+        v = drive.loop.step(drive.i_q_ref_a, *model.phase_currents(theta), theta_meas, h)
+        model.step(*v, theta + 0.5 * advance, omega_e, h)
+        i_q_sum += i_q_before + model.i_q
+        i_q_before = model.i_q
+        power_sum += model.electrical_power_w
+        theta += advance
+        theta_meas += advance
+    drive.loop.measure(*model.phase_currents(theta), theta_meas)
+    return (MOTOR.kt_nm_per_a * i_q_sum / (2.0 * substeps), power_sum / substeps)
+
+
+def test_step_tick_equals_its_parts_bit_for_bit() -> None:
+    """Saturating and small commands, still and fast rotors, 1 and 10 sub-steps: every
+    current, torque, power and integrator equal to the last bit (the lockstep digests
+    rest on it)."""
+    rng = random.Random(1)
+    for _ in range(40):
+        fast, ref = MotorDrive(MOTOR), MotorDrive(MOTOR)
+        rotor = rng.uniform(-10.0, 10.0)
+        for k in range(100):
+            if k % 20 == 0:
+                torque = rng.choice([0.0, rng.uniform(-0.5, 0.5), rng.uniform(-5.0, 5.0)])
+                fast.set_torque(torque)
+                ref.set_torque(torque)
+            velocity = rng.choice([0.0, rng.uniform(-50.0, 50.0), rng.uniform(-800.0, 800.0)])
+            measured = rotor + rng.choice([0.0, rng.uniform(-1e-3, 1e-3)])
+            substeps = rng.choice([10, 10, 1, 3])
+            fast.step_tick(rotor, velocity, measured, 1e-3, substeps)
+            torque_nm, power_w = reference_tick(
+                ref, rotor, velocity, measured, tick_s=1e-3, substeps=substeps
+            )
+            rotor += velocity * 1e-3
+            assert fast.torque_nm == torque_nm
+            assert fast.bus_current_a == power_w * (1.0 / MOTOR.bus_voltage_v)
+            assert (fast.model.i_d, fast.model.i_q, fast.model.electrical_power_w) == (
+                ref.model.i_d,
+                ref.model.i_q,
+                ref.model.electrical_power_w,
+            )
+            assert (fast.loop.i_d, fast.loop.i_q) == (ref.loop.i_d, ref.loop.i_q)
+            assert (fast.loop._pi_d._integral, fast.loop._pi_q._integral) == (
+                ref.loop._pi_d._integral,
+                ref.loop._pi_q._integral,
+            )

@@ -7,8 +7,9 @@ import pytest
 
 from hand_model.gravity import gravity_torque_nm
 from hand_model.kinematics import FingerKinematics
-from hand_model.params import DEFAULT_PARAMS
+from hand_model.params import DEFAULT_PARAMS, load_params
 from hand_model.transmission import Differential
+from scenarios.errors import ScenarioError
 from scenarios.world_spec import WorldSpec
 from services.physics import bodies
 from services.physics.world import HandWorld
@@ -50,7 +51,7 @@ def test_fk_matches_hand_model():
         d = {"initial_joint_rad": theta, "wrist": {"keyframes": [[0.0, *wrist]]}}
         with world(d) as w:
             t = w.truth()
-            tips = p.getLinkStates(w._hand, list(bodies.TIP_LINKS), physicsClientId=w._client)
+            tips = p.getLinkStates(w._hand, list(bodies.tip_links(2)), physicsClientId=w._client)
             for f in range(2):
                 fk = KIN[f].fk(theta[f])
                 assert t.fingertip_m[f] == pytest.approx(tuple(fk), abs=1e-6)
@@ -300,3 +301,75 @@ def test_worlds_are_independent_and_close():
     a.close()  # idempotent
     b.close()
     c.close()
+
+
+THREE = load_params("three_finger")
+
+
+def test_three_fingers_each_in_its_own_turned_plane():
+    """Base on the 40 mm circle at 180, 300, 60 deg; joint axis horizontal, normal to the
+    finger's plane; fingertips in plane coordinates = FK; closing moves each tip inward."""
+    theta = [[-0.3, 0.3], [-0.2, 0.4], [-0.1, 0.5]]
+    spec = WorldSpec.from_dict({"initial_joint_rad": theta}, n_fingers=3)
+    with HandWorld(THREE, spec) as w:
+        kw = {"physicsClientId": w._client}
+        t = w.truth()
+        wrist = np.array(t.wrist_position_m)
+        assert len(t.fingertip_m) == len(t.joint_angle_rad) == len(w.rotor_state()) == 3
+        for f, finger in enumerate(THREE.fingers):
+            yaw = finger.yaw_rad
+            info = p.getJointInfo(w._hand, 3 * f, **kw)
+            joint = np.array(p.getLinkState(w._hand, 3 * f, **kw)[4]) - wrist
+            assert np.allclose(joint, 0.04 * np.array([-np.cos(yaw), -np.sin(yaw), 0]), atol=1e-9)
+            assert math.degrees(math.atan2(-joint[1], -joint[0])) % 360 == pytest.approx(
+                120 * f, abs=1e-6
+            )
+            orn = p.getLinkState(w._hand, 3 * f, **kw)[5]
+            axis = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3) @ info[13]
+            assert np.allclose(axis, (math.sin(yaw), -math.cos(yaw), 0.0), atol=1e-6)
+            fk = FingerKinematics.from_params(finger).fk(theta[f])
+            assert t.fingertip_m[f] == pytest.approx(tuple(fk), abs=1e-9)
+        x0 = [tip[0] for tip in t.fingertip_m]  # all < 0: on the finger's side of the centre
+        close = motor_torques([(0.02, 0.0)] * 3)  # joint 1 torque: positive closes
+        for _ in range(100):
+            w.step(close, w.tick * w.dt_s)
+        assert all(tip[0] > x + 0.005 for tip, x in zip(w.truth().fingertip_m, x0, strict=True))
+        with pytest.raises(ValueError, match="2 torque rows for a hand of 3 fingers"):
+            w.step(ZERO, 0.0)
+
+
+def test_three_fingertips_grip_a_free_ball_and_report_each_contact():
+    """A free (not planar) ball at the centre, squeezed by the three tips: every finger
+    reports its normal force, the ball the hand's, and it stays centred in X-Y."""
+    spec = WorldSpec.from_dict(
+        {
+            "gravity_m_s2": 0.0,
+            "initial_joint_rad": [[-0.25, 0.6]] * 3,
+            "objects": [
+                {
+                    "name": "ball",
+                    "shape": "sphere",
+                    "radius_m": 0.02,
+                    "position_m": [0.0, 0.0, 0.25 - 0.085],
+                    "mass_kg": 0.03,
+                    "friction": 1.0,
+                }
+            ],
+        },
+        n_fingers=3,
+    )
+    with HandWorld(THREE, spec) as w:
+        for _ in range(300):
+            w.step(motor_torques([(0.03, 0.0)] * 3), w.tick * w.dt_s)
+        t = w.truth()
+        assert all(f > 0.2 for f in t.finger_contact_force_n), t.finger_contact_force_n
+        assert t.objects[0].contact_force_n == pytest.approx(sum(t.finger_contact_force_n))
+        assert np.hypot(*t.objects[0].position_m[:2]) < 1e-3
+
+
+def test_world_spec_sized_by_the_hand():
+    with pytest.raises(ScenarioError, match=r"world\.initial_joint_rad has 2 pairs for a hand"):
+        HandWorld(THREE, WorldSpec.from_dict({}))
+    with pytest.raises(ScenarioError, match=r"initial_joint_rad must be an array of 3"):
+        WorldSpec.from_dict({"initial_joint_rad": [[0.0, 0.5]] * 2}, n_fingers=3)
+    assert WorldSpec.from_dict({}, n_fingers=3).initial_joint_rad == ((0.0, 0.5),) * 3

@@ -132,6 +132,14 @@ def wire(cls: type) -> dict[str, Any]:
     return d
 
 
+def wire_rows(cls: type, n: int) -> dict[str, Any]:
+    """``wire(cls)`` with ``n`` rows in each per-finger array (its rows repeated in turn)."""
+    d = wire(cls)
+    for r in cls.ROWS:
+        d[r] = [d[r][i % len(d[r])] for i in range(n)]
+    return d
+
+
 def example(cls: type) -> Any:
     """A valid instance of ``cls`` built through the validating constructor path."""
     return cls.from_mapping({**EXAMPLES[cls], "v": cls.VERSION})
@@ -158,7 +166,7 @@ def kind_strategy(kind: Any) -> st.SearchStrategy[Any]:
         item = kind_strategy(kind.item)
         if kind.length is not None:
             return st.tuples(*[item] * kind.length)
-        return st.lists(item, max_size=min(kind.max_len, 3)).map(tuple)
+        return st.lists(item, min_size=kind.min_len, max_size=min(kind.max_len, 3)).map(tuple)
     if t is StrMap:
         return st.dictionaries(
             st.text(max_size=min(kind.key_max_len, 12)),
@@ -171,5 +179,14 @@ def kind_strategy(kind: Any) -> st.SearchStrategy[Any]:
 
 
 def strategy_for(cls: type) -> st.SearchStrategy[Any]:
-    """Valid instances of a message or record class."""
-    return st.builds(cls, **{n: kind_strategy(k) for n, k in cls.KINDS})
+    """Valid instances of a message or record class (1 to MAX_FINGERS rows in each of its
+    per-finger arrays, the same number in each)."""
+    kinds = dict(cls.KINDS)
+    if not cls.ROWS:
+        return st.builds(cls, **{n: kind_strategy(k) for n, k in kinds.items()})
+
+    def rows(count: int) -> st.SearchStrategy[Any]:
+        per_finger = {r: st.tuples(*[kind_strategy(kinds[r].item)] * count) for r in cls.ROWS}
+        return st.builds(cls, **{n: kind_strategy(k) for n, k in kinds.items()} | per_finger)
+
+    return st.integers(1, m.MAX_FINGERS).flatmap(rows)

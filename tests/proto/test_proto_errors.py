@@ -8,7 +8,7 @@ from typing import Any
 
 import msgpack
 import pytest
-from proto_factories import example, wire
+from proto_factories import example, wire, wire_rows
 
 from proto import messages as m
 from proto.errors import ProtoError
@@ -122,6 +122,14 @@ CASES = [
     ),
     ("record-not-map", m.GroundTruth, _set(("objects", 0), [1, 2]), "GroundTruth.objects[0]"),
     ("record-name-type", m.GroundTruth, _set(("objects", 0, "name"), 5), "objects[0].name"),
+    ("finger-over-max", m.EncoderReading, _set(("finger",), m.MAX_FINGERS), "Reading.finger"),
+    ("event-finger-over-max", m.Event, _set(("finger",), m.MAX_FINGERS), "Event.finger"),
+    ("control-finger-below", m.ControlRequest, _set(("finger",), -2), "ControlRequest.finger"),
+    ("no-finger-row", m.RotorState, _set(("angle_rad",), []), "RotorState.angle_rad"),
+    ("rows-over-max", m.GroundTruth, _set(("joint_angle_rad",), [[0.0, 0.0]] * 5), "angle_rad"),
+    ("rows-ragged", m.RotorState, _set(("velocity_rad_s",), [[0.0, 0.0]] * 3), "velocity_rad_s"),
+    ("rows-ragged-str", m.CoordinatorState, _set(("space",), ["joint"]), "CoordinatorState.space"),
+    ("rows-ragged-vec", m.GroundTruth, _set(("finger_contact_force_n",), [1.0] * 3), "contact"),
 ]
 
 
@@ -133,6 +141,25 @@ def test_bad_field_is_refused_naming_it(cls: type, mutate: Callable, expect: str
     mutate(d)
     msg = _refused(cls, msgpack.packb(d))
     assert expect in msg, msg
+
+
+@pytest.mark.parametrize("cls", [c for c in m.ALL_MESSAGES if c.ROWS], ids=lambda c: c.__name__)
+@pytest.mark.parametrize("n", [1, 3, 4])
+def test_a_reader_refuses_rows_of_another_hand(cls: type, n: int) -> None:
+    """Any 1 to MAX_FINGERS rows decode; a reader whose hand has another finger count
+    (``n_fingers``) refuses them, naming the first per-finger field."""
+    payload = msgpack.packb(wire_rows(cls, n))
+    x = cls.decode(payload)
+    assert {len(getattr(x, r)) for r in cls.ROWS} == {n}
+    assert cls.decode(payload, n_fingers=n) == x
+    msg = _refused_with(cls, payload, n_fingers=2 if n != 2 else 3)
+    assert msg.startswith(f"{cls.__name__}.{cls.ROWS[0]}: ") and f"(got {n})" in msg, msg
+
+
+def _refused_with(cls: type, payload: bytes, **kw: Any) -> str:
+    with pytest.raises(ProtoError) as ei:
+        cls.decode(payload, **kw)
+    return str(ei.value)
 
 
 def test_a_repeated_key_with_an_invalid_copy_is_refused() -> None:

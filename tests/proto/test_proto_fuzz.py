@@ -8,7 +8,7 @@ from typing import Any
 import msgpack
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from proto_factories import EXAMPLES, example, wire
+from proto_factories import EXAMPLES, example, wire, wire_rows
 
 from proto import messages as m
 from proto.errors import ProtoError
@@ -191,3 +191,22 @@ def test_nested_record_mutated(key: str, value: Any, drop: bool, data: st.DataOb
         del obj[data.draw(st.sampled_from(sorted(obj)))]
     obj[key] = value
     _decode_or_refuse(m.GroundTruth, msgpack.packb(d))
+
+
+ROW_CLASSES = st.sampled_from([c for c in m.ALL_MESSAGES if c.ROWS])
+
+
+@FUZZ
+@given(cls=ROW_CLASSES, data=st.data())
+def test_per_finger_arrays_of_any_row_counts(cls: type, data: st.DataObject) -> None:
+    """Each per-finger array cut or grown to 0 .. MAX_FINGERS + 2 rows: accepted exactly
+    when they all have the same count, 1 to MAX_FINGERS, and then of that many fingers."""
+    d = wire_rows(cls, m.MAX_FINGERS + 2)
+    counts = [data.draw(st.integers(0, m.MAX_FINGERS + 2)) for _ in cls.ROWS]
+    for r, n in zip(cls.ROWS, counts, strict=True):
+        d[r] = d[r][:n]
+    x = _decode_or_refuse(cls, msgpack.packb(d))
+    valid = len(set(counts)) == 1 and 1 <= counts[0] <= m.MAX_FINGERS
+    assert (x is not None) is valid, counts
+    if valid:
+        assert len(getattr(x, cls.ROWS[0])) == counts[0]

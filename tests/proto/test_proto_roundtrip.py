@@ -12,7 +12,7 @@ import msgspec
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from proto_factories import example, strategy_for, wire
+from proto_factories import EXAMPLES, example, strategy_for, wire, wire_rows
 
 from proto import messages as m
 from proto.message import VERSION_KEY
@@ -260,8 +260,37 @@ def test_boundaries_are_inclusive() -> None:
     d = wire(m.TorqueCommand)
     d["tick"] = 2**62
     d["t_ns"] = 2**63 - 1
-    d["finger"] = 7
+    d["finger"] = m.MAX_FINGERS - 1
     d["torque_nm"] = [1e9, -1e9]
     x = m.TorqueCommand.decode(msgpack.packb(d))
     assert x.tick == 2**62
     assert x.torque_nm == (1e9, -1e9)
+
+
+def test_max_fingers_agrees_with_the_hand_model() -> None:
+    """proto may not import hand_model: its own MAX_FINGERS must be the same number."""
+    from hand_model import params
+
+    assert m.MAX_FINGERS == params.MAX_FINGERS
+
+
+def test_two_finger_payloads_are_unchanged() -> None:
+    """The per-finger arrays of 1 to MAX_FINGERS rows encode a two-finger message to the
+    same bytes as the fixed two-row arrays before them (schema versions stay)."""
+    x = example(m.RotorState)
+    assert x.encode() == msgpack.packb({**EXAMPLES[m.RotorState], "v": 2})
+    assert m.RotorState.decode(x.encode(), n_fingers=2) == x
+
+
+@pytest.mark.parametrize("cls", [c for c in m.ALL_MESSAGES if c.ROWS], ids=lambda c: c.__name__)
+def test_per_finger_arrays_roundtrip_with_one_to_max_rows(cls: type) -> None:
+    for n in range(1, m.MAX_FINGERS + 1):
+        d = wire_rows(cls, n)
+        x = cls.from_mapping(d)
+        assert cls.decode(x.encode()) == x
+        assert msgpack.unpackb(x.encode(), raw=False) == d
+        _check_valid(cls, x.encode())
+        props = cls.json_schema()["properties"]
+        assert all(
+            props[r]["minItems"] == 1 and props[r]["maxItems"] == m.MAX_FINGERS for r in cls.ROWS
+        )

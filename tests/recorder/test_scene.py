@@ -95,3 +95,30 @@ def test_compose_and_rotate_are_the_rotation_matrices():
     assert np.allclose(c.position_m, np.array(a.position_m) + ra @ b.position_m)
     assert np.allclose(matrix(c.orientation_xyzw), ra @ rb)
     assert np.allclose(scene.rotate(a.orientation_xyzw, (1.0, 2.0, 3.0)), ra @ [1, 2, 3])
+
+
+def test_three_finger_hand_scene_is_the_pybullet_hand():
+    """The fingers' planes turned by 0, 120 and 240 deg: every link and tip where PyBullet
+    has it, and each tip's plane coordinates (ground truth) its own finger's FK."""
+    params = load_params("three_finger")
+    theta = [[0.3, 0.6], [-0.2, 1.0], [0.5, 0.2]]
+    spec = WorldSpec.from_dict({"initial_joint_rad": theta}, n_fingers=3)
+    with HandWorld(params, spec) as w:
+        t = w.truth()
+        frames = scene.hand_frames(params, t.wrist_position_m, t.joint_angle_rad)
+        solids = {s.id: s for s in scene.hand_solids(params, frames)}
+        kw = {"physicsClientId": w._client}
+        assert len(solids) == 1 + 3 * 3
+        for f, finger in enumerate(params.fingers):
+            fk = FingerKinematics.from_params(finger).fk(theta[f])
+            assert np.allclose(t.fingertip_m[f], fk, atol=1e-9)
+            c, s_ = np.cos(finger.yaw_rad), np.sin(finger.yaw_rad)
+            tip = np.add(t.wrist_position_m, (c * fk[0], s_ * fk[0], fk[1]))
+            assert np.allclose(solids[f"finger{f}/tip"].pose.position_m, tip, atol=1e-9)
+            for j, part in enumerate(("link1", "link2", "tip")):
+                pos, orn = p.getLinkState(w._hand, 3 * f + j, computeForwardKinematics=1, **kw)[:2]
+                s = solids[f"finger{f}/{part}"]
+                assert np.allclose(s.pose.position_m, pos, atol=1e-9), s.id
+                assert np.allclose(matrix(s.pose.orientation_xyzw), matrix(orn), atol=1e-9), s.id
+                lo, hi = p.getAABB(w._hand, 3 * f + j, **kw)
+                assert np.allclose(aabb(s), (lo, hi), atol=1e-6), s.id

@@ -9,6 +9,7 @@ import pytest
 from cryptography import x509
 from helpers import REPO
 
+from hand_model.params import MAX_FINGERS
 from proto import keys
 from qddhand.certs import init_certs
 from qddhand.topology import load_topology
@@ -17,6 +18,14 @@ from services.shell.config import resolve
 from services.shell.security import acl
 from services.shell.security.credentials import loose_files
 from services.shell.security.profile import settings, tls_endpoints
+
+
+def rights(ac: dict, ident: str) -> set[tuple[str, str, str]]:
+    """(message, flow, key expression) that ``ident``'s policy allows."""
+    rules = {r["id"]: r for r in ac["rules"]}
+    (policy,) = [p for p in ac["policies"] if p["subjects"] == [ident]]
+    r = [rules[rid] for rid in policy["rules"]]
+    return {(m, f, k) for x in r for m in x["messages"] for f in x["flows"] for k in x["key_exprs"]}
 
 
 def puts_allowed(ac: dict, ident: str) -> set[str]:
@@ -31,9 +40,54 @@ def puts_allowed(ac: dict, ident: str) -> set[str]:
     }
 
 
-def test_identities_are_the_topology_plus_the_operator():
-    assert set(acl.SERVICES) == set(load_topology({}, profiles=("view",)))
-    assert acl.IDENTITIES[-1] == "operator"
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+def test_identities_are_the_topology_plus_the_operator(n):
+    assert set(acl.services(n)) == set(load_topology({}, profiles=("view",), fingers=n))
+    assert acl.identities(n) == (*acl.services(n), "operator")
+    assert (*acl.services(MAX_FINGERS), "operator") == acl.IDENTITIES  # any hand's
+    # per hand: a hand's copy NAME-ID of the topology is the identity NAME.ID
+    hands = ("h0", "h1")
+    topo = load_topology({}, profiles=("view",), fingers=n, hands=hands)
+    per_hand = {".".join(name.split("-", 1)) for name in topo if name != "router"}
+    assert set(acl.identities(n, hands)) == {"router", *per_hand, "viewer", "operator"}
+
+
+def test_per_hand_identities_write_on_their_own_hand_only():
+    hands = ("h0", "h1")
+    ac = acl.access_control(acl.identities(3, hands), "cert_common_names", hands)
+    assert puts_allowed(ac, "coordinator.h0") == {
+        "hand/h0/finger/*/command",
+        "hand/h0/coordinator/state",
+        "hand/h0/event/coordinator",
+        "hand/h0/health/coordinator",
+    }
+    assert puts_allowed(ac, "foc2.h1") == {
+        "hand/h1/finger/2/encoder",
+        "hand/h1/finger/2/encoder/between",
+        "hand/h1/event/foc2",
+        "hand/h1/health/foc2",
+    }
+    assert {"hand/h0/health/router", "hand/h1/health/router"} <= puts_allowed(ac, "router")
+    subjects = {s["id"] for s in ac["subjects"]}
+    assert "foc3.h0" not in subjects  # a three-finger hand's boards only
+    assert not subjects & {"coordinator", "physics", "foc0"}  # no identity of every hand
+    rules = {r["id"]: r for r in ac["rules"]}
+    by_ident = {p["subjects"][0]: p["rules"] for p in ac["policies"]}
+
+    def keys_of(ident, message, flow):
+        return {
+            k
+            for r in by_ident[ident]
+            if message in rules[r]["messages"] and flow in rules[r]["flows"]
+            for k in rules[r]["key_exprs"]
+        }
+
+    assert keys_of("recorder.h1", "declare_subscriber", "ingress") == {"hand/h1/**"}
+    assert keys_of("recorder.h1", "put", "egress") == {"hand/h1/**"}  # hears its hand only
+    assert keys_of("coordinator.h1", "liveliness_token", "ingress") == {"hand/h1/alive/coordinator"}
+    assert keys_of("coordinator.h1", "declare_queryable", "ingress") == {"hand/h1/control"}
+    assert keys_of("operator", "query", "ingress") == {"hand/h0/control", "hand/h1/control"}
+    assert keys_of("viewer", "declare_subscriber", "ingress") == {"hand/**"}
 
 
 def test_who_may_publish_what():
@@ -80,7 +134,31 @@ def test_the_viewer_only_reads():
     assert ingress == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"}
 
 
+@pytest.mark.parametrize("hands", [(), ("h0", "h1")])
+def test_a_linked_router_may_forward_what_the_clients_may_send_and_receive(hands):
+    """The router identity (a linked router) has every right of every other identity of
+    the router, on the same keys, on the served hands only (the viewer's and operator's
+    reading of hand/** too), and its own health and token: its own router checks its
+    clients, the far router trusts the link."""
+    idents = acl.identities(2, hands)
+    ac = acl.access_control(idents, "cert_common_names", hands)
+    served = [f"hand/{h}" for h in hands] or ["hand/*"]
+    clients = set().union(*(rights(ac, i) for i in idents if i != "router"))
+    own = {(msg, "ingress", f"{h}/{sub}/router") for h in served for msg, sub in OWN}
+    forwarded = {r for r in clients if not (hands and r[2] == "hand/**")}
+    assert rights(ac, "router") == forwarded | own
+    assert ("put", "ingress", f"{served[-1]}/finger/*/command") in forwarded
+    assert ("reply", "ingress", f"{served[-1]}/control") in forwarded
+    if hands:
+        assert {k.split("/")[1] for _, _, k in rights(ac, "router")} == set(hands)
+
+
+OWN = (("put", "health"), ("liveliness_token", "alive"))  # the router's own, per hand
+SERVES, QUERIES = ("coordinator", "router"), ("operator", "router")
+
+
 def test_only_the_coordinator_serves_and_only_the_operator_queries_control():
+    """Of the clients; the router identity forwards both over a router link."""
     ac = acl.access_control(acl.IDENTITIES, "usernames")
     rules = {r["id"]: r for r in ac["rules"]}
     by_ident = {p["subjects"][0]: p["rules"] for p in ac["policies"]}
@@ -88,9 +166,17 @@ def test_only_the_coordinator_serves_and_only_the_operator_queries_control():
         msgs = {
             (msg, flow) for r in rids for msg in rules[r]["messages"] for flow in rules[r]["flows"]
         }
-        assert (("declare_queryable", "ingress") in msgs) == (ident == "coordinator"), ident
-        assert (("query", "ingress") in msgs) == (ident == "operator"), ident
-    assert all(s == {"id": s["id"], "usernames": [s["id"]]} for s in ac["subjects"])
+        assert (("declare_queryable", "ingress") in msgs) == (ident in SERVES), ident
+        assert (("query", "ingress") in msgs) == (ident in QUERIES), ident
+    *by_name, dialled = ac["subjects"]
+    assert all(s == {"id": s["id"], "usernames": [s["id"]]} for s in by_name)
+    # a router it dialled sends no password: known by its certificate (CA, dialled name)
+    assert dialled == {"id": "router_dialled", "cert_common_names": ["router"]}
+    assert [p["subjects"] for p in ac["policies"] if "router_dialled" in p["subjects"]] == [
+        ["router", "router_dialled"]
+    ]
+    mtls = acl.access_control(acl.IDENTITIES, "cert_common_names")["subjects"]
+    assert all(s == {"id": s["id"], "cert_common_names": [s["id"]]} for s in mtls)
 
 
 def test_credentials_layout_and_modes(credentials):
@@ -142,6 +228,25 @@ def test_settings_of_a_client_and_of_the_router(credentials):
     assert r["listen/endpoints"] == ["tls/127.0.0.1:7447"]
     assert r["transport/link/tls"]["listen_certificate"].endswith("router.crt")
     assert r["access_control"]["default_permission"] == "deny"
+
+
+def test_the_routers_acl_follows_the_hands_and_their_fingers(credentials):
+    r = settings(_cfg(credentials), router=True)["access_control"]
+    assert {s["id"] for s in r["subjects"]} == set(acl.identities(2))  # the paper's hand
+    env = {"QDD_PARAMS": "three_finger", "QDD_ACL_HANDS": "h0,h1"}
+    r = settings(_cfg(credentials, **env), router=True)["access_control"]
+    assert {s["id"] for s in r["subjects"]} == set(acl.identities(3, ("h0", "h1")))
+
+
+def test_a_service_of_a_hand_authenticates_as_its_hands_identity(tmp_path):
+    init_certs(tmp_path, ["foc0.h1"])
+    env = {"QDD_ACL_HANDS": "h0,h1", "QDD_HAND_ID": "h1"}
+    c = settings(_cfg(tmp_path, **env), router=False)
+    assert c["transport/link/tls"]["connect_certificate"].endswith("foc0.h1.crt")
+    u = settings(_cfg(tmp_path, QDD_AUTH="userpass", **env), router=False)
+    assert u["transport/auth/usrpwd/user"] == "foc0.h1"
+    with pytest.raises(ConfigError, match=r"hand h2 is not one of acl_hands \(h0,h1\)"):
+        settings(_cfg(tmp_path, QDD_ACL_HANDS="h0,h1", QDD_HAND_ID="h2"), router=False)
 
 
 @pytest.mark.parametrize(

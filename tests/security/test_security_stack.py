@@ -7,13 +7,11 @@ import threading
 import uuid
 
 import pytest
-from helpers import qddhand, run_scenario, start_run
+from helpers import qddhand, run_scenario, secure_session, start_run
 
 from proto import keys
 from proto import messages as m
 from recorder.reader import open_recording
-from services.shell.bus import open_session
-from services.shell.config import resolve
 
 # every stream but health (wall-clock by nature); key suffixes under hand/{id}/
 STREAMS = (
@@ -61,16 +59,7 @@ def test_the_secured_stack_passes_the_press_recorded(secured_press):
 
 def _attack(port: int, certs, hand_id: str, ident: str, stop: threading.Event) -> None:
     """Publish full-scale torque commands and fake rotor states as ``ident`` until ``stop``."""
-    cfg = resolve(
-        "operator",
-        env={
-            "QDD_PROFILE": "secure",
-            "QDD_CERTS": str(certs),
-            "QDD_IDENTITY": ident,
-            "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
-        },
-    )
-    with open_session(cfg) as s:
+    with secure_session(port, certs, ident) as s:
         tick = 0
         while not stop.wait(0.001):
             tick += 1

@@ -6,6 +6,7 @@ Only paths that finish before any service or Zenoh session starts are exercised 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -147,6 +148,15 @@ def test_params_default(capsys: pytest.CaptureFixture[str]) -> None:
     assert err == ""
     d = json.loads(out)
     assert set(d["derived"]) == {"kt_nm_per_a", "torque_limit_nm", "max_voltage_v"}
+
+
+def test_params_packaged_hand(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["params", "three_finger"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [round(math.degrees(f["yaw_rad"])) for f in d["fingers"]] == [0, 120, 240]
+    assert "unknown hand 'five_finger' (packaged: four_finger, three_finger" in _user_error(
+        capsys, "params", "five_finger"
+    )
 
 
 def test_service_foc_without_finger(capsys: pytest.CaptureFixture[str]) -> None:

@@ -220,3 +220,31 @@ def test_invalid_toml_file(tmp_path: Path) -> None:
     msg = _error(path)
     assert "invalid TOML" in msg
     assert path in msg
+
+
+def test_the_scenarios_hand() -> None:
+    assert sc.load_scenario("press").hand == ""  # the paper's two-finger hand
+    assert sc.load_scenario("press3").hand == sc.load_scenario("hold_ball3").hand == "three_finger"
+    assert sc.load_scenario("press", {"hand": "three_finger"}).hand == "three_finger"
+    assert "hand must be a hand's name or path (got 3)" in _error("press", {"hand": "3"})
+
+
+def test_hand_params_come_from_params_else_the_scenario_else_the_paper(tmp_path: Path) -> None:
+    from hand_model.params import DEFAULT_PARAMS
+    from services.errors import ConfigError
+    from services.shell.config import resolve
+    from services.shell.params import hand_params
+
+    def params(**env: str):
+        return hand_params(resolve("physics", env={f"QDD_{k.upper()}": v for k, v in env.items()}))
+
+    assert params() == DEFAULT_PARAMS  # press: no hand key
+    assert params(scenario="press3").n_fingers == 3
+    assert params(scenario="press", set="hand=three_finger").n_fingers == 3
+    one = tmp_path / "one.toml"
+    one.write_text("[[fingers]]\nlink1_m = 0.05\n")
+    assert params(scenario="press3", params=str(one)).n_fingers == 1  # --params wins
+    scenario = sc.load_scenario("hold_ball3")
+    assert hand_params(resolve("physics", env={}), scenario).n_fingers == 3
+    with pytest.raises(ConfigError, match="hand parameters nope: unknown hand 'nope'"):
+        params(scenario="press", set="hand=nope")

@@ -15,12 +15,42 @@ import pytest
 from hand_model.params import DEFAULT_PARAMS, load_params
 from qddhand.scenario_check import check_scenario
 from scenarios.errors import ScenarioError
-from scenarios.loader import list_scenarios
+from scenarios.loader import list_scenarios, load_scenario
 
 
 @pytest.mark.parametrize("name", [n for n, _ in list_scenarios()])
 def test_every_packaged_scenario_passes(name: str) -> None:
-    assert check_scenario(name, {}, DEFAULT_PARAMS).name == name
+    hand = load_scenario(name).hand  # its own hand: the three-finger ones say so
+    assert check_scenario(name, {}, load_params(hand or None)).name == name
+
+
+@pytest.mark.parametrize(
+    ("scenario", "overrides", "message"),
+    [
+        (
+            "press3",
+            {"world.initial_joint_rad": "[[0.0, 0.5], [0.0, 0.5]]"},
+            "world.initial_joint_rad must be an array of 3 [theta1, theta2] pairs",
+        ),
+        (
+            "hold_ball3",
+            {"task.x_d_m": "[[-0.019, -0.07], [0.019, -0.07]]"},
+            "task.x_d_m must be one pair, or one pair per finger: 3 for this hand (got 2)",
+        ),
+        (
+            "press3",
+            {"success.kind": "track", "success.targets_m": "[[0.0, -0.1], [0.0, -0.1]]"},
+            "success.targets_m must be an array of 3 pairs",
+        ),
+        ("press3", {"success.objects": "[]"}, "success.objects must be a non-empty array"),
+        ("press", {"hand": "three_finger"}, "world.initial_joint_rad must be an array of 3"),
+    ],
+)
+def test_a_per_finger_array_has_the_hands_count(scenario, overrides, message) -> None:
+    hand = load_scenario(scenario, overrides).hand
+    with pytest.raises(ScenarioError) as e:
+        check_scenario(scenario, overrides, load_params(hand))
+    assert message in str(e.value)
 
 
 @pytest.mark.parametrize(
@@ -65,8 +95,18 @@ def test_the_hand_parameters_decide_the_joint_limits() -> None:
 def test_run_refuses_a_bad_task_key_before_starting_anything(
     tmp_path: Path, value: str, key: str
 ) -> None:
+    assert_refused(tmp_path, "press", key, value)
+
+
+def test_run_refuses_a_per_finger_array_not_sized_by_the_hand(tmp_path: Path) -> None:
+    assert_refused(tmp_path, "press3", "world.initial_joint_rad", "[[0.0,0.5],[0.0,0.5]]")
+
+
+def assert_refused(tmp_path: Path, scenario: str, key: str, value: str) -> None:
+    """``qddhand run SCENARIO --set KEY=VALUE``: one error line naming the key within 2 s,
+    nothing started or written."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("QDD_")}
-    argv = ["run", "press", "--set", f"{key}={value}"]
+    argv = ["run", scenario, "--set", f"{key}={value}"]
     argv += ["--record-path", str(tmp_path / "r.mcap"), "--log-dir", str(tmp_path / "logs")]
     t0 = time.monotonic()
     r = subprocess.run(

@@ -31,7 +31,7 @@ def mid(a, b) -> tuple[float, float]:
 
 def task_of(scenario: str):
     """The task of a packaged scenario, begun at t = 0 s at START / THETA."""
-    task = make_task(load_scenario(scenario).task)
+    task = make_task(load_scenario(scenario).task, 2)
     task.begin(0.0, est())
     return task
 
@@ -199,7 +199,7 @@ def test_palm_regrasp() -> None:
 )
 def test_invalid_parameters_are_named(spec: dict, message: str) -> None:
     with pytest.raises(TableError, match=message):
-        make_task(spec)
+        make_task(spec, 2)
 
 
 def test_palm_regrasp_parameters_are_named() -> None:
@@ -212,11 +212,11 @@ def test_palm_regrasp_parameters_are_named() -> None:
         ("waypoints", [], r"task\.waypoints are generated"),
     ]:
         with pytest.raises(TableError, match=message):
-            make_task({**spec, key: value})
+            make_task({**spec, key: value}, 2)
 
 
 def test_integer_parameters_take_whole_numbers_from_a_control_request() -> None:
     """A control request's parameters are all numbers: finger 1.0 is finger 1."""
-    assert make_task({"kind": "press", "x_d_m": [0, 0], "finger": 1.0}).finger == 1
+    assert make_task({"kind": "press", "x_d_m": [0, 0], "finger": 1.0}, 2).finger == 1
     with pytest.raises(TableError, match=r"task\.finger must be an integer \(got 0\.5\)"):
-        make_task({"kind": "press", "x_d_m": [0, 0], "finger": 0.5})
+        make_task({"kind": "press", "x_d_m": [0, 0], "finger": 0.5}, 2)

@@ -24,7 +24,7 @@ def _est(theta, x):
 
 
 def test_hold_opens_to_the_pregrasp_posture_then_closes_from_where_it_got():
-    task = make_task(SPEC)
+    task = make_task(SPEC, 2)
     sagged = [_est((-0.19, -0.19), (-0.069, -0.101)), _est((-0.19, -0.19), (0.069, -0.101))]
     task.begin(1.0, sagged)
     assert task.phase == "pregrasp"
@@ -40,7 +40,7 @@ def test_hold_opens_to_the_pregrasp_posture_then_closes_from_where_it_got():
 
 
 def test_task_gravity_direction_parameter():
-    assert make_task({"kind": "hold"}).down_hand == (0.0, -1.0)
-    assert make_task({"kind": "hold", "gravity_dir_hand": [-1, 0]}).down_hand == (-1.0, 0.0)
+    assert make_task({"kind": "hold"}, 2).down_hand == (0.0, -1.0)
+    assert make_task({"kind": "hold", "gravity_dir_hand": [-1, 0]}, 2).down_hand == (-1.0, 0.0)
     with raises(ValueError, match="gravity_dir_hand must not be longer than 1"):
-        make_task({"kind": "hold", "gravity_dir_hand": [2.0, 0.0]})
+        make_task({"kind": "hold", "gravity_dir_hand": [2.0, 0.0]}, 2)

@@ -13,6 +13,7 @@ import pytest
 from helpers import (
     board_reading,
     client_when_up,
+    holds_ball,
     qddhand,
     realtime_run,
     run_cli,
@@ -56,6 +57,17 @@ def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
         print(service, "input age p50/p99/max ms", [round(a / 1e3, 2) for a in ages])
         assert 0 < ages[0] <= ages[1] <= ages[2] and ages[1] < 100e3, (service, ages)
         assert all(h.rejected_stale == 0 for h in health), service
+
+
+def test_realtime_hold_ball3_holds_the_ball_with_three_boards(hand_id, tmp_path):
+    """The three-finger hand on the wall clock: a foc service per finger, the free ball held
+    off its post (7.4 mm lift measured; judged >= 2 mm, drift <= 2 mm)."""
+    rt = run_scenario("hold_ball3", hand_id, tmp_path, clock="realtime")
+    assert rt.code == 0, rt.verdict.reason
+    r = open_recording(rt.record_path)
+    assert r.n_fingers == 3
+    for service in ("foc0", "foc1", "foc2"):
+        assert [h for _, _, h in r.decoded([keys.health(hand_id, service)])], service
 
 
 def nominal_hz(session: dict, key: str) -> float | None:
@@ -195,7 +207,6 @@ def test_status_without_a_stack_says_so(port):
 # ------------------------------------------------------------- SIGKILL during a ball grasp
 
 BALL = "hold_ball"
-REST_Z_M = 0.18  # the ball's centre resting on its stand (scenarios/hold_ball.toml)
 RETRY_S = 4.0  # an operator retries a grasp not held after this long
 SAFE_NS = 100_000_000  # the issue's bound: the others in the safe state within 100 ms
 FOCS = keys.foc_services(2)
@@ -288,12 +299,6 @@ def hold_the_ball(
             set_task(session, hand_id)
         assert time.monotonic() < deadline, f"the ball not held in {timeout_s} s: {trips}"
         time.sleep(0.05)
-
-
-def holds_ball(truth: m.GroundTruth) -> bool:
-    """Ground truth: the ball off its stand, both fingertips pressing on it."""
-    (ball,) = (o for o in truth.objects if o.name == "ball")
-    return ball.position_m[2] - REST_Z_M > 0.001 and min(truth.finger_contact_force_n) > 0.5
 
 
 def first_event(

@@ -36,6 +36,7 @@ TASKS: dict[str, type[Task]] = {
 }
 
 
-def make_task(spec: Mapping[str, Any]) -> Task:
-    """The task of a ``[task]`` table; a TableError (a ValueError) names the bad key."""
-    return TASKS[choice(spec.get("kind"), "task.kind", TASKS)](dict(spec))
+def make_task(spec: Mapping[str, Any], n_fingers: int) -> Task:
+    """The task of a ``[task]`` table for a hand of ``n_fingers``; a TableError (a
+    ValueError) names the bad key."""
+    return TASKS[choice(spec.get("kind"), "task.kind", TASKS)](dict(spec), n_fingers)

@@ -2,12 +2,12 @@
 
 Parameters come from a scenario's ``[task]`` table (or a control request's parameters), all
 checked by :mod:`hand_model.tables` with paths ``task.<key>``; gains are either one pair for
-every finger or one pair per finger. Units are in the names: ``k_n_m``/``b_ns_m``
-(Cartesian), ``k_nm_rad``/``b_nms_rad`` (joint space). ``gravity_comp`` (default true) adds
-the finger model's gravity torque to every command; ``gravity_dir_hand`` (default [0, -1]:
-hand -Y down) is gravity's direction in the hand frame (X, Y) for it: on a real robot the
-arm's kinematics give the hand's orientation (a known input, not ground truth); shorter
-than 1 when the finger plane is tilted.
+every finger or one pair per finger of the hand (its ``n_fingers``). Units are in the
+names: ``k_n_m``/``b_ns_m`` (Cartesian), ``k_nm_rad``/``b_nms_rad`` (joint space).
+``gravity_comp`` (default true) adds the finger model's gravity torque to every command;
+``gravity_dir_hand`` (default [0, -1]: hand -Y down) is gravity's direction in the hand
+frame (X, Y) for it: on a real robot the arm's kinematics give the hand's orientation (a
+known input, not ground truth); shorter than 1 when the finger plane is tilted.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ import numpy as np
 from hand_model.errors import TableError
 from hand_model.gravity import DOWN_HAND
 from hand_model.maths import smoothstep
-from hand_model.params import N_FINGERS
 from hand_model.tables import boolean, choice, entry, is_array, reject_unknown, vector
 from scenarios.schedules import ramp_s
 from services.coordinator.impedance import FingerEstimate, FingerGoal
@@ -33,12 +32,17 @@ GAIN_KEYS = {  # stiffness, damping and target keys of each impedance space
 DEFAULT_GAINS = {"cartesian": ((100.0, 100.0), (3.0, 3.0)), "joint": ((1.0, 1.0), (0.02, 0.02))}
 
 
-def per_finger(value: Any, path: str, **bounds: float) -> list[tuple[float, ...]]:
-    """One pair for every finger, or an array of one pair per finger (numbers within
-    ``bounds``, see :func:`hand_model.tables.number`)."""
-    if is_array(value) and len(value) == N_FINGERS and all(is_array(v) for v in value):
+def per_finger(value: Any, path: str, n_fingers: int, **bounds: float) -> list[tuple[float, ...]]:
+    """One pair for every finger, or an array of one pair per finger of an ``n_fingers``
+    hand (numbers within ``bounds``, see :func:`hand_model.tables.number`)."""
+    if is_array(value) and value and all(is_array(v) for v in value):
+        if len(value) != n_fingers:
+            raise TableError(
+                f"{path} must be one pair, or one pair per finger: {n_fingers} for this hand"
+                f" (got {len(value)})"
+            )
         return [vector(v, f"{path}[{i}]", 2, **bounds) for i, v in enumerate(value)]
-    return [vector(value, path, 2, **bounds)] * N_FINGERS
+    return [vector(value, path, 2, **bounds)] * n_fingers
 
 
 def lerp(a: Sequence[float], b: Sequence[float], s: float) -> tuple[float, float]:
@@ -48,7 +52,8 @@ def lerp(a: Sequence[float], b: Sequence[float], s: float) -> tuple[float, float
 
 
 class Task:
-    """Base: a name, a phase, gains per finger, and ``goals(t, estimates)``."""
+    """Base: a name, a phase, gains per finger of an ``n_fingers`` hand, and
+    ``goals(t, estimates)`` (one estimate and one goal per finger)."""
 
     name = "task"
     SPACES: tuple[str, ...] = ("cartesian", "joint")  # the impedance spaces it works in
@@ -56,13 +61,15 @@ class Task:
         {"kind", "space", "ramp_s", "gravity_comp", "gravity_dir_hand"}
     )
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
         reject_unknown(spec, self.KNOWN | set(GAIN_KEYS["cartesian"] + GAIN_KEYS["joint"]), "task")
+        self.n_fingers = n_fingers
+        self.fingers = range(n_fingers)
         self.space = entry(spec, "task", "space", "cartesian", choice, options=self.SPACES)
         self.k_key, self.b_key, self.target_key = GAIN_KEYS[self.space]
         k0, b0 = DEFAULT_GAINS[self.space]
-        self.k = entry(spec, "task", self.k_key, k0, per_finger, minimum=0.0)
-        self.b = entry(spec, "task", self.b_key, b0, per_finger, minimum=0.0)
+        self.k = self.per_finger(spec, "task", self.k_key, k0, minimum=0.0)
+        self.b = self.per_finger(spec, "task", self.b_key, b0, minimum=0.0)
         self.ramp_s = ramp_s(spec)
         self.gravity_comp = entry(spec, "task", "gravity_comp", True, boolean)
         self.down_hand = entry(spec, "task", "gravity_dir_hand", DOWN_HAND, vector, n=2)
@@ -72,6 +79,13 @@ class Task:
             )
         self.phase = "start"
         self.start: list[tuple[float, float]] = []
+
+    def per_finger(
+        self, t: Mapping[str, Any], path: str, key: str, default: Any = None, **bounds: float
+    ) -> list[tuple[float, ...]] | None:
+        """Key ``key`` of table ``t`` (at ``path``) as one pair per finger (:func:`per_finger`);
+        None when it is absent with no default."""
+        return entry(t, path, key, default, per_finger, n_fingers=self.n_fingers, **bounds)
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
         """Called once with the first estimates."""
@@ -94,10 +108,10 @@ class Task:
             )
         if any(v < 0 for v in params.values()):
             raise ValueError("gains must be >= 0")
-        fingers = range(N_FINGERS) if finger < 0 else [finger]
+        fingers = self.fingers if finger < 0 else [finger]
         for f in fingers:
-            if f >= N_FINGERS:
-                raise ValueError(f"no finger {f}")
+            if f >= self.n_fingers:
+                raise ValueError(f"no finger {f} (this hand has {self.n_fingers})")
             k, b = list(self.k[f]), list(self.b[f])
             for i, n in enumerate(names[:2]):
                 k[i] = params.get(n, k[i])

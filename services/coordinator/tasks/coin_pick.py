@@ -27,8 +27,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from hand_model.errors import TableError
 from hand_model.maths import smoothstep
-from hand_model.params import N_FINGERS
 from hand_model.tables import entry, vector
 from services.coordinator.impedance import FingerEstimate, FingerGoal
 from services.coordinator.tasks.base import Task
@@ -55,9 +55,13 @@ class CoinPickTask(Task):
         "lift_s",
     }
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
-        super().__init__(spec)
-
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
+        super().__init__(spec, n_fingers)
+        if n_fingers != len(CLOSING):
+            raise TableError(
+                f"task.kind coin_pick needs a hand of {len(CLOSING)} fingers, one each side of"
+                f" the table's edge (this hand has {n_fingers})"
+            )
         self.close_speed = entry(spec, "task", "close_speed_m_s", 0.05, positive=True)
         self.contact_m = entry(spec, "task", "contact_m", 0.003, positive=True)
         self.normal_n = entry(spec, "task", "normal_force_n", (1.0, 1.0), vector, n=2, minimum=0.0)
@@ -94,7 +98,7 @@ class CoinPickTask(Task):
         x = [(float(e.x_m[0]), float(e.x_m[1])) for e in est]
         dt = t_s - self.t_phase
         if self.phase == "approach":
-            for f in range(N_FINGERS):
+            for f in self.fingers:
                 if self.contact_x[f] is None and self._close(f, t_s, x[f][0]):
                     self.contact_x[f] = x[f][0]
                     self.target[f][0] = self._press_x(f, x[f][0], self.normal_n[f])
@@ -103,7 +107,7 @@ class CoinPickTask(Task):
                 self._to(t_s, "slide")
         elif self.phase == "slide":
             slid = min(self.slide_speed * dt, self.slide_max)
-            for f in range(N_FINGERS):
+            for f in self.fingers:
                 self.target[f][1] = self.slide_from[f] + slid
             if CLOSING[TABLE] * (x[TABLE][0] - self.contact_x[TABLE]) > self.edge_m:
                 self.target = [[t[0], xf[1]] for t, xf in zip(self.target, x, strict=True)]
@@ -118,14 +122,14 @@ class CoinPickTask(Task):
             dy = min(self.close_speed * dt, self.pinch_dy)
             self.target[TABLE][1] = self.pinch_from_y + dy
             if self._close(TABLE, t_s, x[TABLE][0]):
-                for f in range(N_FINGERS):
+                for f in self.fingers:
                     self.target[f][0] = self._press_x(f, x[f][0], self.pinch_n)
                 self.lift_from = [list(t) for t in self.target]
                 self._to(t_s, "lift")
         elif self.phase == "lift":
             u = smoothstep(dt / self.lift_s) if self.lift_s > 0 else 1.0
-            for f in range(N_FINGERS):
+            for f in self.fingers:
                 self.target[f] = [self.lift_from[f][i] + u * self.lift[i] for i in range(2)]
             if u >= 1.0:
                 self._to(t_s, "done")
-        return [self.goal(f, (self.target[f][0], self.target[f][1])) for f in range(N_FINGERS)]
+        return [self.goal(f, (self.target[f][0], self.target[f][1])) for f in self.fingers]

@@ -6,10 +6,10 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from hand_model.maths import smoothstep
-from hand_model.params import N_FINGERS, finger_index
+from hand_model.params import finger_index
 from hand_model.tables import array, entry, reject_unknown, require, table, vector
 from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import DEFAULT_GAINS, Task, lerp, per_finger
+from services.coordinator.tasks.base import DEFAULT_GAINS, Task, lerp
 
 
 class HoldTask(Task):
@@ -30,9 +30,9 @@ class HoldTask(Task):
     name = "hold"
     KNOWN = Task.KNOWN | {"steps", "pregrasp_theta_rad", "pregrasp_s"}
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
-        super().__init__(spec)
-        self.fixed_targets = entry(spec, "task", self.target_key, check=per_finger)
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
+        super().__init__(spec, n_fingers)
+        self.fixed_targets = self.per_finger(spec, "task", self.target_key)
         self.steps = []
         for i, s in enumerate(entry(spec, "task", "steps", [], array, of="tables")):
             spath = f"task.steps[{i}]"
@@ -42,12 +42,12 @@ class HoldTask(Task):
             self.steps.append(
                 (
                     entry(s, spath, "t_s"),
-                    entry(s, spath, "finger", check=finger_index),
+                    entry(s, spath, "finger", check=finger_index, n_fingers=n_fingers),
                     entry(s, spath, self.target_key, check=vector, n=2),
                 )
             )
         self.steps.sort()
-        self.pregrasp = entry(spec, "task", "pregrasp_theta_rad", check=per_finger)
+        self.pregrasp = self.per_finger(spec, "task", "pregrasp_theta_rad")
         self.pregrasp_s = entry(spec, "task", "pregrasp_s", 0.4, minimum=0.0)
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
@@ -71,12 +71,12 @@ class HoldTask(Task):
                 k, b = DEFAULT_GAINS["joint"]
                 return [
                     FingerGoal("joint", lerp(self.open_from[f], self.pregrasp[f], s), k, b)
-                    for f in range(N_FINGERS)
+                    for f in self.fingers
                 ]
             self.close_from(t_s, est)
         out = []
         stepped = [t for t in self.steps if t[0] <= t_s]
-        for f in range(N_FINGERS):
+        for f in self.fingers:
             target = self.ramp(t_s, self.start[f], self.targets[f])
             for _, finger, tgt in stepped:
                 if finger == f:

@@ -32,11 +32,12 @@ PARAMS = frozenset(
 )
 
 
-def palm_regrasp_waypoints(spec: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """The trajectory waypoints of a palm_regrasp task table."""
+def palm_regrasp_waypoints(spec: Mapping[str, Any], n_fingers: int) -> list[dict[str, Any]]:
+    """The trajectory waypoints of a palm_regrasp task table for an ``n_fingers`` hand."""
     require(spec, ("rest_x_d_m", "push_dy_m"), "task")
-    rest = entry(spec, "task", "rest_x_d_m", check=per_finger)
-    k = entry(spec, "task", "k_n_m", DEFAULT_GAINS["cartesian"][0], per_finger, minimum=0.0)
+    rest = entry(spec, "task", "rest_x_d_m", check=per_finger, n_fingers=n_fingers)
+    k0 = DEFAULT_GAINS["cartesian"][0]
+    k = entry(spec, "task", "k_n_m", k0, per_finger, n_fingers=n_fingers, minimum=0.0)
     scale = entry(spec, "task", "push_k_x_scale", 0.5, minimum=0.0, maximum=1.0)
     soft = [(kx * scale, ky) for kx, ky in k]
     dy = entry(spec, "task", "push_dy_m")
@@ -62,10 +63,11 @@ class PalmRegraspTask(TrajectoryTask):
     SPACES = ("cartesian",)
     KNOWN = TrajectoryTask.KNOWN | PARAMS
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
         if "waypoints" in spec:
             raise TableError("task.waypoints are generated from the push parameters, not given")
         super().__init__(
             {k: v for k, v in spec.items() if k not in PARAMS}
-            | {"waypoints": palm_regrasp_waypoints(spec)}
+            | {"waypoints": palm_regrasp_waypoints(spec, n_fingers)},
+            n_fingers,
         )

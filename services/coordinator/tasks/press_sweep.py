@@ -18,14 +18,14 @@ class PressSweepTask(OneFingerTask):
     ``stage_s``, :func:`scenarios.schedules.press_sweep_schedule`).
 
     The approach ramp goes from the start pose to (x_d, y_d[0]) over ``ramp_s``; stage
-    changes are smooth steps of ``step_s``. The other finger holds its start pose.
+    changes are smooth steps of ``step_s``. The other fingers hold their start poses.
     """
 
     name = "press_sweep"
     KNOWN = OneFingerTask.KNOWN | {"y_d_m", "stage_s", "step_s"}
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
-        super().__init__(spec)
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
+        super().__init__(spec, n_fingers)
         self.x_press = self.press_target[0]
         self.schedule = press_sweep_schedule(spec)
         self.step_s = entry(spec, "task", "step_s", 0.05, minimum=0.0)
@@ -44,7 +44,4 @@ class PressSweepTask(OneFingerTask):
                 u = smoothstep((t - self.schedule[i][0]) / self.step_s)
                 y = self.schedule[i - 1][2] + u * (y - self.schedule[i - 1][2])
             target = (self.x_press, y)
-        out = [None, None]
-        out[self.finger] = self.goal(self.finger, target)
-        out[self.other] = self.goal(self.other, self.start[self.other])
-        return out  # type: ignore[return-value]
+        return self.holding(target)

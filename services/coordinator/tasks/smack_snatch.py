@@ -10,10 +10,9 @@ from typing import Any
 import numpy as np
 
 from hand_model.maths import smoothstep
-from hand_model.params import N_FINGERS
 from hand_model.tables import entry, vector
 from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task, per_finger
+from services.coordinator.tasks.base import Task
 
 
 class SmackSnatchTask(Task):
@@ -39,15 +38,15 @@ class SmackSnatchTask(Task):
         "free_b_ns_m",
     }
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
-        super().__init__(spec)
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
+        super().__init__(spec, n_fingers)
         self.trigger_m = entry(spec, "task", "trigger_m", 0.005, positive=True)
-        self.grasp_x = entry(spec, "task", "grasp_x_m", (0.0, 0.0), vector, n=2)
+        self.grasp_x = entry(spec, "task", "grasp_x_m", (0.0,) * n_fingers, vector, n=n_fingers)
         self.grasp_dy = entry(spec, "task", "grasp_dy_m", 0.0)
         self.close_s = entry(spec, "task", "close_s", 0.05, minimum=0.0)
         self.k_grasp, self.b_grasp = list(self.k), list(self.b)
-        self.free_k = entry(spec, "task", "free_k_n_m", (0.0, 0.0), per_finger, minimum=0.0)
-        self.free_b = entry(spec, "task", "free_b_ns_m", (0.5, 0.5), per_finger, minimum=0.0)
+        self.free_k = self.per_finger(spec, "task", "free_k_n_m", (0.0, 0.0), minimum=0.0)
+        self.free_b = self.per_finger(spec, "task", "free_b_ns_m", (0.5, 0.5), minimum=0.0)
         self.t_trigger: float | None = None
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
@@ -56,25 +55,24 @@ class SmackSnatchTask(Task):
 
     def goals(self, t_s: float, est: Sequence[FingerEstimate]) -> list[FingerGoal]:
         if self.t_trigger is None:
-            lift = [float(est[f].x_m[1]) - self.start[f][1] for f in range(N_FINGERS)]
+            lift = [float(est[f].x_m[1]) - self.start[f][1] for f in self.fingers]
             if max(lift) >= self.trigger_m:
                 self.t_trigger = t_s
                 self.from_pose = [self.current(e) for e in est]
                 self.grasp = [
-                    (self.grasp_x[f], self.from_pose[f][1] + self.grasp_dy)
-                    for f in range(N_FINGERS)
+                    (self.grasp_x[f], self.from_pose[f][1] + self.grasp_dy) for f in self.fingers
                 ]
                 self.phase = "close"
         if self.t_trigger is None:
             return [
                 FingerGoal("cartesian", self.start[f], self.free_k[f], self.free_b[f])
-                for f in range(N_FINGERS)
+                for f in self.fingers
             ]
         u = smoothstep((t_s - self.t_trigger) / self.close_s) if self.close_s > 0 else 1.0
         if u >= 1.0:
             self.phase = "hold"
         out = []
-        for f in range(N_FINGERS):
+        for f in self.fingers:
             a, c = np.asarray(self.from_pose[f]), np.asarray(self.grasp[f])
             v = a + u * (c - a)
             out.append(

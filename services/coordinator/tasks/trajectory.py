@@ -9,16 +9,15 @@ from typing import Any
 import numpy as np
 
 from hand_model.errors import TableError
-from hand_model.params import N_FINGERS
 from hand_model.tables import array, entry, reject_unknown, require, string, table
 from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task, per_finger
+from services.coordinator.tasks.base import Task
 
 
 class TrajectoryTask(Task):
     """Piecewise-linear targets and stepwise gains from ``waypoints``.
 
-    ``waypoints = [{t_s, x_d_m | theta_d_rad = [[f0], [f1]], k_n_m?, b_ns_m? (or
+    ``waypoints = [{t_s, x_d_m | theta_d_rad = [[f0], [f1], ...], k_n_m?, b_ns_m? (or
     k_nm_rad?, b_nms_rad?), phase?}, ...]`` with increasing t_s (task time, s): the target
     of each finger moves linearly from one waypoint to the next (from the start pose to the
     first one); gains given at a waypoint take effect from its t_s (one pair or one pair per
@@ -28,8 +27,8 @@ class TrajectoryTask(Task):
     name = "trajectory"
     KNOWN = Task.KNOWN | {"waypoints"}
 
-    def __init__(self, spec: Mapping[str, Any]) -> None:
-        super().__init__(spec)
+    def __init__(self, spec: Mapping[str, Any], n_fingers: int) -> None:
+        super().__init__(spec, n_fingers)
         require(spec, ("waypoints",), "task")
         self.waypoints = []
         waypoints = entry(spec, "task", "waypoints", check=array, of="tables", non_empty=True)
@@ -46,9 +45,9 @@ class TrajectoryTask(Task):
             self.waypoints.append(
                 (
                     t,
-                    entry(w, wpath, self.target_key, check=per_finger),
-                    entry(w, wpath, self.k_key, check=per_finger, minimum=0.0),
-                    entry(w, wpath, self.b_key, check=per_finger, minimum=0.0),
+                    self.per_finger(w, wpath, self.target_key),
+                    self.per_finger(w, wpath, self.k_key, minimum=0.0),
+                    self.per_finger(w, wpath, self.b_key, minimum=0.0),
                     entry(w, wpath, "phase", f"wp{i}", string),
                 )
             )
@@ -71,7 +70,7 @@ class TrajectoryTask(Task):
         self.phase = phase
         self.k, self.b = list(k), list(b)
         out = []
-        for f in range(N_FINGERS):
+        for f in self.fingers:
             if nxt is None:
                 target = prev[f]
             else:

@@ -11,7 +11,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from hand_model.errors import TableError
-from hand_model.params import HandParams
+from hand_model.params import DEFAULT_PARAMS, HandParams
 from hand_model.tables import choice
 from services.errors import ConfigError
 from services.physics.judges.base import Judge
@@ -44,11 +44,12 @@ def make_judge(
     params: HandParams | None = None,
 ) -> Judge:
     """The judge of a ``[success]`` table; ``task`` (the scenario's [task] table: the
-    commanded schedule) and ``params`` (hand parameters) are given to judges that compare
-    truth with what was commanded. ConfigError names the bad key."""
+    commanded schedule) and ``params`` (hand parameters, the paper's hand by default: the
+    finger count sizes per-finger arrays) are given to judges that compare truth with what
+    was commanded. ConfigError names the bad key."""
     try:
         return JUDGES[choice(spec.get("kind"), "success.kind", JUDGES)](
-            spec, dt_s, task=task, params=params
+            spec, dt_s, task=task, params=params or DEFAULT_PARAMS
         )
     except TableError as e:
         raise ConfigError(str(e)) from None

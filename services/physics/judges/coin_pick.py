@@ -36,8 +36,12 @@ COIN_HALF_WIDTH_M = 0.012
 class CoinPickJudge(Judge):
     name = "coin_pick"
 
-    def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
+    def __init__(self, spec: Mapping[str, Any], dt_s: float, params: Any, **_: Any) -> None:
         super().__init__(spec, dt_s)
+        if params.n_fingers != 2:  # the coin lies between two fingertips
+            raise TableError(
+                f"success.kind coin_pick needs a two-finger hand (got {params.n_fingers})"
+            )
         self.dt_s = dt_s
         require(spec, ("object", "min_lift_m", "min_slide_m"), "success")
         self.obj = entry(spec, "success", "object", check=string)

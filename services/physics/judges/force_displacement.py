@@ -35,7 +35,7 @@ class ForceDisplacementJudge(Judge):
             raise TableError("task.kind must be press_sweep for a force_displacement judge")
         self.dt_s = dt_s
         self.params = params
-        self.finger = entry(task, "task", "finger", 0, finger_index)
+        self.finger = entry(task, "task", "finger", 0, finger_index, n_fingers=params.n_fingers)
         self.schedule = press_sweep_schedule(task)
         self.settle_s = entry(spec, "success", "settle_s", 0.15, minimum=0.0)
         self.slope = entry(spec, "success", "slope_n_cm", positive=True)
@@ -71,7 +71,7 @@ class ForceDisplacementJudge(Judge):
         disp, force, eff = [], [], []
         supply = [[] for _ in self.schedule]
         for tick, cur in self.bus.items():
-            if len(cur) == 2:
+            if len(cur) == self.params.n_fingers:
                 supply[self._stage(tick * self.dt_s)].append(supply_current_a(self.params, cur))
         for i, (_, _, y_d) in enumerate(self.schedule):
             if not self.cnt[i]:

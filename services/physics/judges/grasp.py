@@ -1,7 +1,8 @@
 """Judge kind ``grasp``: an ``object`` stays in the grasp.
 
-Its position relative to the wrist moves at most ``max_drift_m`` from where it was at
-``t_ref_s`` (until the end); optional: it ends at least ``min_lift_m`` above its start
+Its position relative to the wrist (world axes, all three: an object held by fingers in
+several planes moves in 3D) moves at most ``max_drift_m`` from where it was at ``t_ref_s``
+(until the end); optional: it ends at least ``min_lift_m`` above its start
 height, ``max_contact_force_n`` (a fragile object's breaking threshold, peak over the run;
 with ``contact_window_s`` the peak of the contact force averaged over sliding windows of
 that length, see below), ``min_rotation_deg`` / ``min_translation_m`` (in-hand
@@ -39,6 +40,12 @@ def _yaw_deg(q: tuple[float, float, float, float]) -> float:
     return math.degrees(math.atan2(2 * (w * y - z * x), 1 - 2 * (x * x + y * y)))
 
 
+def _spread(rel: list[tuple[float, float, float, float]]) -> float:
+    """The largest range of the relative position along one axis (x, z, then y), m."""
+    xs, ys, zs = ([r[i] for r in rel] for i in (1, 2, 3))
+    return max(max(xs) - min(xs), max(zs) - min(zs), max(ys) - min(ys))
+
+
 class GraspJudge(Judge):
     name = "grasp"
 
@@ -63,8 +70,9 @@ class GraspJudge(Judge):
         self.contact_sum = 0.0
         self.peak_contact_window = 0.0
         self.z0: float | None = None
-        self.ref: tuple[float, float] | None = None
-        self.rel: list[tuple[float, float, float]] = []  # (t, x, z) hand frame after t_ref
+        self.ref: tuple[float, float, float] | None = None
+        # (t, x, y, z) relative to the wrist (world axes) after t_ref
+        self.rel: list[tuple[float, float, float, float]] = []
         self.yaw: list[float] = []
         self.peak_contact = 0.0
         self.last = None
@@ -87,17 +95,17 @@ class GraspJudge(Judge):
             self.peak_contact_window = max(self.peak_contact_window, mean)
         self.last = (o.position_m, w)
         if t >= self.t_ref:
-            rx, rz = o.position_m[0] - w[0], o.position_m[2] - w[2]
+            rel = tuple(o.position_m[i] - w[i] for i in range(3))
             if self.ref is None:
-                self.ref = (rx, rz)
-            self.rel.append((t, rx, rz))
+                self.ref = rel
+            self.rel.append((t, *rel))
             self.yaw.append(_yaw_deg(o.orientation_xyzw))
 
     def evaluate(self) -> tuple[bool, str, dict[str, float]]:
         if self.last is None or self.ref is None:
             return False, f"object {self.obj!r} not observed after t_ref", {}
-        rx0, rz0 = self.ref
-        drift = [math.hypot(x - rx0, z - rz0) for _, x, z in self.rel]
+        rx0, ry0, rz0 = self.ref
+        drift = [math.hypot(x - rx0, y - ry0, z - rz0) for _, x, y, z in self.rel]
         metrics = {
             "max_drift_mm": max(drift) * 1e3,
             "final_drift_mm": drift[-1] * 1e3,
@@ -134,21 +142,19 @@ class GraspJudge(Judge):
             check("rotation too small", rot >= self.min_rot)
             why.append(f"rotation range {rot:.0f} deg (min {self.min_rot:.0f})")
         if self.min_trans is not None:
-            zs = [z for _, _, z in self.rel]
-            xs = [x for _, x, _ in self.rel]
-            tr = max(max(zs) - min(zs), max(xs) - min(xs))
+            tr = _spread(self.rel)
             metrics["translation_mm"] = tr * 1e3
             check("translation too small", tr >= self.min_trans)
             why.append(f"translation range {tr * 1e3:.1f} mm (min {self.min_trans * 1e3:.0f})")
         if self.peak_window is not None:
             a, b = self.peak_window
-            inside = [d for (t, _, _), d in zip(self.rel, drift, strict=True) if a <= t < b]
-            before = [d for (t, _, _), d in zip(self.rel, drift, strict=True) if t < a]
+            inside = [d for (t, *_), d in zip(self.rel, drift, strict=True) if a <= t < b]
+            before = [d for (t, *_), d in zip(self.rel, drift, strict=True) if t < a]
             base = before[-1] if before else 0.0
             metrics["pulse_peak_displacement_mm"] = (max(inside) - base) * 1e3 if inside else 0.0
             yaw = np.degrees(np.unwrap(np.radians(self.yaw)))
             rot_in = [
-                abs(y - yaw[0]) for (t, _, _), y in zip(self.rel, yaw, strict=True) if a <= t < b
+                abs(y - yaw[0]) for (t, *_), y in zip(self.rel, yaw, strict=True) if a <= t < b
             ]
             metrics["pulse_peak_rotation_deg"] = float(max(rot_in)) if rot_in else 0.0
             why.append(
@@ -157,10 +163,7 @@ class GraspJudge(Judge):
             )
         if self.settle_s is not None:
             n = max(1, round(self.settle_s / self.dt_s))
-            tail = self.rel[-n:]
-            xs = [x for _, x, _ in tail]
-            zs = [z for _, _, z in tail]
-            spread = max(max(xs) - min(xs), max(zs) - min(zs))
+            spread = _spread(self.rel[-n:])
             metrics["settle_spread_mm"] = spread * 1e3
             check("not settled", spread <= self.settle_tol)
             why.append(f"settled within {spread * 1e3:.2f} mm over the last {self.settle_s} s")

@@ -4,7 +4,8 @@ on ground truth.
 ``[success]`` with a ``palm_regrasp`` task (its schedule:
 :func:`scenarios.schedules.palm_regrasp_schedule`): ``object``,
 ``min_slide_m``, ``max_reset_m``, ``max_drift_m``. Hand frame throughout (object centre minus
-wrist); ``rel`` is the object's height above the fingertips (its y minus their mean y).
+wrist); ``rel`` is the object's height above the fingertips (its y minus the mean y of
+every finger's tip).
 Per repeat, from the push's start:
 
 - ``to_palm``: how far the object moved toward the palm (the tips carry it there);
@@ -63,7 +64,8 @@ class PalmRegraspJudge(Judge):
         if self.ref is None:
             self.ref = (x, y)
         self.drift = max(self.drift, math.hypot(x - self.ref[0], y - self.ref[1]))
-        now = (x, y, y - (truth.fingertip_m[0][1] + truth.fingertip_m[1][1]) / 2.0)
+        tips = truth.fingertip_m
+        now = (x, y, y - sum(tip[1] for tip in tips) / len(tips))
         for i, (a, _, c, d) in enumerate(self.schedule):
             if a <= t < d:
                 s = self.start[i] = self.start[i] or now

@@ -1,5 +1,6 @@
 """Judge kind ``track``: every finger's fingertip within ``tol_m`` of ``targets_m`` (one
-[x_m, y_m] per finger, hand frame) over the last ``window_s`` (max error)."""
+[x_m, y_m] per finger of the hand, each in its finger's plane) over the last ``window_s``
+(max error)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,6 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.params import N_FINGERS
 from hand_model.tables import array, entry, require, vector
 from services.physics.judges.base import Judge
 
@@ -15,10 +15,11 @@ from services.physics.judges.base import Judge
 class TrackJudge(Judge):
     name = "track"
 
-    def __init__(self, spec: Mapping[str, Any], dt_s: float, **_: Any) -> None:
+    def __init__(self, spec: Mapping[str, Any], dt_s: float, params: Any, **_: Any) -> None:
         super().__init__(spec, dt_s)
         require(spec, ("targets_m",), "success")
-        targets = entry(spec, "success", "targets_m", check=array, of="pairs", n=N_FINGERS)
+        n = params.n_fingers
+        targets = entry(spec, "success", "targets_m", check=array, of="pairs (one per finger)", n=n)
         self.targets = [vector(t, f"success.targets_m[{f}]", 2) for f, t in enumerate(targets)]
         self.tol_m = entry(spec, "success", "tol_m", 0.001, minimum=0.0)
 

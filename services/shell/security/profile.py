@@ -5,7 +5,8 @@ service is a client of the router: peer-to-peer links would bypass the router's 
 control (docs/design.md §9). Authentication is ``mtls`` (the project CA signs one
 certificate per identity; the common name is the identity) or ``userpass`` (TLS checks the
 router's certificate; the client proves its identity with a user name and password).
-The router enforces :func:`services.shell.security.acl.access_control`.
+The router enforces :func:`services.shell.security.acl.access_control`, for the finger
+count of its hand parameters and, with ``acl_hands``, per-hand identities (``NAME.ID``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from services.errors import ConfigError
+from services.shell.params import hand_params
 from services.shell.security import acl
 from services.shell.security.credentials import USERS, loose_files
 
@@ -27,11 +29,22 @@ PROFILES = ("open", "secure")
 ROUTER_LOG = "warn,zenoh::net::routing::interceptor::access_control=trace"
 
 
-def identity(name: str, configured: str) -> str:
-    """The identity a session authenticates as: configured, else the service, else operator."""
-    if configured:
-        return configured
-    return name if name in acl.SERVICES else acl.OPERATOR
+def identity(cfg: ServiceConfig) -> str:
+    """The identity a session authenticates as: configured, else the service (``NAME.ID``
+    with ``acl_hands``, the router excepted), else operator."""
+    name = cfg.name
+    if cfg.identity:
+        return cfg.identity
+    if name not in acl.SERVICES:
+        return acl.OPERATOR
+    if not cfg.acl_hands or name == acl.ROUTER:
+        return name
+    if cfg.hand_id not in cfg.acl_hands:
+        raise ConfigError(
+            f"secure profile: hand {cfg.hand_id} is not one of acl_hands "
+            f"({','.join(cfg.acl_hands)}): its identity {name}.{cfg.hand_id} would have no right"
+        )
+    return acl.scoped(name, cfg.hand_id)
 
 
 def tls_endpoints(endpoints: tuple[str, ...]) -> list[str]:
@@ -50,9 +63,11 @@ def tls_endpoints(endpoints: tuple[str, ...]) -> list[str]:
 def _need(d: Path, name: str) -> str:
     p = d / name
     if not p.is_file():
+        hand_id = acl.service_of(name.rsplit(".", 1)[0])[1]  # a per-hand identity's file
+        more = f" --hand-id {hand_id},..." if hand_id else ""
         raise ConfigError(
             f"secure profile: {p} is missing; create the credentials with "
-            f"`qddhand certs init {d}` (or pass --certs DIR)"
+            f"`qddhand certs init {d}{more}` (or pass --certs DIR)"
         )
     return str(p.resolve())
 
@@ -60,7 +75,7 @@ def _need(d: Path, name: str) -> str:
 def settings(cfg: ServiceConfig, router: bool) -> dict[str, Any]:
     """Zenoh config paths -> values of the secured profile for one session."""
     d = Path(cfg.certs or "certs")
-    auth, ident = cfg.auth, identity(cfg.name, cfg.identity)
+    auth, ident = cfg.auth, identity(cfg)
     if not d.is_dir():
         raise ConfigError(
             f"secure profile: credentials directory {d} does not exist; "
@@ -86,8 +101,21 @@ def settings(cfg: ServiceConfig, router: bool) -> dict[str, Any]:
         out["listen/endpoints"] = eps
         if auth == "userpass":
             out["transport/auth/usrpwd/dictionary_file"] = _need(d, USERS)
+        if cfg.router_links:  # links to other hosts' routers: TLS, as the router identity
+            out["connect/endpoints"] = tls_endpoints(cfg.router_links)
+            if auth == "mtls":
+                tls |= {
+                    "connect_private_key": tls["listen_private_key"],
+                    "connect_certificate": tls["listen_certificate"],
+                }
+            else:
+                out["transport/auth/usrpwd/user"] = ident
+                out["transport/auth/usrpwd/password"] = (
+                    Path(_need(d, f"{ident}.password")).read_text().strip()
+                )
         by = "cert_common_names" if auth == "mtls" else "usernames"
-        out["access_control"] = acl.access_control(acl.IDENTITIES, by)
+        subjects = acl.identities(hand_params(cfg).n_fingers, cfg.acl_hands)
+        out["access_control"] = acl.access_control(subjects, by, cfg.acl_hands)
     else:
         if cfg.mode != "client":
             raise ConfigError(
@@ -113,7 +141,7 @@ def settings(cfg: ServiceConfig, router: bool) -> dict[str, Any]:
 
 def refused_hint(cfg: ServiceConfig) -> str:
     """What to check when the router refuses a secured session."""
-    auth, ident = cfg.auth, identity(cfg.name, cfg.identity)
+    auth, ident = cfg.auth, identity(cfg)
     cred = "certificate" if auth == "mtls" else "password"
     return (
         f"the router refused or did not answer a secured session as {ident!r}: check that the "

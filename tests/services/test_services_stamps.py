@@ -1,0 +1,79 @@
+"""The stamp clock (services.shell.stamps): its choice and config error, a stamp on another
+clock refused with the operator's hint (freshness rule, recorder time base) and logged once
+per CLOCK_LOG_S by the bus — pure code, no Zenoh."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import pytest
+
+from recorder.timebase import TimeBase
+from services.errors import ConfigError
+from services.shell import bus as busmod
+from services.shell.config import resolve
+from services.shell.health import InputStats
+from services.shell.log import service_log
+from services.shell.stamps import StampClock, is_off_clock, off_clock
+
+S = 10**9
+
+
+def test_the_stamp_clock_is_monotonic_unless_realtime_is_chosen():
+    assert resolve("coordinator", env={}).stamp_clock == "monotonic"
+    cfg = resolve("coordinator", env={"QDD_STAMP_CLOCK": "realtime"})
+    assert cfg.stamp_clock == "realtime" and cfg.to_dict()["stamp_clock"] == "realtime"
+    assert abs(StampClock("realtime").now_ns() - time.time_ns()) < S // 10
+    assert abs(StampClock().now_ns() - time.monotonic_ns()) < S // 10
+    with pytest.raises(ConfigError) as e:
+        resolve("coordinator", env={"QDD_STAMP_CLOCK": "tai"})
+    assert str(e.value) == (
+        "invalid stamp_clock from environment QDD_STAMP_CLOCK: must be one of monotonic, realtime"
+    )
+    with pytest.raises(ValueError, match="monotonic, realtime"):
+        StampClock("tai")
+
+
+def test_a_stamp_on_another_clock_is_refused_with_what_to_do():
+    now = 5000 * S
+    assert off_clock(now + 59 * S, now, "monotonic") == ""  # a start-up backlog, or forged
+    ahead = off_clock(now + 1000 * S, now, "monotonic")
+    assert ahead.startswith("stamps 1000 s ahead of this host's stamp clock (monotonic)")
+    assert "--stamp-clock realtime" in ahead and is_off_clock(ahead)
+    behind = off_clock(now - 1000 * S, now, "realtime")
+    assert "1000 s behind" in behind and "PTP or chrony" in behind
+    s = InputStats(clock="monotonic")
+    assert s.admit("a", now - 1000 * S, now) == off_clock(now - 1000 * S, now, "monotonic")
+    assert is_off_clock(s.admit("a", now + 1000 * S, now)) and s.refused == 2
+    assert s.admit("a", now - 2 * S, now) == "" and not is_off_clock(s.admit("a", now + S, now))
+
+
+def test_the_recorder_time_base_on_realtime_stamps_is_wall_time():
+    tb = TimeBase.realtime(wall_ns=1_800_000_000 * S, stamps=StampClock("realtime"))
+    assert tb.to_log_ns == 0 and tb.log_ns(1_800_000_001 * S) == 1_800_000_001 * S
+    d = tb.to_dict()
+    assert d["stamp_clock"] == "realtime" and d["origin_log_ns"] == 1_800_000_000 * S
+    assert d["log_time"] == "wall_epoch_ns" and d["t_ns_to_log_ns"] == 0
+    assert abs(tb.now_ns() - time.time_ns()) < S // 10
+    mono = TimeBase.realtime(monotonic_ns=500 * S, wall_ns=1_800_000_000 * S)
+    assert mono.to_dict()["stamp_clock"] == "monotonic"
+    why = mono.admit(1500 * S, 510 * S)
+    assert "in the future; stamps 990 s ahead" in why and is_off_clock(why)
+    assert not is_off_clock(mono.admit(0, 10 * S))  # before the session, but 10 s is no skew
+    assert "stamp_clock" not in TimeBase.lockstep(1.0).to_dict()
+
+
+def test_the_bus_logs_other_clock_refusals_once_per_period(caplog):
+    bus = busmod.Bus.__new__(busmod.Bus)  # reject() is plain counting and logging
+    bus.log = service_log("coordinator")
+    bus.log.logger.propagate = True
+    bus.rejected = bus.off_clock = 0
+    bus._reject_logged, bus._clock_logged = 0.0, -busmod.CLOCK_LOG_S
+    why = off_clock(1000 * S, 0, "monotonic")
+    with caplog.at_level(logging.WARNING, logger="qddhand.coordinator"):
+        for _ in range(50):
+            bus.reject("hand/h0/finger/0/encoder", ValueError(why))
+    lines = [r.getMessage() for r in caplog.records]
+    assert lines == [f"refused {why}"]
+    assert bus.rejected == bus.off_clock == 50
