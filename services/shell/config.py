@@ -30,6 +30,8 @@ MODES = ("auto", "client", "peer")
 #: open profile. A client viewer has the router forward it every stream: measured on a
 #: realtime press, 13% of a core in the router, 0.17 core-s per simulated s more in lockstep.
 PEER_SERVICES = ("physics", "foc", "board", "coordinator", "recorder", "viewer")
+#: No loop waits for them: ``nice`` auto lowers their priority (docs/design.md §3).
+NICE_SERVICES = ("recorder", "viewer")
 
 
 def _endpoints(s: str) -> tuple[str, ...]:
@@ -64,6 +66,13 @@ def _positive(kind: type) -> Callable[[str], Any]:
         return v
 
     return parse
+
+
+def _nice(s: str) -> str:
+    """``auto`` or a niceness increment in [0, 19]."""
+    if s != "auto" and not 0 <= int(s) <= 19:
+        raise ValueError("must be auto or an integer from 0 to 19")
+    return s
 
 
 def _spin(s: str) -> str:
@@ -178,6 +187,14 @@ OPTIONS: tuple[Option, ...] = (
         1,
         "physics publishes (and so records) ground truth every N ticks; its judge sees all",
     ),
+    # 10: the recorder off the lockstep chain's CPU, measured in bench/lockstep_rtf (RTF +11 %)
+    Option(
+        "nice",
+        _nice,
+        "auto",
+        "niceness added at start, 0-19 (auto: 10 for the recorder and the viewer, which no "
+        "loop waits for, so the loops get the CPU first; 0 for the others)",
+    ),
     Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
     Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
     Option(
@@ -263,6 +280,7 @@ class ServiceConfig:
     startup_timeout_s: float
     health_hz: float
     truth_every: int
+    nice: int
     rt_priority: int
     cpus: str
     spin_us: str
@@ -357,6 +375,9 @@ def resolve(
     if service in ("foc", "board") and (finger is None or not 0 <= finger < MAX_FINGERS):
         # the hand's own count is checked where it is loaded (services.foc.service)
         raise ConfigError(f"{service} needs --finger N (0 to {MAX_FINGERS - 1}, one of the hand's)")
+    if values["nice"] == "auto":
+        values["nice"] = 10 if service in NICE_SERVICES else 0
+    values["nice"] = int(values["nice"])
     if values["mode"] == "auto":
         peer = values["profile"] == "open" and service in PEER_SERVICES
         values["mode"] = "peer" if peer else "client"

@@ -6,6 +6,7 @@ Exit codes: 0 done or stopped by SIGTERM/SIGINT; 2 configuration or other servic
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 
 from scenarios.errors import ScenarioError
@@ -23,9 +24,17 @@ def run_service(
     """Open the bus, run ``body(bus, log)``, close the session on every path."""
     log = service_log(cfg.name, cfg.log_level)
     code = EXIT_OK
+    if cfg.nice:
+        os.nice(cfg.nice)
     try:
         with Bus(cfg, log, router=router) as bus:
-            log.info("started", hand=cfg.hand_id, clock=cfg.clock, connect=",".join(cfg.connect))
+            log.info(
+                "started",
+                hand=cfg.hand_id,
+                clock=cfg.clock,
+                connect=",".join(cfg.connect),
+                nice=os.nice(0),
+            )
             try:
                 body(bus, log)
             except Stopping as e:

@@ -44,10 +44,20 @@ def test_auto_mode_links_the_loop_services_directly_in_the_open_profile_only() -
     assert c.resolve("physics", env={"QDD_MODE": "client"}).mode == "client"
 
 
+def test_auto_nice_lowers_only_what_no_loop_waits_for() -> None:
+    for service in c.NICE_SERVICES:
+        assert c.resolve(service, env={}).nice == 10
+    for service in ("physics", "coordinator", "router", "operator"):
+        assert c.resolve(service, env={}).nice == 0
+    assert c.resolve("foc", env={}, finger=0).nice == 0
+    assert c.resolve("recorder", env={"QDD_NICE": "0"}).nice == 0
+    assert c.resolve("physics", env={"QDD_NICE": "5"}).nice == 5
+
+
 def test_defaults() -> None:
     cfg = c.resolve("physics", env={})
     for o in c.OPTIONS:
-        if o.name != "mode":
+        if o.name not in ("mode", "nice"):  # auto: resolved per service (tests above)
             assert getattr(cfg, o.name) == o.default, o.name
         assert cfg.sources[o.name] == "default"
     assert cfg.name == "physics"
@@ -167,6 +177,9 @@ def test_foc_finger() -> None:
         ("hand_id", "x" * 33, "hand id"),
         ("hand_id", "*", "hand id"),
         ("record", "maybe", "true or false"),
+        ("nice", "20", "0 to 19"),
+        ("nice", "-1", "0 to 19"),
+        ("nice", "low", "low"),
         ("seed", "1.5", "1.5"),
         ("set", "novalue", "key=value"),
     ],
