@@ -180,6 +180,25 @@ def stack_run(
     return out
 
 
+def lockstep_and_realtime_parser(doc: str) -> argparse.ArgumentParser:
+    """The options of a bench that runs each configuration in lockstep and in realtime
+    (``--repeat``, ``--duration``, ``--rt-duration``; see :func:`checked`)."""
+    ap = argparse.ArgumentParser(
+        description=doc, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (medians)")
+    ap.add_argument("--duration", type=float, default=5.0, help="lockstep simulated s per run")
+    ap.add_argument("--rt-duration", type=float, default=10.0, help="realtime s per run")
+    return ap
+
+
+def checked(a: argparse.Namespace) -> argparse.Namespace:
+    """``a`` if its lockstep run is longer than the 0.2 s run netted out of it."""
+    if a.duration <= 0.2:
+        raise SystemExit("error: --duration must be more than 0.2 s")
+    return a
+
+
 def physics_done(log: Path) -> dict[str, float]:
     """The figures of physics' final ``done`` log line (real_time_factor, per-tick times)."""
     done = [ln for ln in log.read_text().splitlines() if 'msg="done"' in ln][-1]
@@ -249,8 +268,7 @@ def main() -> None:
     if a.role:
         pingpong_role(a.port, a.role, a.n)
         return
-    if a.duration <= 0.2:
-        raise SystemExit("error: --duration must be more than 0.2 s")
+    checked(a)
     print(
         f"baseline: {a.pings} ping-pong round trips through a router ({a.mode} mode) ...",
         flush=True,

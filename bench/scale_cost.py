@@ -28,7 +28,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from lockstep_rtf import per_sim_s  # noqa: E402
+from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
 
 # name: (scenario, hands)
@@ -60,18 +60,11 @@ def measure(name: str, a: argparse.Namespace, tmp: Path, i: int) -> dict[str, fl
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (medians)")
-    ap.add_argument("--duration", type=float, default=5.0, help="lockstep simulated s per run")
-    ap.add_argument("--rt-duration", type=float, default=10.0, help="realtime s per run")
+    ap = lockstep_and_realtime_parser(__doc__)
     ap.add_argument(
         "--only", default=",".join(CONFIGS), help="configurations, comma-separated (default all)"
     )
-    a = ap.parse_args()
-    if a.duration <= 0.2:
-        raise SystemExit("error: --duration must be more than 0.2 s")
+    a = checked(ap.parse_args())
     names = [n.strip() for n in a.only.split(",") if n.strip()]
     unknown = [n for n in names if n not in CONFIGS]
     if unknown or not names:

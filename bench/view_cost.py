@@ -34,7 +34,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "tests"))
 
 from foxglove_client import FoxgloveClient  # noqa: E402
-from lockstep_rtf import per_sim_s  # noqa: E402
+from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 
@@ -139,18 +139,11 @@ def realtime(config: str, max_hz: str | None, duration_s: float, tmp: Path, i: i
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    ap.add_argument("--repeat", type=int, default=3, help="runs per configuration (medians)")
-    ap.add_argument("--duration", type=float, default=5.0, help="lockstep simulated s per run")
-    ap.add_argument("--rt-duration", type=float, default=10.0, help="realtime s per run")
+    ap = lockstep_and_realtime_parser(__doc__)
     ap.add_argument(
         "--max-hz", default="100,0", help="viewer rate limits to measure, comma-separated"
     )
-    a = ap.parse_args()
-    if a.duration <= 0.2:
-        raise SystemExit("error: --duration must be more than 0.2 s")
+    a = checked(ap.parse_args())
     configs: dict[str, str | None] = {"no viewer": None}
     configs |= {f"view@{hz}": hz for hz in a.max_hz.split(",")}
     configs |= {f"panels@{hz}": hz for hz in a.max_hz.split(",")[:1]}

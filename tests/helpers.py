@@ -133,11 +133,11 @@ def realtime_run(
         p.wait()
 
 
-def secure_session(port: int, certs, ident: str) -> zenoh.Session:
-    """A session of the secure profile as ``ident`` (its credentials in ``certs``, mutual
-    TLS), a client of the router on 127.0.0.1:``port``."""
-    env = {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs), "QDD_IDENTITY": ident}
-    return open_session(resolve("operator", env={**env, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"}))
+def secure_client(port: int, env: dict, ident: str = "operator") -> zenoh.Session:
+    """A secured session as ``ident`` (its credentials in ``env``'s QDD_CERTS; ``env``: the
+    QDD_* settings of the secure profile), a client of the router on 127.0.0.1:``port``."""
+    conn = {"QDD_IDENTITY": ident, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"}
+    return open_session(resolve("operator", env={**env, **conn}))
 
 
 def client(port: int) -> zenoh.Session:

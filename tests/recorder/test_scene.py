@@ -32,6 +32,19 @@ def aabb(s: scene.Solid):
     return world.min(axis=0), world.max(axis=0)
 
 
+def assert_finger_is_the_pybullet_links(w: HandWorld, solids: dict, f: int, atol_m: float):
+    """Finger ``f``'s link1, link2 and tip solids: pose (within ``atol_m``) and bounding box
+    (1e-6) equal PyBullet's links of that finger."""
+    kw = {"physicsClientId": w._client}
+    for j, part in enumerate(("link1", "link2", "tip")):
+        pos, orn = p.getLinkState(w._hand, 3 * f + j, computeForwardKinematics=1, **kw)[:2]
+        s = solids[f"finger{f}/{part}"]
+        assert np.allclose(s.pose.position_m, pos, atol=atol_m), s.id
+        assert np.allclose(matrix(s.pose.orientation_xyzw), matrix(orn), atol=atol_m), s.id
+        lo, hi = p.getAABB(w._hand, 3 * f + j, **kw)
+        assert np.allclose(aabb(s), (lo, hi), atol=1e-6), s.id
+
+
 @pytest.fixture(scope="module")
 def world():
     params = load_params(None)
@@ -58,13 +71,7 @@ def test_hand_solids_are_the_pybullet_links(world):
         assert np.allclose(solids[f"finger{f}/tip"].pose.position_m, tip, atol=1e-9)
         assert np.allclose(np.array(t.wrist_position_m)[[0, 2]] + fk, tip[[0, 2]], atol=1e-9)
         # 1e-6: scene's palm is unrotated, PyBullet's pinned palm turns by ~4e-7 rad
-        for j, part in enumerate(("link1", "link2", "tip")):
-            pos, orn = p.getLinkState(w._hand, 3 * f + j, computeForwardKinematics=1, **kw)[:2]
-            s = solids[f"finger{f}/{part}"]
-            assert np.allclose(s.pose.position_m, pos, atol=1e-6), s.id
-            assert np.allclose(matrix(s.pose.orientation_xyzw), matrix(orn), atol=1e-6), s.id
-            lo, hi = p.getAABB(w._hand, 3 * f + j, **kw)
-            assert np.allclose(aabb(s), (lo, hi), atol=1e-6), s.id
+        assert_finger_is_the_pybullet_links(w, solids, f, atol_m=1e-6)
     assert np.allclose(aabb(solids["palm"]), p.getAABB(w._hand, -1, **kw), atol=1e-6)
 
 
@@ -107,7 +114,6 @@ def test_three_finger_hand_scene_is_the_pybullet_hand():
         t = w.truth()
         frames = scene.hand_frames(params, t.wrist_position_m, t.joint_angle_rad)
         solids = {s.id: s for s in scene.hand_solids(params, frames)}
-        kw = {"physicsClientId": w._client}
         assert len(solids) == 1 + 3 * 3
         for f, finger in enumerate(params.fingers):
             fk = FingerKinematics.from_params(finger).fk(theta[f])
@@ -115,10 +121,4 @@ def test_three_finger_hand_scene_is_the_pybullet_hand():
             c, s_ = np.cos(finger.yaw_rad), np.sin(finger.yaw_rad)
             tip = np.add(t.wrist_position_m, (c * fk[0], s_ * fk[0], fk[1]))
             assert np.allclose(solids[f"finger{f}/tip"].pose.position_m, tip, atol=1e-9)
-            for j, part in enumerate(("link1", "link2", "tip")):
-                pos, orn = p.getLinkState(w._hand, 3 * f + j, computeForwardKinematics=1, **kw)[:2]
-                s = solids[f"finger{f}/{part}"]
-                assert np.allclose(s.pose.position_m, pos, atol=1e-9), s.id
-                assert np.allclose(matrix(s.pose.orientation_xyzw), matrix(orn), atol=1e-9), s.id
-                lo, hi = p.getAABB(w._hand, 3 * f + j, **kw)
-                assert np.allclose(aabb(s), (lo, hi), atol=1e-6), s.id
+            assert_finger_is_the_pybullet_links(w, solids, f, atol_m=1e-9)

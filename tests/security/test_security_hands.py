@@ -8,7 +8,7 @@ import threading
 import uuid
 
 import pytest
-from helpers import acl_decisions, left_behind, qddhand, secure_session, wait_for
+from helpers import acl_decisions, left_behind, qddhand, secure_client, wait_for
 
 from proto import keys
 from proto import messages as m
@@ -37,7 +37,7 @@ def _commands(path, hand_id: str) -> list:
 
 def _command_other_hand(port: int, certs, ident: str, target: str, stop: threading.Event):
     """As ``ident``, publish full-scale torque commands to hand ``target``'s finger 0."""
-    with secure_session(port, certs, ident) as s:
+    with secure_client(port, {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs)}, ident) as s:
         tick = 0
         while not stop.wait(0.001):
             tick += 1

@@ -7,7 +7,7 @@ import threading
 import uuid
 
 import pytest
-from helpers import qddhand, run_scenario, secure_session, start_run
+from helpers import qddhand, run_scenario, secure_client, start_run
 
 from proto import keys
 from proto import messages as m
@@ -59,7 +59,7 @@ def test_the_secured_stack_passes_the_press_recorded(secured_press):
 
 def _attack(port: int, certs, hand_id: str, ident: str, stop: threading.Event) -> None:
     """Publish full-scale torque commands and fake rotor states as ``ident`` until ``stop``."""
-    with secure_session(port, certs, ident) as s:
+    with secure_client(port, {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs)}, ident) as s:
         tick = 0
         while not stop.wait(0.001):
             tick += 1

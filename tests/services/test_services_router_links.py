@@ -22,6 +22,7 @@ from helpers import (
     acl_denied,
     board_reading,
     client,
+    secure_client,
     standalone_router,
     wait_for,
 )
@@ -31,7 +32,7 @@ from proto import messages as m
 from qddhand.certs import init_certs
 from services.errors import ConfigError
 from services.router.delay_proxy import ReleaseSchedule
-from services.shell.bus import open_session, zenoh_config
+from services.shell.bus import zenoh_config
 from services.shell.config import resolve
 from services.shell.security import acl
 
@@ -85,13 +86,6 @@ def test_two_linked_routers_carry_a_stream_between_their_clients(tmp_path):
                 wait_for(arrived, 10, "a message from b's client at a's")
     assert got[0] == b"over the link"
     assert f"links={link}" in (tmp_path / "b.log").read_text()
-
-
-def secure_client(port: int, env: dict, ident: str = "operator") -> zenoh.Session:
-    """A secured session as ``ident`` (its credentials in ``env``'s QDD_CERTS), a client of
-    the router on ``port``."""
-    conn = {"QDD_IDENTITY": ident, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"}
-    return open_session(resolve("operator", env={**env, **conn}))
 
 
 def router_health_heard(a_port: int, env: dict, hand_id: str, timeout_s: float) -> bool:
