@@ -62,6 +62,10 @@ class FocBoard:
     def read_encoders(self, rotor_angle_rad: Sequence[float], dt_s: float) -> tuple[int, int]:
         """Sample both encoders; returns multi-turn counts and updates the velocity estimate.
 
+        ``dt_s``: the world time since the previous sample, s (as SimpleFOC's
+        ``Sensor::getVelocity`` divides by the time between its samples); 0 (the same sample
+        again) holds the velocity estimate.
+
         At power-up the board is homed: the turn counter starts in the turn the rotor is in
         (as after the firmware's index/homing routine); from then on only the single-turn
         reading is used, so wrap-around is handled like the real board.
@@ -71,6 +75,8 @@ class FocBoard:
             for i, a in enumerate(rotor_angle_rad):
                 self.turns[i].reset(counts_from_angle(a, self.cpr))
             self.counts = [self.turns[i].update(raws[i]) for i in range(2)]
+            return (self.counts[0], self.counts[1])
+        if dt_s <= 0.0:
             return (self.counts[0], self.counts[1])
         scale = 2.0 * math.pi / self.cpr / dt_s
         for i in range(2):

@@ -121,6 +121,15 @@ class RotorSide:
         self.board, self.dt_s, self.every = board, scenario.dt_s, scenario.impedance_every
         self.report, self.between = report, between
         self.published = 0  # lockstep: the tick; realtime: ticks since physics' first state
+        self.sampled: int | None = None  # physics' tick of the last rotor state sampled
+
+    def world_dt_s(self, rotor_tick: int) -> float:
+        """World time since the last sampled rotor state, s: one tick in lockstep; in
+        realtime 0 when physics has not stepped since (the same state again) and several
+        ticks after it skipped ahead, so the velocity estimate is in the world's time
+        whether or not physics keeps up with the wall clock (docs/design.md §4, Encoder)."""
+        last, self.sampled = self.sampled, rotor_tick
+        return self.dt_s * max(rotor_tick - last, 0) if last is not None else self.dt_s
 
     def step(self, tick: Tick) -> m.EncoderReading | None:
         """The reading published this step (None before physics' first rotor state)."""
@@ -129,7 +138,7 @@ class RotorSide:
             return None
         k, f = self.published, self.board.finger
         angle, velocity = rotor.angle_rad[f], rotor.velocity_rad_s[f]
-        self.board.read_encoders(angle, self.dt_s)
+        self.board.read_encoders(angle, self.world_dt_s(rotor.tick))
         measured = self.board.measurement()  # what the board measured at k
         torques = self.board.run_tick(angle, velocity, self.dt_s)
         reading = self.board.reading(k, tick.t_ns, torques, measured)

@@ -13,6 +13,7 @@ from service_cores import DT, encoder_readings, hold_coordinator
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import messages as m
 from services.foc.board import FocBoard
+from services.foc.service import RotorSide
 from services.shell.lockstep import TickCollector
 
 LIMIT = P.motor.torque_limit_nm
@@ -28,6 +29,32 @@ def test_encoder_counts_follow_the_rotor_across_wraps(start, velocity):
         for c, a in zip(counts, (angle, -angle), strict=True):
             assert abs(c * 2 * math.pi / P.encoder_cpr - a) < 2 * 2 * math.pi / P.encoder_cpr
     assert board.velocity[0] == pytest.approx(velocity, abs=0.5)
+
+
+def test_the_velocity_estimate_is_in_world_time_when_physics_lags_the_boards():
+    """Realtime physics at 0.75 of the boards' rate: the board sees some rotor states twice
+    and skips none, or (after physics skipped ahead) several ticks at once. Dividing by the
+    world time between the samples (physics' ticks) keeps the estimate at the true speed;
+    the board's own period would read 0.75 of it (docs/design.md §4, Encoder)."""
+    board = FocBoard(P, 0)
+    sent = []
+    side = RotorSide(
+        board,
+        SimpleNamespace(dt_s=DT, impedance_every=5),
+        SimpleNamespace(put=sent.append),
+        SimpleNamespace(put=sent.append),
+    )
+    speed = 20.0  # rad/s
+    physics = [int(k * 0.75) for k in range(400)] + [300 + 3 * k for k in range(50)]
+    for k in physics:
+        state = m.RotorState(
+            tick=k, t_ns=0, angle_rad=((speed * k * DT,) * 2,), velocity_rad_s=((speed,) * 2,)
+        )
+        side.step(SimpleNamespace(one={"rotor": state}.get, t_ns=0))
+        if k == 299:
+            assert board.velocity[0] == pytest.approx(speed, rel=0.02)
+    assert board.velocity[0] == pytest.approx(speed, rel=0.02)
+    assert len(sent) == len(physics)
 
 
 def test_commands_are_clamped_and_flagged_and_never_exceed_the_limit():
