@@ -9,11 +9,12 @@ given to :func:`resim` apply to the re-simulated coordinator only: this is how a
 controller version or new gains are tested against an old recording.
 
 At every impedance tick k (``k % impedance_every == 0``) the recorded encoder reading of
-tick k of every finger goes into ``Coordinator.step(k, encoders)``; its commands are
+tick k of every finger goes into ``Coordinator.step(k, encoders, t_ns)``; its commands are
 compared with the recorded command(k) of each finger and motor. The first tick where
 ``|resim - recorded| > tolerance`` is the first divergence. In a realtime session each loop
 counts its own ticks and the coordinator used the newest reading it had received: each
-command(k) is re-run on the newest reading of each finger stamped before it, so arrival
+command(k) is re-run on the newest reading of each finger stamped before it, at the
+command's stamp (so with the session's prediction horizon, docs/design.md §4), so arrival
 times (not recorded) make small differences expected; compare with ``--tolerance``.
 Control requests made live during the session (queries) are not recorded, so a session
 that was steered live diverges from the tick of the first change on.
@@ -298,11 +299,14 @@ def resim(
         if len(encs) < n:
             res.missing_encoders.append(k)
             continue
+        recorded = commands.get(k, {})
+        # realtime: at the command's own stamp, so each reading's age (the prediction) is the
+        # session's; lockstep: the tick's control time, as the session ran
+        t_ns = None if rec.lockstep or not recorded else min(c.t_ns for c in recorded.values())
         try:
-            out = coordinator.step(k, [encs[f] for f in range(n)])
+            out = coordinator.step(k, [encs[f] for f in range(n)], t_ns)
         except (ValueError, ArithmeticError) as e:
             raise RecordingError(f"the coordinator failed at tick {k}: {e}") from None
-        recorded = commands.get(k, {})
         if len(recorded) < n:
             res.missing_commands.append(k)
         res.ticks += 1

@@ -13,7 +13,7 @@ from typing import Any
 
 from hand_model.params import HandParams
 from proto import messages as m
-from services.coordinator.impedance import ImpedanceCore
+from services.coordinator.impedance import ImpedanceCore, loop_delay_s
 from services.coordinator.tasks import Task, make_task
 
 
@@ -50,10 +50,15 @@ class Coordinator:
         (in finger order, one per finger of the hand).
 
         ``t_ns`` stamps the outputs (default: the tick's control time; realtime passes the
-        sender's stamp clock, services.shell.stamps). The control law only uses ``tick``."""
+        sender's stamp clock, services.shell.stamps). The control law runs on ``tick``; the
+        readings' ages at ``t_ns`` set how far ahead each finger's state is predicted
+        (:func:`~services.coordinator.impedance.loop_delay_s`: 0 in lockstep)."""
         t_s = tick * self.dt_s
         t_ns = round(t_s * 1e9) if t_ns is None else t_ns
-        est = [self.core.estimate(f, encoders[f]) for f in self.fingers]
+        est = [
+            self.core.estimate(f, encoders[f], loop_delay_s((t_ns - encoders[f].t_ns) * 1e-9))
+            for f in self.fingers
+        ]
         events, self.pending = self.pending, []
         arm = not self.started  # a (re)started task re-arms the boards' watchdogs
         if not self.started:

@@ -61,6 +61,21 @@ class FingerGoal:
             raise ValueError("stiffness and damping must be >= 0")
 
 
+#: The longest prediction, s: older readings halt the task long before (the coordinator's
+#: stale limits), and a speed estimate says little about 20 ms ahead.
+MAX_HORIZON_S = 0.02
+
+
+def loop_delay_s(age_s: float) -> float:
+    """The delay from a reading's sampling to its command's effect, s, from the reading's
+    age when the command is computed (``age_s``, on the stamp clock): the way back (command
+    to board to the world) assumed as long as the way in, so twice the age, within
+    [0, :data:`MAX_HORIZON_S`]. 0 in lockstep (every reading is the tick's own); a few ms
+    across a network, whose delay would otherwise take the impedance's phase margin
+    (docs/design.md §4, Delay)."""
+    return min(max(2.0 * age_s, 0.0), MAX_HORIZON_S)
+
+
 class ImpedanceCore:
     """Estimation and the impedance law for every finger of one hand."""
 
@@ -71,10 +86,15 @@ class ImpedanceCore:
         self.rad_per_count = 2.0 * math.pi / params.encoder_cpr
         self.torque_limit_nm = params.motor.torque_limit_nm
 
-    def estimate(self, finger: int, enc: EncoderReading) -> FingerEstimate:
+    def estimate(self, finger: int, enc: EncoderReading, horizon_s: float = 0.0) -> FingerEstimate:
+        """The finger's state from ``enc``, its angles predicted ``horizon_s`` ahead at the
+        estimated speed (theta + thetadot * horizon): where the finger will be when the
+        command takes effect (:func:`loop_delay_s`)."""
         q = np.array(enc.counts, dtype=float) * self.rad_per_count
         theta = self.diff.joint_from_motor(q)
         thetadot = self.diff.joint_from_motor(enc.velocity_rad_s)
+        if horizon_s > 0.0:
+            theta = theta + thetadot * horizon_s
         kin = self.kin[finger]
         jac = kin.jacobian(theta)
         return FingerEstimate(theta, thetadot, kin.fk(theta), jac @ thetadot, jac)

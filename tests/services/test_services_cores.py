@@ -12,6 +12,7 @@ from service_cores import DT, encoder_readings, hold_coordinator
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import messages as m
+from services.coordinator.impedance import MAX_HORIZON_S, loop_delay_s
 from services.foc.board import FocBoard
 from services.foc.service import RotorSide
 from services.shell.lockstep import TickCollector
@@ -92,6 +93,28 @@ def test_coordinator_step_is_deterministic_and_tick_stamped():
         assert [c.tick for c in out_a.commands] == [k, k]
         assert all(abs(t) <= LIMIT for c in out_a.commands for t in c.torque_nm)
     assert [e.kind for e in a.step(15, encoder_readings(boards, 15)).events] == []
+
+
+def test_a_readings_age_predicts_the_state_twice_as_far_ahead():
+    """Realtime across a network: a reading 3 ms old at the step is predicted 6 ms ahead
+    (the way back as long as the way in) at its velocity, capped at MAX_HORIZON_S; a
+    lockstep reading (the tick's own, age 0) is used as it is, bit for bit."""
+    assert [loop_delay_s(a) for a in (-1.0, 0.0, 0.003, 1.0)] == [0.0, 0.0, 0.006, MAX_HORIZON_S]
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b in boards:
+        b.read_encoders((0.5, 0.6), DT)
+        b.read_encoders((0.5 + 0.02, 0.6 - 0.01), DT)  # 20 and -10 rad/s, filtered
+    readings = encoder_readings(boards, 10)  # stamped 10 ms
+    now = hold_coordinator().step(10, readings)
+    aged = hold_coordinator().step(10, readings, 13_000_000)  # 3 ms later
+    core = hold_coordinator().core
+    for f, r in enumerate(readings):
+        est = core.estimate(f, r)
+        assert now.state.theta_rad[f] == tuple(est.theta_rad)
+        ahead = est.theta_rad + est.thetadot_rad_s * 0.006
+        assert aged.state.theta_rad[f] == pytest.approx(tuple(ahead), abs=1e-12)
+        assert aged.state.theta_rad[f] != now.state.theta_rad[f]
+        assert aged.state.x_m[f] == pytest.approx(tuple(core.kin[f].fk(ahead)), abs=1e-12)
 
 
 def test_live_gains_are_validated_and_stop_means_zero_torque():
