@@ -96,9 +96,11 @@ def one_run(i: int, tmp: Path, duration_s: float, flood_hz: float) -> dict:
         for _, _, e in r.decoded([k for k in r.channels if "/event/" in k])
         if e.kind in (m.EventKind.WATCHDOG, m.EventKind.FAULT)
     ]
-    health = {}
+    health = {}  # the control loops' last health (the router's and recorder's health
+    # "loop" is their 4 Hz report, whose 250 ms period says nothing about a stall)
     for _, _, h in r.decoded([k for k in r.channels if "/health/" in k]):
-        health[h.service] = h
+        if h.service not in ("router", "recorder"):
+            health[h.service] = h
     return {
         "passed": res.verdict is not None and res.verdict.passed,
         "reason": res.verdict.reason if res.verdict else f"no verdict (exit {res.code})",

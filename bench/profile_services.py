@@ -5,9 +5,12 @@ service process for ``--seconds``:
 
 - from /proc, the CPU of each thread: the Python thread(s) against Zenoh's runtime threads
   (``rx-*``, ``tx-*``, ``net-*``, ``acc-*``), in core-s per wall s;
-- with py-spy (``pip install py-spy``; sampled, idle frames left out), the Python functions
-  that take the most of the Python thread's busy time, inclusive, grouped by what they are
-  (decode, encode, Zenoh put/recv, physics step, FOC sub-steps, MCAP writing, ...).
+- with py-spy (``pip install py-spy``), sampling only while a thread holds the GIL
+  (``--gil``), the Python functions that take the most of that time, inclusive, grouped by
+  what they are (decode, encode, Zenoh put/recv, physics step, FOC sub-steps, MCAP
+  writing, ...). Without ``--gil`` a loop blocked in Zenoh's ``recv`` (GIL released, in
+  100 ms native waits) is sampled as busy: that read "63-85 % in Zenoh's receive path"
+  before; the GIL-held time is 3-6 % there.
 
     ./dev bench profile_services [--clock lockstep|realtime] [--seconds 5] [--top 8]
 """
@@ -41,6 +44,8 @@ GROUPS = (
     ("health", ("poll (services/shell/health",)),
 )
 
+
+RATE_HZ = 200  # py-spy samples per second
 
 #: Zenoh's runtime thread pools (thread names ``rx-0``, ``tx-0``, ...); the rest is Python.
 ZENOH_POOLS = ("rx", "tx", "net", "acc", "app")
@@ -106,8 +111,8 @@ def group_of(frame: str) -> str | None:
     return None
 
 
-def summarize(raw: Path, top: int) -> list[tuple[str, float]]:
-    """Inclusive share of the sampled (non-idle) Python time per group, largest first."""
+def summarize(raw: Path, top: int) -> tuple[int, list[tuple[str, float]]]:
+    """The samples (GIL held) and each group's inclusive share of them, largest first."""
     total = 0
     hits: dict[str, int] = collections.Counter()
     for line in raw.read_text().splitlines():
@@ -118,7 +123,7 @@ def summarize(raw: Path, top: int) -> list[tuple[str, float]]:
         seen = {group_of(fr) for fr in stack.split(";")} - {None}
         for g in seen:
             hits[g] += int(n)
-    return [(g, c / max(total, 1)) for g, c in hits.most_common(top)]
+    return total, [(g, c / max(total, 1)) for g, c in hits.most_common(top)]
 
 
 def main() -> None:
@@ -154,7 +159,7 @@ def main() -> None:
                 n: subprocess.Popen(
                     [
                         *(spy, "record", "--pid", str(p), "--duration", f"{a.seconds:g}"),
-                        *("--rate", "200", "--format", "raw", "--nonblocking"),
+                        *("--rate", str(RATE_HZ), "--format", "raw", "--nonblocking", "--gil"),
                         *("-o", str(tmp / f"{n}.txt")),
                     ],
                     stdout=subprocess.DEVNULL,
@@ -179,12 +184,15 @@ def main() -> None:
             py = used.get("python", 0) / wall
             tot = sum(used.values()) / wall
             print(f"{n:12} {py:7.2f} {tot - py:7.2f} {tot:7.2f}")
-        print("\nPython time by what it does (inclusive share of sampled busy time)")
+        print(
+            "\nPython holding the GIL (core-s per wall s) and what it does then (inclusive shares)"
+        )
         for n in sorted(procs):
             raw = tmp / f"{n}.txt"
             if raw.exists():
-                rows = ", ".join(f"{g} {s:.0%}" for g, s in summarize(raw, a.top))
-                print(f"  {n:12} {rows}")
+                samples, shares = summarize(raw, a.top)
+                rows = ", ".join(f"{g} {s:.0%}" for g, s in shares)
+                print(f"  {n:12} {samples / RATE_HZ / a.seconds:5.2f}  {rows}")
 
 
 if __name__ == "__main__":
