@@ -126,8 +126,9 @@ class RotorSide:
     def world_dt_s(self, rotor_tick: int) -> float:
         """World time since the last sampled rotor state, s: one tick in lockstep; in
         realtime 0 when physics has not stepped since (the same state again) and several
-        ticks after it skipped ahead, so the velocity estimate is in the world's time
-        whether or not physics keeps up with the wall clock (docs/design.md §4, Encoder)."""
+        ticks when this board missed states between, so the velocity estimate is in the
+        world's time whether or not physics keeps up with the wall clock (docs/design.md
+        §4, Encoder)."""
         last, self.sampled = self.sampled, rotor_tick
         return self.dt_s * max(rotor_tick - last, 0) if last is not None else self.dt_s
 
