@@ -18,6 +18,7 @@ from types import SimpleNamespace
 
 import zenoh
 
+from proto import keys
 from proto import messages as m
 from qddhand.launcher import RunOptions, free_port, run
 from services.shell.bus import open_session
@@ -355,6 +356,18 @@ def board_reading(
         status=0,
         applied_torque_nm=applied_torque_nm,
     )
+
+
+def record_lockstep_tick(w, k: int, encs, coordinator, every: int, *, record_encoders=True) -> None:
+    """Into SessionWriter ``w`` (hand h0): tick ``k``'s encoder readings ``encs`` (unless
+    ``record_encoders`` is false) and, at impedance ticks, the commands ``coordinator``
+    computes from them: a hand-made lockstep session for resim."""
+    if record_encoders:
+        for e in encs:
+            w.record(keys.encoder("h0", e.finger), e.encode(), time.time_ns(), None)
+    if k % every == 0:
+        for c in coordinator.step(k, encs).commands:
+            w.record(keys.command("h0", c.finger), c.encode(), time.time_ns(), None)
 
 
 class RecordedPublisher:

@@ -6,7 +6,7 @@ import csv
 import time
 
 import pytest
-from helpers import board_reading, run_cli
+from helpers import board_reading, record_lockstep_tick, run_cli
 
 from hand_model.params import load_params
 from proto import keys
@@ -92,11 +92,7 @@ def _three_finger_press(path, finger=2):
             t = round(k * sc.dt_s * 1e9)
             counts = (4000 - k, 4000 + 2 * k)
             encs = [board_reading(f, t, tick=k, counts=counts) for f in range(3)]
-            for e in encs:
-                w.record(keys.encoder("h0", e.finger), e.encode(), time.time_ns(), None)
-            if k % sc.impedance_every == 0:
-                for c in coordinator.step(k, encs).commands:
-                    w.record(keys.command("h0", c.finger), c.encode(), time.time_ns(), None)
+            record_lockstep_tick(w, k, encs, coordinator, sc.impedance_every)
         w.finish({})
     return path
 

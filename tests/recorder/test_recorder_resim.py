@@ -1,11 +1,10 @@
 """Re-simulation: a real press recording (one `qddhand run` of this module), and hand-made
 recordings whose commands come from the coordinator itself (no physics)."""
 
-import time
 from pathlib import Path
 
 import pytest
-from helpers import run_cli
+from helpers import record_lockstep_tick, run_cli
 
 from hand_model.params import load_params
 from proto import keys
@@ -105,12 +104,9 @@ def _made_up(path, sets, attach=True, hand_params=True, drop_tick=None):
             )
             for f, counts in enumerate(((5361 - k, 5361 + 2 * k), (0, 4020)))
         ]
-        for e in encs:
-            if k != drop_tick:
-                w.record(keys.encoder("h0", e.finger), e.encode(), time.time_ns(), None)
-        if k % sc.impedance_every == 0:
-            for c in coordinator.step(k, encs).commands:
-                w.record(keys.command("h0", c.finger), c.encode(), time.time_ns(), None)
+        record_lockstep_tick(
+            w, k, encs, coordinator, sc.impedance_every, record_encoders=k != drop_tick
+        )
     w.finish({})
     return path
 
