@@ -83,10 +83,31 @@ def nominal_hz(session: dict, key: str) -> float | None:
     return None
 
 
+def sender_hz(r, hand_id: str) -> dict[str, float]:
+    """Each periodic stream's rate as its sender counted it: messages published (health's
+    ``sent``, ``encoder/between`` filed on ``encoder`` as the recorder does) per wall
+    second of the sender's own clock, between its first and last running health. On a
+    slow hour of this 2-core VM physics runs the wall clock's scenario at RTF 0.87, and its
+    streams with it: what the recording must show then is that rate, not the nominal one."""
+    out: dict[str, float] = {}
+    for service in ("physics", "foc0", "foc1", "coordinator"):
+        health = [h for _, _, h in r.decoded([keys.health(hand_id, service)])]
+        running = [h for h in health if h.state == "running"]
+        a, b = running[0], running[-1]
+        span_s = (b.wall_ns - a.wall_ns) / 1e9
+        assert span_s > 1.0, (service, span_s)
+        for stream in b.sent:
+            key = keys.recorded(f"{keys.hand(hand_id)}/{stream}")
+            n = b.sent[stream] - a.sent.get(stream, 0)
+            out[key] = out.get(key, 0.0) + n / span_s
+    return out
+
+
 def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
     """A realtime press: log time is wall epoch ns on one clock for every message (router
-    and recorder health included), so info's duration is the scenario's, every stream's
-    rate its nominal one and the plot's time axis spans the run; forged stamps far in the
+    and recorder health included), so info's duration is the scenario's on the wall clock,
+    every stream's rate the one its sender published at (its nominal one when the loops
+    keep their deadlines) and the plot's time axis spans the run; forged stamps far in the
     future or before the session are refused and do not stretch the timeline."""
     duration_s = 3.0
     wall0 = time.time_ns()
@@ -111,8 +132,15 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
     stats = r.metadata["receive_stats"][keys.event(hand_id, "coordinator")]
     assert stats["rejected"] == 2
     text = info(rec)
+    sent_hz = sender_hz(r, hand_id)
+    print("rates as sent (Hz):", {keys.split(k)[1]: round(v) for k, v in sent_hz.items()})
+    # the scenario's ticks over physics' own rate: its wall duration (3 s at RTF 1)
+    truth_key = keys.truth(hand_id)
+    n_truth = sum(1 for _ in r.messages([truth_key]))
+    wall_s = n_truth / sent_hz[truth_key]
     line = next(ln for ln in text.splitlines() if ln.startswith("duration"))
-    assert float(line.split()[1]) == pytest.approx(duration_s, rel=0.10), line
+    assert float(line.split()[1]) == pytest.approx(wall_s, rel=0.10), (line, wall_s)
+    assert float(line.split()[1]) > 0.9 * duration_s, line  # never faster than the clock
     rates = {
         ln.split()[0]: float(ln.split()[-2])
         for ln in text.splitlines()
@@ -120,10 +148,14 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
     }
     checked = 0
     for key, hz in rates.items():
-        want = nominal_hz(r.session, key)
-        if want is not None:
-            assert hz == pytest.approx(want, rel=0.10), (key, hz, want)
-            checked += 1
+        nominal = nominal_hz(r.session, key)
+        if nominal is None:
+            continue
+        # the loops' streams at the rate their senders sent them; health on its wall timer
+        want = nominal if key not in sent_hz else sent_hz[key]
+        assert hz == pytest.approx(want, rel=0.10), (key, hz, want)
+        assert hz < 1.10 * nominal, (key, hz, nominal)  # no loop outpaces its period
+        checked += 1
     assert checked >= 12, rates  # rotor, truth, 2 encoders, 2 commands, state, 5 health
     fig, _ = figure(r)
     truth = [r.session_s(t) for _, t, _, _ in r.messages([keys.truth(hand_id)])]
