@@ -18,6 +18,7 @@ from scenarios.errors import ScenarioError
 from services.errors import ServiceError
 from services.shell import config as cfgmod
 from services.shell.security.profile import AUTHS, PROFILES
+from services.shell.stamps import STAMP_CLOCKS
 
 SERVICES = ("router", "physics", "foc", "board", "coordinator", "recorder", "viewer")
 # the service options a client tool takes (which stack, and how to authenticate to it)
@@ -86,6 +87,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")
     if a.serial_boards and a.clock != "realtime":
         raise ServiceError("--serial-boards needs --clock realtime (a serial board is not stepped)")
+    if a.stamp_clock and a.clock != "realtime":
+        raise ServiceError("--stamp-clock needs --clock realtime (lockstep stamps control time)")
     if a.serial_boards and a.profile == "secure":
         raise ServiceError("--serial-boards runs in the open profile (no `board` identity)")
     hands = hand_ids(a)
@@ -97,6 +100,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         hands=hands if len(hands) > 1 else (),
         port=a.port,
         clock=a.clock,
+        stamp_clock=a.stamp_clock or "",
         seed=a.seed,
         sets=sets,
         record=not a.no_record,
@@ -217,6 +221,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     s.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key")
     s.add_argument("--clock", choices=cfgmod.CLOCKS, default="lockstep", help="clock mode")
+    s.add_argument(
+        "--stamp-clock",
+        choices=STAMP_CLOCKS,
+        help="realtime: the clock every service stamps t_ns on, for all of them (default: "
+        "QDD_STAMP_CLOCK, else monotonic; realtime: CLOCK_REALTIME, for services on "
+        "synchronised computers, docs/deployment.md)",
+    )
     add_hand_options(s, "run the scenario on")
     s.add_argument(
         "--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)"

@@ -59,6 +59,7 @@ class RunOptions:
     hands: tuple[str, ...] = ()
     port: int = 0
     clock: str = "lockstep"
+    stamp_clock: str = ""  # realtime: every service's stamp clock ("": QDD_STAMP_CLOCK's)
     seed: int = 0
     sets: tuple[str, ...] = ()
     record: bool = True
@@ -306,6 +307,8 @@ def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
         "QDD_AUTH": opts.auth,
         "QDD_VIEW_PORT": str(opts.view_port),
     }
+    if opts.stamp_clock:
+        env["QDD_STAMP_CLOCK"] = opts.stamp_clock
     if opts.hands:  # secure: identities per hand (NAME.ID), the router's ACL for each hand
         env["QDD_ACL_HANDS"] = ",".join(opts.hands)
     return env

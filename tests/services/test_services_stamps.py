@@ -35,6 +35,29 @@ def test_the_stamp_clock_is_monotonic_unless_realtime_is_chosen():
         StampClock("tai")
 
 
+def test_qddhand_run_gives_its_stamp_clock_to_every_service(monkeypatch, capsys):
+    from qddhand import cli, launcher
+
+    monkeypatch.delenv("QDD_STAMP_CLOCK", raising=False)
+    opts = launcher.RunOptions(scenario="press", clock="realtime", stamp_clock="realtime")
+    env = launcher.stack_env(opts, 7447)
+    assert env["QDD_STAMP_CLOCK"] == "realtime"
+    services = launcher.stack_topology(opts, env, n_fingers=3)
+    assert len(services) == 7  # router, physics, 3 boards, coordinator, recorder
+    for spec in services.values():  # compose.yaml hands it to every service
+        assert spec.environment["QDD_STAMP_CLOCK"] == "realtime", spec.name
+    unset = launcher.RunOptions(scenario="press", clock="realtime")
+    env = launcher.stack_env(unset, 7447)
+    for spec in launcher.stack_topology(unset, env, n_fingers=2).values():
+        assert spec.environment["QDD_STAMP_CLOCK"] == "monotonic", spec.name  # the default
+    assert cli.main(["run", "press", "--stamp-clock", "realtime"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --stamp-clock needs --clock realtime (lockstep stamps control time)"]
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    assert "--stamp-clock {monotonic,realtime}" in capsys.readouterr().out
+
+
 def test_a_stamp_on_another_clock_is_refused_with_what_to_do():
     now = 5000 * S
     assert off_clock(now + 59 * S, now, "monotonic") == ""  # a start-up backlog, or forged
