@@ -152,7 +152,7 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
         if nominal is None:
             continue
         # the loops' streams at the rate their senders sent them; health on its wall timer
-        want = nominal if key not in sent_hz else sent_hz[key]
+        want = sent_hz.get(key, nominal)
         assert hz == pytest.approx(want, rel=0.10), (key, hz, want)
         assert hz < 1.10 * nominal, (key, hz, nominal)  # no loop outpaces its period
         checked += 1
