@@ -307,40 +307,64 @@ class MotorDrive:
         h = tick_s / substeps
         p = self._pole_pairs
         omega_e = p * rotor_velocity_rad_s
-        theta = p * rotor_angle_rad
-        theta_meas = p * measured_angle_rad
         advance = omega_e * h
-        i_q_ref = self._i_q_ref
         loop, model = self.loop, self.model
-        # The hot path: CurrentLoop.step and MotorElectricalModel.phase_currents / step
-        # written out here operation for operation, the PIs through pi_step, every
-        # attribute in a local (the same floating-point results, bit for bit:
-        # tests/hand_model/test_hand_model_foc.py). The method calls cost about a third of
-        # the tick (33 -> 24 us per motor and tick, 10 sub-steps, this VM).
+        pi_d, pi_q = loop._pi_d, loop._pi_q
+        kp, ki = pi_d.kp, pi_d.ki
+        if pi_q.kp != kp or pi_q.ki != ki:
+            raise HandModelError("step_tick needs the same PI gains on d and q (CurrentLoop's)")
+        kdt = ki * h
+        # The hot path: CurrentLoop.step driving MotorElectricalModel.step, sub-step for
+        # sub-step, with the rotations folded. True and measured angle advance together,
+        # so the controller's frame is the rotor's turned by delta = theta - theta_meas for
+        # the whole tick: the measured dq current is z e^(j delta) and the commanded voltage
+        # reaches the winding's frame turned by e^-j(delta + advance / 2) (the mid-step
+        # angle). Both PIs have the same gains, so while no limit acts they are one complex
+        # PI on e = j i_q* - z e^(j delta) with integrator w = int_d + j int_q; a sub-step
+        # in which a limit acts (|v_d| or int_d beyond v_max, v_q or int_q beyond the
+        # d-priority circle) runs the two PIs as CurrentLoop.step does. Two rotations per
+        # tick instead of three per sub-step: 24 -> 12 us per motor and tick (10 sub-steps,
+        # this VM); equal to the composed methods within 1e-12 (floating-point rounding:
+        # tests/hand_model/test_hand_model_foc.py).
+        delta = p * (rotor_angle_rad - measured_angle_rad)
+        to_meas = complex(math.cos(delta), math.sin(delta))
+        lead = -delta - 0.5 * advance
+        to_true = complex(math.cos(lead), math.sin(lead))
         decay, gain = model.prepare(h, omega_e)
         emf = 1j * omega_e * model._lambda
-        pi_d, pi_q = loop._pi_d, loop._pi_q
-        kp_d, kdt_d, lim_d, int_d = pi_d.kp, pi_d.ki * h, pi_d.limit, pi_d._integral
-        kp_q, kdt_q, lim_q, int_q = pi_q.kp, pi_q.ki * h, pi_q.limit, pi_q._integral
-        v_max_sq = loop._v_max_sq
-        cos, sin, sqrt = math.cos, math.sin, math.sqrt
+        v_max, v_max_sq = loop._v_max, loop._v_max_sq
+        ref = 1j * self._i_q_ref
         z = model._z
+        w = complex(pi_d._integral, pi_q._integral)
+        lim_q = pi_q.limit
         power = model._power
         i_q_sum = 0.0
         power_sum = 0.0
         i_q_before = z.imag
+        room = -1.0  # v_max^2 - v_d^2 of the last sub-step if no limit acted in it
         for _ in range(substeps):
-            i_ab = z * complex(cos(theta), sin(theta))  # model.phase_currents(theta)
-            i_a = i_ab.real
-            i_b = _HALF_SQRT3 * i_ab.imag - 0.5 * i_a
-            rotor = complex(cos(theta_meas), sin(theta_meas))  # loop.step from here
-            i_dq = complex(i_a, (i_a + 2.0 * i_b) * _INV_SQRT3) * rotor.conjugate()
-            v_d, int_d = pi_step(-i_dq.real, kp_d, kdt_d, int_d, lim_d)
-            lim_q = sqrt(max(v_max_sq - v_d * v_d, 1e-12))  # d priority
-            v_q, int_q = pi_step(i_q_ref - i_dq.imag, kp_q, kdt_q, int_q, lim_q)
-            v_ab = complex(v_d, v_q) * rotor
-            tm = theta + 0.5 * advance  # model.step at the mid-step angle
-            v_dq = v_ab * complex(cos(tm), -sin(tm))
+            e = ref - z * to_meas
+            w_next = w + kdt * e
+            v = kp * e + w_next
+            v_d, v_q = v.real, v.imag
+            room = v_max_sq - v_d * v_d
+            w_d, w_q = w_next.real, w_next.imag
+            if (
+                -v_max <= v_d <= v_max
+                and -v_max <= w_d <= v_max
+                and v_q * v_q <= room
+                and w_q * w_q <= room
+                and room >= 1e-12
+            ):
+                w = w_next
+            else:  # a limit acts: the two PIs apart (CurrentLoop.step)
+                room = -1.0
+                v_d, int_d = pi_step(e.real, kp, kdt, w.real, v_max)
+                lim_q = math.sqrt(max(v_max_sq - v_d * v_d, 1e-12))  # d priority
+                v_q, int_q = pi_step(e.imag, kp, kdt, w.imag, lim_q)
+                v = complex(v_d, v_q)
+                w = complex(int_d, int_q)
+            v_dq = v * to_true  # model.step from here
             z_next = decay * z + gain * (v_dq - emf)
             mean = z + z_next
             power = 0.75 * (v_dq.real * mean.real + v_dq.imag * mean.imag)
@@ -349,13 +373,14 @@ class MotorDrive:
             i_q_before = i_q_after
             power_sum += power
             z = z_next
-            theta += advance
-            theta_meas += advance
+        if room >= 0.0:
+            lim_q = math.sqrt(room)
         model._z = z
         model._power = power
-        pi_d._integral, pi_q._integral, pi_q.limit = int_d, int_q, lim_q
-        phase_currents = model.phase_currents
-        self.loop.measure(*phase_currents(theta), theta_meas)
+        pi_d._integral, pi_q._integral, pi_q.limit = w.real, w.imag, lim_q
+        end = substeps * advance
+        theta = p * rotor_angle_rad + end
+        loop.measure(*model.phase_currents(theta), p * measured_angle_rad + end)
         self._torque_nm = self._kt * i_q_sum / (2.0 * substeps)
         self._bus_current_a = power_sum / substeps * self._inv_bus_v
 
