@@ -321,18 +321,18 @@ class MotorDrive:
         # reaches the winding's frame turned by e^-j(delta + advance / 2) (the mid-step
         # angle). Both PIs have the same gains, so while no limit acts they are one complex
         # PI on e = j i_q* - z e^(j delta) with integrator w = int_d + j int_q; a sub-step
-        # in which a limit acts (|v_d| or int_d beyond v_max, v_q or int_q beyond the
+        # in which a limit acts (v_d or int_d beyond the d limit, v_q or int_q beyond the
         # d-priority circle) runs the two PIs as CurrentLoop.step does. Two rotations per
         # tick instead of three per sub-step: 24 -> 12 us per motor and tick (10 sub-steps,
-        # this VM); equal to the composed methods within 1e-12 (floating-point rounding:
-        # tests/hand_model/test_hand_model_foc.py).
+        # this VM); equal to the composed methods within 1e-11 of each quantity's scale
+        # (floating-point rounding, 7e-13 seen: tests/hand_model/test_hand_model_foc.py).
         delta = p * (rotor_angle_rad - measured_angle_rad)
         to_meas = complex(math.cos(delta), math.sin(delta))
         lead = -delta - 0.5 * advance
         to_true = complex(math.cos(lead), math.sin(lead))
         decay, gain = model.prepare(h, omega_e)
         emf = 1j * omega_e * model._lambda
-        v_max, v_max_sq = loop._v_max, loop._v_max_sq
+        lim_d, v_max_sq = pi_d.limit, loop._v_max_sq
         ref = 1j * self._i_q_ref
         z = model._z
         w = complex(pi_d._integral, pi_q._integral)
@@ -350,8 +350,8 @@ class MotorDrive:
             room = v_max_sq - v_d * v_d
             w_d, w_q = w_next.real, w_next.imag
             if (
-                -v_max <= v_d <= v_max
-                and -v_max <= w_d <= v_max
+                -lim_d <= v_d <= lim_d
+                and -lim_d <= w_d <= lim_d
                 and v_q * v_q <= room
                 and w_q * w_q <= room
                 and room >= 1e-12
@@ -359,7 +359,7 @@ class MotorDrive:
                 w = w_next
             else:  # a limit acts: the two PIs apart (CurrentLoop.step)
                 room = -1.0
-                v_d, int_d = pi_step(e.real, kp, kdt, w.real, v_max)
+                v_d, int_d = pi_step(e.real, kp, kdt, w.real, lim_d)
                 lim_q = math.sqrt(max(v_max_sq - v_d * v_d, 1e-12))  # d priority
                 v_q, int_q = pi_step(e.imag, kp, kdt, w.imag, lim_q)
                 v = complex(v_d, v_q)
