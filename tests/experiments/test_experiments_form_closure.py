@@ -27,6 +27,24 @@ def test_form_closure_holds_through_a_wrist_shake(name, max_drift_mm, hand_id, t
     assert phase_changes(res)[-3:] == ["approach -> close", "close -> lock", "lock -> hold"]
 
 
+@pytest.mark.stack
+@pytest.mark.parametrize(
+    "change",
+    [
+        "world.objects.cylinder.mass_kg=0.0800001",
+        "world.objects.cylinder.mass_kg=0.0799999",
+        "world.objects.cylinder.friction=0.50001",
+        "world.objects.cylinder.friction=0.49999",
+    ],
+)
+def test_the_30mm_cylinder_holds_with_margin(change, hand_id, tmp_path):
+    """A part in a million of mass or friction gives the same grasp: the bound holds by the
+    grip, not by where the rounding lands (at k1 0.6 N m/rad these drifted 4.0-6.0 mm)."""
+    res = run_scenario("form_closure_cyl30", hand_id, tmp_path, change, record=False)
+    assert res.code == 0, res.verdict.reason
+    assert res.verdict.metrics["max_drift_mm"] < 2.0
+
+
 def test_one_joint_space_task_for_every_object():
     tasks = [load_scenario(n).task for n in ("form_closure_cyl50", "form_closure_cyl30")]
     assert tasks[0] == tasks[1] == load_scenario("form_closure_box").task

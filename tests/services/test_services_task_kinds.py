@@ -90,12 +90,12 @@ def test_press_sweep() -> None:
 
 def test_trajectory() -> None:
     """form_closure_box.toml (joint space): linear from the start posture to the waypoints
-    at 0.2 (close), 0.5 (lock) and 0.7 s (hold), with k (0.6, 0.15), b (0.01, 0.01)."""
+    at 0.2 (close), 0.5 (lock) and 0.7 s (hold), with k (0.45, 0.15), b (0.01, 0.01)."""
     task = task_of("form_closure_box")
     g = task.goals(0.1, est())
     assert task.phase == "approach"
     assert [x.target for x in g] == [approx(mid(THETA[f], (-0.5, 0.3))) for f in (0, 1)]
-    assert [(x.space, x.k, x.b) for x in g] == [("joint", (0.6, 0.15), (0.01, 0.01))] * 2
+    assert [(x.space, x.k, x.b) for x in g] == [("joint", (0.45, 0.15), (0.01, 0.01))] * 2
     g = task.goals(0.35, est())
     assert task.phase == "close" and g[0].target == approx((0.25, 0.15))
     g = task.goals(1.0, est())
