@@ -38,7 +38,7 @@ def test_form_closure_holds_through_a_wrist_shake(name, max_drift_mm, hand_id, t
     ],
 )
 def test_the_30mm_cylinder_holds_with_margin(change, hand_id, tmp_path):
-    """A part in a million of mass or friction gives the same grasp: the bound holds by the
+    """1e-6 of mass or 2e-5 of friction gives the same grasp: the bound holds by the
     grip, not by where the rounding lands (at k1 0.6 N m/rad these drifted 4.0-6.0 mm)."""
     res = run_scenario("form_closure_cyl30", hand_id, tmp_path, change, record=False)
     assert res.code == 0, res.verdict.reason
