@@ -6,7 +6,8 @@ In one run on this machine:
   2. the full stack in realtime mode (1 kHz FOC and physics, 200 Hz impedance) with the
      recorder for ``--duration`` s; each loop's periods are taken from the publish
      timestamps it put in its messages (monotonic ns): physics rotor(k), foc encoder(k),
-     coordinator command(k).
+     coordinator command(k), over physics' span (the boards linger past its last tick, to
+     end after it, and a stall there is no deadline of the run).
 Jitter = |period - nominal|; a miss = a period over 1.5 x nominal. Prints p50/p99/max per
 loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
 
@@ -14,7 +15,8 @@ loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
 
 ``--spin-us`` sets the pacer's busy-wait before each deadline for the bare loop and every
 service (QDD_SPIN_US; auto: none on a machine with fewer cores than busy loops).
-``--rt-priority N`` runs the bare loop and every service's loop thread under SCHED_FIFO at N
+``--rt-priority N`` runs the bare loop and every service's loop thread under SCHED_FIFO at N,
+the services' other threads (Zenoh's, the alarm) at N - 1
 (QDD_RT_PRIORITY; needs CAP_SYS_NICE, else both fall back to normal scheduling).
 """
 
@@ -96,9 +98,11 @@ def stack(
         for f in range(rec.n_fingers):
             loops[f"foc{f}{of} (1 kHz)"] = (keys.encoder(h.hand_id, f), 1e-3)
         loops[f"coordinator{of} (200 Hz)"] = (keys.command(h.hand_id, 0), 5e-3)
+        span = None  # physics' first and last tick: the boards linger past the end
         for name, (key, nominal) in loops.items():
             stamps = [msg.t_ns for _, _, msg in rec.decoded([key])]
-            out[name] = stats(stamps, nominal)
+            span = span or (stamps[0], stamps[-1])
+            out[name] = stats([t for t in stamps if span[0] <= t <= span[1]], nominal)
     return out
 
 
@@ -123,14 +127,15 @@ def main() -> None:
         loops = stack(a.duration, Path(d))
     print()
     print(
-        f"{'loop':24s} {'p50 us':>8s} {'p99 us':>8s} {'max us':>9s} {'miss %':>7s} {'p99/bare':>9s}"
+        f"{'loop':24s} {'p50 us':>8s} {'p99 us':>8s} {'max us':>9s} {'miss %':>7s} "
+        f"{'p99/bare':>9s} {'periods':>8s}"
     )
     rows = [("bare paced loop", base), *loops.items()]
     for name, s in rows:
         ratio = s["p99"] / base["p99"] if base["p99"] else float("inf")
         print(
             f"{name:24s} {s['p50']:8.0f} {s['p99']:8.0f} {s['max']:9.0f} "
-            f"{100 * s['miss']:7.2f} {ratio:9.1f}"
+            f"{100 * s['miss']:7.2f} {ratio:9.1f} {s['n']:8d}"
         )
     worst = max(loops.values(), key=lambda s: s["p99"])
     ok = worst["p99"] <= 3 * base["p99"] and max(s["miss"] for s in loops.values()) <= 0.005

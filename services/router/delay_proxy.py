@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
+import os
 import random
 import selectors
 import signal
@@ -26,6 +27,9 @@ import sys
 from collections.abc import Sequence
 
 CHUNK_BYTES = 65536
+#: Above the loops' default 50 (services.shell.config ``rt_priority``): a wire takes no CPU
+#: from the hosts it joins, so its emulation must not queue behind their loops.
+WIRE_PRIORITY = 80
 
 
 class ReleaseSchedule:
@@ -156,6 +160,12 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def _priority(s: str) -> int:
+    if not s.isdigit() or int(s) > 99:
+        raise argparse.ArgumentTypeError(f"{s!r} is not a priority from 0 to 99")
+    return int(s)
+
+
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = _Parser(
         prog="python -m services.router.delay_proxy",
@@ -166,6 +176,14 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--delay-ms", type=_ms, default=2.0, help="mean added delay (default 2)")
     p.add_argument("--jitter-ms", type=_ms, default=0.5, help="± uniform spread (default 0.5)")
     p.add_argument("--seed", type=int, default=0, help="seed of the delays (default 0)")
+    p.add_argument(
+        "--rt-priority",
+        type=_priority,
+        default=WIRE_PRIORITY,
+        metavar="0-99",
+        help=f"SCHED_FIFO priority, above the services' loops, so the hosts' CPU load does "
+        f"not delay the emulated wire; 0 or no permission: normal (default {WIRE_PRIORITY})",
+    )
     a = p.parse_args(argv)
     if a.jitter_ms > a.delay_ms:
         p.error("--jitter-ms must not exceed --delay-ms (a delay is never negative)")
@@ -191,6 +209,11 @@ async def serve(a: argparse.Namespace) -> Proxy:
 
 def main(argv: Sequence[str] | None = None) -> int:
     a = parse_args(argv)
+    if a.rt_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.rt_priority))
+        except PermissionError:
+            print("SCHED_FIFO not permitted, normal priority", flush=True)
     loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
     try:
         proxy = loop.run_until_complete(serve(a))

@@ -84,6 +84,14 @@ def _spin(s: str) -> str:
     return s
 
 
+def _rt_priority(s: str) -> int:
+    """A SCHED_FIFO priority in [0, 99] (0: normal scheduling)."""
+    v = int(s)
+    if not 0 <= v <= 99:
+        raise ValueError("must be an integer from 0 (normal scheduling) to 99")
+    return v
+
+
 def _sets(s: str) -> tuple[str, ...]:
     items = tuple(x.strip() for x in s.split(";") if x.strip())
     for x in items:
@@ -195,7 +203,15 @@ OPTIONS: tuple[Option, ...] = (
         "niceness added at start, 0-19 (auto: 10 for the recorder and the viewer, which no "
         "loop waits for, so the loops get the CPU first; 0 for the others)",
     ),
-    Option("rt_priority", int, 0, "realtime: SCHED_FIFO priority 1-99 (0: normal scheduling)"),
+    # 0: FIFO loops starve the normal-priority recorder and routers on 2 cores (design §9)
+    Option(
+        "rt_priority",
+        _rt_priority,
+        0,
+        "realtime: SCHED_FIFO priority of the loop thread, 1-99, its other threads one below; "
+        "without permission (CAP_SYS_NICE or an rtprio limit) one log line and normal "
+        "scheduling (0: normal scheduling)",
+    ),
     Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
     Option(
         "spin_us",

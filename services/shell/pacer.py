@@ -11,7 +11,9 @@ fallback when the process is not allowed.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import threading
 import time
 
 from services.shell.health import LoopStats
@@ -78,17 +80,41 @@ class ScheduledClock:
         return self.now_s
 
 
+def process_threads() -> list[int]:
+    """The native ids of this process's threads (Linux ``/proc/self/task``)."""
+    return sorted(int(t) for t in os.listdir("/proc/self/task"))
+
+
 def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
-    """SCHED_FIFO at ``priority`` (0: leave the scheduler alone) and CPU affinity."""
+    """CPU affinity for every thread of the process, and SCHED_FIFO (``priority`` 0: leave
+    the scheduler alone): the calling loop thread at ``priority``, every other thread at
+    ``priority - 1`` (docs/design.md §9).
+
+    The others are Zenoh's runtime threads, which deliver and send the loop's messages, and
+    the alarm thread, which shares the loop's GIL. One step below the loop they never preempt
+    it, and normal work (the recorder, tools) never preempts them: on this 2-core VM the 1 kHz
+    loops missed 0.03-0.11 % of their deadlines so, against 0.06-0.51 % with only the loop
+    thread FIFO (bench/realtime_jitter). Threads started later inherit their creator's
+    policy."""
+    me = threading.get_native_id()
+    others = [t for t in process_threads() if t != me]
     if cpus:
         try:
-            os.sched_setaffinity(0, {int(c) for c in cpus.split(",")})
-            log.info("cpu affinity set", cpus=cpus)
+            mask = {int(c) for c in cpus.split(",")}
+            os.sched_setaffinity(me, mask)
+            for tid in others:
+                with contextlib.suppress(ProcessLookupError):  # a thread that has ended
+                    os.sched_setaffinity(tid, mask)
+            log.info("cpu affinity set", cpus=cpus, threads=1 + len(others))
         except (OSError, ValueError) as e:
             log.info("cpu affinity not applied", cpus=cpus, reason=str(e))
     if priority > 0:
+        helper = os.sched_param(max(priority - 1, 1))
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            log.info("SCHED_FIFO priority set", priority=priority)
+            os.sched_setscheduler(me, os.SCHED_FIFO, os.sched_param(priority))
+            for tid in others:
+                with contextlib.suppress(ProcessLookupError):  # a thread that has ended
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, helper)
+            log.info("SCHED_FIFO priority set", priority=priority, threads=1 + len(others))
         except (OSError, PermissionError) as e:
             log.info("SCHED_FIFO not permitted, normal priority", reason=str(e))

@@ -264,3 +264,11 @@ def test_add_arguments_subset() -> None:
     flags = {a.dest for a in p._actions}
     assert {"config", "hand_id", "connect"} <= flags
     assert "clock" not in flags
+
+
+def test_rt_priority_is_a_fifo_priority_or_0() -> None:
+    assert c.resolve("foc", env={"QDD_RT_PRIORITY": "50"}, finger=0).rt_priority == 50
+    assert c.resolve("foc", env={}, finger=0).rt_priority == 0  # opt-in (docs/design.md §9)
+    for bad in ("100", "-1", "high"):
+        msg = _error("foc", env={"QDD_RT_PRIORITY": bad}, finger=0)
+        assert "rt_priority" in msg or "RT_PRIORITY" in msg, msg

@@ -318,6 +318,7 @@ def test_release_schedule_is_fifo_bounded_and_seeded():
         ["--listen", "nowhere", "--to", "127.0.0.1:1"],
         ["--to", "127.0.0.1:1"],
         ["--listen", "127.0.0.1:1", "--to", "127.0.0.1:2", "--jitter-ms", "3"],
+        ["--listen", "127.0.0.1:1", "--to", "127.0.0.1:2", "--rt-priority", "100"],
     ],
 )
 def test_delay_proxy_bad_arguments_are_one_error_line(args):
