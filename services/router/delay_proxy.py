@@ -27,8 +27,8 @@ import sys
 from collections.abc import Sequence
 
 CHUNK_BYTES = 65536
-#: Above the loops' default 50 (services.shell.config ``rt_priority``): a wire takes no CPU
-#: from the hosts it joins, so its emulation must not queue behind their loops.
+#: Above the services' loops when they run FIFO (``rt_priority``, 50 in the docs and benches):
+#: a wire takes no CPU from the hosts it joins, so its emulation must not queue behind them.
 WIRE_PRIORITY = 80
 
 

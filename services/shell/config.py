@@ -86,10 +86,9 @@ def _spin(s: str) -> str:
 
 def _rt_priority(s: str) -> int:
     """A SCHED_FIFO priority in [0, 99] (0: normal scheduling)."""
-    v = int(s)
-    if not 0 <= v <= 99:
-        raise ValueError("must be an integer from 0 (normal scheduling) to 99")
-    return v
+    if not s.strip().isdigit() or int(s) > 99:
+        raise ValueError(f"{s!r} must be an integer from 0 (normal scheduling) to 99")
+    return int(s)
 
 
 def _sets(s: str) -> tuple[str, ...]:
