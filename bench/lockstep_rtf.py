@@ -12,6 +12,10 @@ Prints medians and the ratios: tick period / round trip (the best RTF a stack th
 physics<->foc round trip per tick could reach) and the achieved RTF against it.
 
     ./dev bench lockstep_rtf [--repeat 3] [--duration 5] [--mode auto|client|peer]
+                             [--rt-priority 50]
+
+``--rt-priority N`` runs this tree's loop services under SCHED_FIFO (QDD_RT_PRIORITY=N) and,
+interleaved, the same tree under normal scheduling as "normal sched", the ratios' baseline.
 """
 
 from __future__ import annotations
@@ -196,6 +200,8 @@ def checked(a: argparse.Namespace) -> argparse.Namespace:
     """``a`` if its lockstep run is longer than the 0.2 s run netted out of it."""
     if a.duration <= 0.2:
         raise SystemExit("error: --duration must be more than 0.2 s")
+    if not 0 <= a.rt_priority <= 99:
+        raise SystemExit("error: --rt-priority must be from 0 (off) to 99")
     return a
 
 
@@ -261,6 +267,14 @@ def main() -> None:
         default="auto",
         help="Zenoh session mode of the stack (auto: peers in the open profile)",
     )
+    ap.add_argument(
+        "--rt-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="SCHED_FIFO priority of this tree's loop services (QDD_RT_PRIORITY), beside the "
+        "same tree at normal scheduling (0: off)",
+    )
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
@@ -279,6 +293,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         trees = {"this tree": (REPO, "qddhand")}
+        if a.rt_priority:
+            trees["normal sched"] = (REPO, "qddhand")
         if a.baseline != "none":
             trees[a.baseline] = baseline_tree(a.baseline, tmp)
         runs: dict[str, list[dict[str, float]]] = {name: [] for name in trees}
@@ -291,7 +307,11 @@ def main() -> None:
                         flush=True,
                     )
                     tag = f"{i}_{name.replace(' ', '')}"
-                    runs[name].append(per_sim_s(tree, a.duration, tmp, tag, cli=cli, mode=a.mode))
+                    prio = a.rt_priority if name == "this tree" else 0
+                    env = {"QDD_RT_PRIORITY": str(prio)}
+                    runs[name].append(
+                        per_sim_s(tree, a.duration, tmp, tag, cli=cli, mode=a.mode, env_extra=env)
+                    )
         finally:
             if a.baseline != "none":
                 remove_tree(trees[a.baseline][0])

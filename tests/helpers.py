@@ -417,3 +417,14 @@ def node_tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received
         received_s=received,
         **kw,
     )
+
+
+def fifo_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO (it is put back to normal scheduling)."""
+    try:
+        param = os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, param)
+    return True

@@ -207,11 +207,11 @@ OPTIONS: tuple[Option, ...] = (
         "rt_priority",
         _rt_priority,
         0,
-        "realtime: SCHED_FIFO priority of the loop thread, 1-99, its other threads one below; "
-        "without permission (CAP_SYS_NICE or an rtprio limit) one log line and normal "
-        "scheduling (0: normal scheduling)",
+        "SCHED_FIFO priority of a loop service's loop thread, 1-99, its other threads one "
+        "below (realtime and lockstep); without permission (CAP_SYS_NICE or an rtprio "
+        "limit) one log line and normal scheduling (0: normal scheduling)",
     ),
-    Option("cpus", str, "", "realtime: CPU affinity, comma-separated CPU numbers"),
+    Option("cpus", str, "", "a loop service's CPU affinity, comma-separated CPU numbers"),
     Option(
         "spin_us",
         _spin,

@@ -86,6 +86,7 @@ class Driver:
     # -- lockstep -----------------------------------------------------------------------
     def _lockstep(self) -> dict[str, str]:
         node, cfg = self.node, self.bus.cfg
+        apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)  # a wake-up waits for no one
         first = cfg.startup_timeout_s + cfg.timeout_s  # physics' start barrier comes first
         collectors = {
             i.name: TickCollector(

@@ -6,13 +6,13 @@ It runs in a child process, so this test process keeps its normal scheduling."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
 
 import pytest
+from helpers import fifo_permitted
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -41,16 +41,6 @@ CHILD = textwrap.dedent(
     print(json.dumps(out))
     """
 )
-
-
-def fifo_permitted() -> bool:
-    try:
-        param = os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except PermissionError:
-        return False
-    os.sched_setscheduler(0, os.SCHED_OTHER, param)
-    return True
 
 
 @pytest.mark.skipif(not fifo_permitted(), reason="needs CAP_SYS_NICE for SCHED_FIFO")

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import pytest
-from helpers import run_scenario
+from helpers import fifo_permitted, run_scenario
 
 from proto import keys
 from recorder.reader import open_recording
@@ -58,6 +59,21 @@ def test_same_scenario_twice_gives_identical_streams(hand_id, tmp_path):
     pb = sorted((k, t, p) for k, t, _, p in rb.messages(streams))
     assert len(pa) == 2 * 1000 + 2 * 200
     assert pa == pb
+    assert digest(a.record_path) == digest(b.record_path)
+
+
+@pytest.mark.serial  # FIFO loops take both cores while they run: nothing beside them
+@pytest.mark.skipif(not fifo_permitted(), reason="needs CAP_SYS_NICE for SCHED_FIFO")
+def test_lockstep_under_sched_fifo_gives_the_same_recording(hand_id, tmp_path, monkeypatch):
+    """QDD_RT_PRIORITY in lockstep: the loops run SCHED_FIFO (their logs say so), the
+    recorder catches up at normal priority, and the recording is the normal run's."""
+    a = run_scenario("press", hand_id, tmp_path, "duration_s=1.0", tag="normal")
+    monkeypatch.setenv("QDD_RT_PRIORITY", "50")
+    b = run_scenario("press", hand_id, tmp_path, "duration_s=1.0", tag="fifo")
+    assert (a.code, a.verdict) == (b.code, b.verdict)  # (1 s is short of a press: a fail)
+    for name in ("physics", "foc0", "foc1", "coordinator"):
+        log = (Path(b.log_dir) / f"{name}.log").read_text()
+        assert 'msg="SCHED_FIFO priority set" priority=50' in log, name
     assert digest(a.record_path) == digest(b.record_path)
 
 
