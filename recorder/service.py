@@ -144,25 +144,10 @@ def _record(
     if none arrived)."""
     stats = LoopStats()
     recorded = [0]
-    health = HealthReporter(bus, stats, extra_counts=lambda: {"recorded": recorded[0]})
-    bus.watch(services)
-    bus.declare_token()
-    verdict_key = keys.verdict(cfg.hand_id)
     verdict: m.Verdict | None = None
-    try_recv = sub.try_recv
-    seen: set[str] = set()
-    gone_since: float | None = None
-    next_flush = time.monotonic() + FLUSH_S
 
-    def handle(s: zenoh.Sample) -> None:
+    def keep(key: str, payload: bytes, pub_ns: int | None) -> None:
         nonlocal verdict
-        att = s.attachment
-        if att is not None and att.to_bytes() == WAKE:
-            return
-        key = str(s.key_expr)
-        payload = s.payload.to_bytes()
-        ts = s.timestamp
-        pub_ns = ts.get_time_as_ntp64().as_nanos() if ts is not None else None
         why = w.record(key, payload, time.time_ns(), pub_ns)
         if why:
             bus.reject(key, RecordingError(why))
@@ -173,6 +158,31 @@ def _record(
                 verdict = m.Verdict.decode(payload)
             except ProtoError as e:
                 bus.reject(key, e)
+
+    verdict_key = keys.verdict(cfg.hand_id)
+    # its own health straight to the file: delivered through its own full queue, the put
+    # would block the thread that drains it (and so the recorder, for good)
+    health = HealthReporter(
+        bus,
+        stats,
+        extra_counts=lambda: {"recorded": recorded[0]},
+        own=lambda k, p: keep(k, p, None),
+    )
+    bus.watch(services)
+    bus.declare_token()
+    try_recv = sub.try_recv
+    seen: set[str] = set()
+    gone_since: float | None = None
+    next_flush = time.monotonic() + FLUSH_S
+
+    def handle(s: zenoh.Sample) -> None:
+        att = s.attachment
+        if att is not None and att.to_bytes() == WAKE:
+            return
+        ts = s.timestamp
+        keep(
+            str(s.key_expr), s.payload.to_bytes(), ts.get_time_as_ntp64().as_nanos() if ts else None
+        )
 
     while True:
         n = 0

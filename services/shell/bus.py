@@ -97,8 +97,12 @@ class Publisher:
 
     __slots__ = ("_put", "busy_s", "count", "key", "zpub")
 
-    def __init__(self, session: zenoh.Session, key: str) -> None:
-        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+    def __init__(self, session: zenoh.Session, key: str, remote_only: bool = False) -> None:
+        pub = session.declare_publisher(
+            key,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            allowed_destination=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY,
+        )
         self.zpub = pub
         self._put = pub.put
         self.key = key
@@ -232,8 +236,10 @@ class Bus:
         self._alarm.start()
 
     # -- declarations -------------------------------------------------------------------
-    def publisher(self, key: str) -> Publisher:
-        p = Publisher(self.session, key)
+    def publisher(self, key: str, remote_only: bool = False) -> Publisher:
+        """``remote_only``: never delivered to this session's own subscribers (a put into
+        its own full queue would block the one thread that drains it)."""
+        p = Publisher(self.session, key, remote_only)
         self.publishers.append(p)
         return p
 

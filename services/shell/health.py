@@ -118,14 +118,20 @@ class HealthReporter:
         stats: LoopStats,
         extra_counts: Callable[[], Mapping[str, int]] | None = None,
         inputs: InputStats | None = None,
+        own: Callable[[str, bytes], None] | None = None,
     ) -> None:
         """``extra_counts`` adds service-specific totals to ``sent`` (e.g. ``recorded``);
-        ``inputs`` gives the input ages and stale refusals (zeros without)."""
+        ``inputs`` gives the input ages and stale refusals (zeros without). ``own`` (the
+        recorder, subscribed to its own health): each health message goes to it, key and
+        payload, instead of to this session's own subscribers."""
         self.bus = bus
         self.extra_counts = extra_counts
+        self.own = own
         self.stats = stats
         self.inputs = inputs or InputStats(window=1)
-        self.pub = bus.publisher(keys.health(bus.cfg.hand_id, bus.name))
+        self.pub = bus.publisher(
+            keys.health(bus.cfg.hand_id, bus.name), remote_only=own is not None
+        )
         self.realtime = bus.cfg.clock == "realtime"
         self.period_s = 1.0 / bus.cfg.health_hz
         self.next_s = 0.0
@@ -153,26 +159,27 @@ class HealthReporter:
         sent = {p.key[prefix:]: p.count for p in self.bus.publishers if p is not self.pub}
         if self.extra_counts is not None:
             sent.update(self.extra_counts())
-        self.pub.put(
-            m.Health(
-                tick=tick,
-                t_ns=self.bus.stamps.now_ns() if self.realtime else t_ns,
-                service=self.bus.name,
-                state=state,
-                loop_hz=rate,
-                period_p50_us=p50,
-                period_p99_us=p99,
-                period_max_us=pmax,
-                deadline_misses=self.stats.misses,
-                rejected=self.bus.rejected,
-                queue_drops=self.queue_drops,
-                input_age_p50_us=a50,
-                input_age_p99_us=a99,
-                input_age_max_us=amax,
-                rejected_stale=self.inputs.refused,
-                sent=sent,
-                wall_ns=time.time_ns(),
-                cpu_s=cpu_s,
-                cpu_pct=cpu_pct,
-            )
-        )
+        payload = m.Health(
+            tick=tick,
+            t_ns=self.bus.stamps.now_ns() if self.realtime else t_ns,
+            service=self.bus.name,
+            state=state,
+            loop_hz=rate,
+            period_p50_us=p50,
+            period_p99_us=p99,
+            period_max_us=pmax,
+            deadline_misses=self.stats.misses,
+            rejected=self.bus.rejected,
+            queue_drops=self.queue_drops,
+            input_age_p50_us=a50,
+            input_age_p99_us=a99,
+            input_age_max_us=amax,
+            rejected_stale=self.inputs.refused,
+            sent=sent,
+            wall_ns=time.time_ns(),
+            cpu_s=cpu_s,
+            cpu_pct=cpu_pct,
+        ).encode()
+        self.pub.put_raw(payload)
+        if self.own is not None:
+            self.own(self.pub.key, payload)
