@@ -181,7 +181,9 @@ def _record(
             return
         ts = s.timestamp
         keep(
-            str(s.key_expr), s.payload.to_bytes(), ts.get_time_as_ntp64().as_nanos() if ts else None
+            str(s.key_expr),
+            s.payload.to_bytes(),
+            ts.get_time_as_ntp64().as_nanos() if ts is not None else None,
         )
 
     while True:

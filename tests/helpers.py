@@ -393,7 +393,7 @@ class RecordingBus:
         self.rejected = 0
         self.reasons: list[str] = []
 
-    def publisher(self, key: str) -> RecordedPublisher:
+    def publisher(self, key: str, remote_only: bool = False) -> RecordedPublisher:
         return self.pubs.setdefault(key, RecordedPublisher(key))
 
     def queryable(self, key: str):

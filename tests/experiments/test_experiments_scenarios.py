@@ -188,9 +188,10 @@ class _FakeBus:
         self.queryables.append(key)
         return _FakeInbox(key)
 
-    def publisher(self, key):
+    def publisher(self, key, remote_only=False):
         self.pub_keys.append(key)
-        return type("P", (), {"put": lambda self, m: None, "busy_s": 0.0})()
+        nothing = lambda self, m: None  # noqa: E731
+        return type("P", (), {"put": nothing, "put_raw": nothing, "busy_s": 0.0})()
 
     def __getattr__(self, name):  # declare_token, watch, ... : no-ops
         return lambda *a, **k: None
