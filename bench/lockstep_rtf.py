@@ -35,6 +35,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from qddhand.launcher import free_port  # noqa: E402
+from services.shell.config import fifo_priority_arg  # noqa: E402
 
 
 def pingpong_role(port: int, role: str, n: int) -> None:
@@ -200,8 +201,6 @@ def checked(a: argparse.Namespace) -> argparse.Namespace:
     """``a`` if its lockstep run is longer than the 0.2 s run netted out of it."""
     if a.duration <= 0.2:
         raise SystemExit("error: --duration must be more than 0.2 s")
-    if not 0 <= a.rt_priority <= 99:
-        raise SystemExit("error: --rt-priority must be from 0 (off) to 99")
     return a
 
 
@@ -269,7 +268,7 @@ def main() -> None:
     )
     ap.add_argument(
         "--rt-priority",
-        type=int,
+        type=fifo_priority_arg,
         default=0,
         metavar="N",
         help="SCHED_FIFO priority of this tree's loop services (QDD_RT_PRIORITY), beside the "

@@ -36,6 +36,7 @@ sys.path.insert(0, str(REPO))
 from proto import keys  # noqa: E402
 from qddhand.launcher import RunOptions, run  # noqa: E402
 from recorder.reader import open_recording  # noqa: E402
+from services.shell.config import fifo_priority_arg  # noqa: E402
 from services.shell.health import LoopStats  # noqa: E402
 from services.shell.log import service_log  # noqa: E402
 from services.shell.pacer import Pacer, apply_realtime_policy, spin_s  # noqa: E402
@@ -111,7 +112,9 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--duration", type=float, default=30.0, help="seconds per measurement")
-    ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: off)")
+    ap.add_argument(
+        "--rt-priority", type=fifo_priority_arg, default=0, help="SCHED_FIFO priority (0: off)"
+    )
     ap.add_argument("--spin-us", default="auto", help="pacer busy-wait, µs (default auto)")
     a = ap.parse_args()
     os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)

@@ -18,13 +18,16 @@ from __future__ import annotations
 import argparse
 import asyncio
 import collections
-import os
 import random
 import selectors
 import signal
 import statistics
 import sys
 from collections.abc import Sequence
+
+from services.shell.config import fifo_priority_arg
+from services.shell.log import service_log
+from services.shell.pacer import apply_realtime_policy
 
 CHUNK_BYTES = 65536
 #: Above the services' loops when they run FIFO (``rt_priority``, 50 in the docs and benches):
@@ -160,12 +163,6 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _priority(s: str) -> int:
-    if not s.isdigit() or int(s) > 99:
-        raise argparse.ArgumentTypeError(f"{s!r} is not a priority from 0 to 99")
-    return int(s)
-
-
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = _Parser(
         prog="python -m services.router.delay_proxy",
@@ -178,7 +175,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seed of the delays (default 0)")
     p.add_argument(
         "--rt-priority",
-        type=_priority,
+        type=fifo_priority_arg,
         default=WIRE_PRIORITY,
         metavar="0-99",
         help=f"SCHED_FIFO priority, above the services' loops, so the hosts' CPU load does "
@@ -209,11 +206,7 @@ async def serve(a: argparse.Namespace) -> Proxy:
 
 def main(argv: Sequence[str] | None = None) -> int:
     a = parse_args(argv)
-    if a.rt_priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(a.rt_priority))
-        except PermissionError:
-            print("SCHED_FIFO not permitted, normal priority", flush=True)
+    apply_realtime_policy(service_log("delay-proxy", "info"), a.rt_priority, "")  # one thread
     loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
     try:
         proxy = loop.run_until_complete(serve(a))

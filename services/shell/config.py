@@ -84,11 +84,19 @@ def _spin(s: str) -> str:
     return s
 
 
-def _rt_priority(s: str) -> int:
+def fifo_priority(s: str) -> int:
     """A SCHED_FIFO priority in [0, 99] (0: normal scheduling)."""
     if not s.strip().isdigit() or int(s) > 99:
         raise ValueError(f"{s!r} must be an integer from 0 (normal scheduling) to 99")
     return int(s)
+
+
+def fifo_priority_arg(s: str) -> int:
+    """:func:`fifo_priority` as an argparse ``type`` (its message as the error)."""
+    try:
+        return fifo_priority(s)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _sets(s: str) -> tuple[str, ...]:
@@ -205,7 +213,7 @@ OPTIONS: tuple[Option, ...] = (
     # 0: FIFO loops starve the normal-priority recorder and routers on 2 cores (design §9)
     Option(
         "rt_priority",
-        _rt_priority,
+        fifo_priority,
         0,
         "SCHED_FIFO priority of a loop service's loop thread, 1-99, its other threads one "
         "below (realtime and lockstep); without permission (CAP_SYS_NICE or an rtprio "

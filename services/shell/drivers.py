@@ -58,6 +58,8 @@ class Driver:
 
     def run(self) -> dict[str, str]:
         """Drive the node to the end of the session; the loop's timing figures."""
+        cfg = self.bus.cfg  # realtime: deadlines; lockstep: a woken loop waits for no one
+        apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)
         summary = self._realtime() if self.realtime else self._lockstep()
         self.log.info("loop done", **summary)
         t_ns, now_s = self._end
@@ -86,7 +88,6 @@ class Driver:
     # -- lockstep -----------------------------------------------------------------------
     def _lockstep(self) -> dict[str, str]:
         node, cfg = self.node, self.bus.cfg
-        apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)  # a wake-up waits for no one
         first = cfg.startup_timeout_s + cfg.timeout_s  # physics' start barrier comes first
         collectors = {
             i.name: TickCollector(
@@ -173,7 +174,6 @@ class Driver:
         node, bus, cfg = self.node, self.bus, self.bus.cfg
         pacer = Pacer(self.period_s, self.stats, spin_s(cfg.spin_us))
         clock = ScheduledClock(max(MAX_GAP_PERIODS * self.period_s, 0.005))
-        apply_realtime_policy(self.log, cfg.rt_priority, cfg.cpus)
         now_ns = bus.stamps.now_ns()
         node.start(self._tick(0, now_ns, {}, t_next_ns=now_ns, now_s=0.0))
         used = self.inputs.used
