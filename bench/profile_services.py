@@ -46,6 +46,9 @@ GROUPS = (
 
 
 RATE_HZ = 200  # py-spy samples per second
+#: Simulated seconds the run lasts per wall second sampled: a fast lockstep (RTF 2.7 under
+#: SCHED_FIFO) must not end inside the window; the run is stopped once sampling is done.
+SIM_S_PER_WALL_S = 4
 
 #: Zenoh's runtime thread pools (thread names ``rx-0``, ``tx-0``, ...); the rest is Python.
 ZENOH_POOLS = ("rx", "tx", "net", "acc", "app")
@@ -142,7 +145,7 @@ def main() -> None:
         run = subprocess.Popen(
             [
                 *(sys.executable, "-m", "qddhand", "run", "press", "--clock", a.clock),
-                *("--set", f"duration_s={a.seconds + 8:g}", "--record-path", str(tmp / "p.mcap")),
+                *("--set", f"duration_s={SIM_S_PER_WALL_S * (a.seconds + 8):g}", "--record-path", str(tmp / "p.mcap")),
                 *("--log-dir", str(tmp / "logs")),
             ],
             cwd=REPO,
@@ -172,10 +175,8 @@ def main() -> None:
                 s.wait(timeout=a.seconds + 30)
             wall = time.monotonic() - t0
             after = {n: thread_cpu(p) for n, p in procs.items()}
-        except BaseException:
-            run.terminate()  # the launcher stops its stack on SIGTERM
-            raise
         finally:
+            run.terminate()  # the launcher stops its stack on SIGTERM
             run.wait(timeout=120)
         print(f"{a.clock} press, {a.seconds:g} s sampled; CPU in core-s per wall s\n")
         print(f"{'service':12} {'python':>7} {'zenoh':>7} {'total':>7}")

@@ -13,12 +13,17 @@ Prints medians, the ratio of each figure to the two-finger one-hand stack measur
 same run, and the issue's targets (three fingers: RTF >= 1.5 and misses <= 1%; two hands:
 RTF >= 1.0 each).
 
-    ./dev bench scale_cost [--repeat 3] [--duration 5] [--rt-duration 10]
+    ./dev bench scale_cost [--repeat 3] [--duration 5] [--rt-duration 10] [--rt-priority N]
+
+``--rt-priority N`` runs every configuration's loop services under SCHED_FIFO at N, their
+other threads at N - 1 (QDD_RT_PRIORITY, docs/design.md §9; 0, the default: normal
+scheduling).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -30,6 +35,8 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
+
+from services.shell.config import fifo_priority_arg  # noqa: E402
 
 # name: (scenario, hands)
 CONFIGS = {
@@ -64,7 +71,15 @@ def main() -> None:
     ap.add_argument(
         "--only", default=",".join(CONFIGS), help="configurations, comma-separated (default all)"
     )
+    ap.add_argument(
+        "--rt-priority",
+        type=fifo_priority_arg,
+        default=0,
+        metavar="N",
+        help="SCHED_FIFO priority of every configuration's loop services (0: off, the default)",
+    )
     a = checked(ap.parse_args())
+    os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)  # both clocks' stacks inherit it
     names = [n.strip() for n in a.only.split(",") if n.strip()]
     unknown = [n for n in names if n not in CONFIGS]
     if unknown or not names:

@@ -171,7 +171,6 @@ def _record(
     bus.watch(services)
     bus.declare_token()
     try_recv = sub.try_recv
-    seen: set[str] = set()
     gone_since: float | None = None
     next_flush = time.monotonic() + FLUSH_S
 
@@ -200,9 +199,10 @@ def _record(
         if bus.stop.is_set():
             log.info("stopping", reason=bus.stop_reason or "stop requested")
             break
-        alive = bus.alive & services
-        seen |= alive
-        if seen and not alive:
+        # seen by the liveliness callback, not here: a short run (a starved recorder) can
+        # come and go between two looks at ``alive``
+        seen = bus.seen & services
+        if seen and not bus.alive & services:
             gone_since = now if gone_since is None else gone_since
             if verdict is not None or now - gone_since > GRACE_S:
                 log.info("session over", participants=",".join(sorted(seen)))

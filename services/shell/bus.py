@@ -221,7 +221,7 @@ class Bus:
         self.watched: set[str] = set()
         self.lost: set[str] = set()
         self._lost_at: dict[str, float] = {}  # monotonic s of each loss in ``lost``
-        self._seen: set[str] = set()
+        self.seen: set[str] = set()  # every service ever seen alive (the callback adds)
         self._closed = False
         self._parent = int(os.environ.get("QDD_PARENT_PID") or 0)
         self._wake_r, self._wake_w = os.pipe()
@@ -280,7 +280,7 @@ class Bus:
         name = str(sample.key_expr).rsplit("/", 1)[-1]
         if sample.kind == zenoh.SampleKind.PUT:
             self.alive.add(name)
-            self._seen.add(name)  # (ended_by: it may be gone before the first call)
+            self.seen.add(name)  # it may be gone before anyone looks at ``alive``
             self.lost.discard(name)  # back (e.g. restarted by compose)
             self._lost_at.pop(name, None)
         else:
@@ -317,8 +317,8 @@ class Bus:
         """Realtime loops: whether ``name`` (watched) was alive and has now gone."""
         self.watch([name])
         if name in self.alive:
-            self._seen.add(name)
-        return name in self._seen and name in self.lost
+            self.seen.add(name)
+        return name in self.seen and name in self.lost
 
     def check_stop(self, sources: Iterable[str] | None = None) -> None:
         """Raise Stopping on a stop request, ParticipantLost if one of ``sources`` is
