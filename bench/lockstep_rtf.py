@@ -24,6 +24,7 @@ import argparse
 import os
 import re
 import statistics
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -172,7 +173,9 @@ def stack_run(
     _, status, usage = os.wait4(proc.pid, 0)
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode not in (0, 1) or (proc.returncode and duration_s > 1):  # 1: failed verdict
-        raise SystemExit(f"stack run of {tree} failed (exit {proc.returncode}); logs in {log_dir}")
+        kept = Path(tempfile.mkdtemp(prefix=f"qddhand-bench-{tag}-"))
+        shutil.copytree(log_dir, kept, dirs_exist_ok=True)  # tmp goes when the bench ends
+        raise SystemExit(f"stack run of {tree} failed (exit {proc.returncode}); logs in {kept}")
     dones = [physics_done(p) for p in sorted(log_dir.glob("physics*.log"))]
     out = dict(dones[0])
     out["rtf_min"] = min(d["real_time_factor"] for d in dones)
