@@ -145,7 +145,8 @@ def main() -> None:
         run = subprocess.Popen(
             [
                 *(sys.executable, "-m", "qddhand", "run", "press", "--clock", a.clock),
-                *("--set", f"duration_s={SIM_S_PER_WALL_S * (a.seconds + 8):g}", "--record-path", str(tmp / "p.mcap")),
+                *("--set", f"duration_s={SIM_S_PER_WALL_S * (a.seconds + 8):g}"),
+                *("--record-path", str(tmp / "p.mcap")),
                 *("--log-dir", str(tmp / "logs")),
             ],
             cwd=REPO,

@@ -140,9 +140,12 @@ def main() -> None:
             f"{name:24s} {s['p50']:8.0f} {s['p99']:8.0f} {s['max']:9.0f} "
             f"{100 * s['miss']:7.2f} {ratio:9.1f} {s['n']:8d}"
         )
-    worst = max(loops.values(), key=lambda s: s["p99"])
-    ok = worst["p99"] <= 3 * base["p99"] and max(s["miss"] for s in loops.values()) <= 0.005
-    print(f"target p99 jitter <= 3x bare and misses <= 0.5%: {'met' if ok else 'NOT met'}")
+    fast = [s for n, s in loops.items() if "1 kHz" in n]  # the target's loops (issue #13)
+    ok = max(s["p99"] for s in fast) <= 3 * base["p99"] and max(s["miss"] for s in fast) <= 0.005
+    print(
+        "target, every 1 kHz loop: p99 jitter <= 3x bare and misses <= 0.5%: "
+        + ("met" if ok else "NOT met")
+    )
 
 
 if __name__ == "__main__":
