@@ -271,7 +271,12 @@ class Bus:
     def watch(self, names: Iterable[str]) -> None:
         """Track the liveliness of these services (see :meth:`inbox` and :meth:`wait_alive`)."""
         self.watched |= set(names)
-        if self.watched and not hasattr(self, "_live_sub"):
+        if self.watched:
+            self._liveliness()
+
+    def _liveliness(self) -> None:
+        """The liveliness subscription (``alive``, ``seen``), once."""
+        if not hasattr(self, "_live_sub"):
             self._live_sub = self.session.liveliness().declare_subscriber(
                 keys.alive_all(self.cfg.hand_id), self._on_liveliness, history=True
             )
@@ -296,12 +301,20 @@ class Bus:
         return sorted(n for n in self.lost & set(names) if self._lost_at.get(n, 0.0) <= before)
 
     def wait_alive(
-        self, names: Iterable[str], timeout_s: float, publishers: Iterable[Publisher] = ()
+        self,
+        names: Iterable[str],
+        timeout_s: float,
+        publishers: Iterable[Publisher] = (),
+        watch: bool = True,
     ) -> None:
-        """Start barrier: every named service alive and every given publisher matched."""
+        """Start barrier: every named service alive and every given publisher matched.
+        ``watch`` False: their loss later is no error (see :meth:`watch`)."""
         names = set(names)
         pubs = list(publishers)
-        self.watch(names)
+        if watch:
+            self.watch(names)
+        else:
+            self._liveliness()
         deadline = time.monotonic() + timeout_s
         while not names <= self.alive or not all(p.zpub.matching_status for p in pubs):
             self.check_stop()

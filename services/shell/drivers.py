@@ -100,6 +100,8 @@ class Driver:
             )
             for i in node.inputs
         }
+        if cfg.record:  # its first tick's messages reach the recording (the digest's terms)
+            self.bus.wait_alive(["recorder"], cfg.startup_timeout_s, watch=False)
         node.start(self._tick(0, 0, {}))
         wait_s = step_s = 0.0
         publish0 = self._publish_s()
