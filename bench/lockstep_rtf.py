@@ -167,15 +167,21 @@ def stack_run(
     argv = [sys.executable, "-m", cli, "run", scenario, "--hand-id", ids]
     argv += ["--set", f"duration_s={duration_s:g}", "--record-path", str(rec)]
     argv += ["--log-dir", str(log_dir), *extra]
-    proc = subprocess.Popen(
-        argv, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
-    )
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode not in (0, 1) or (proc.returncode and duration_s > 1):  # 1: failed verdict
+    # an older tree gets a second try: 9f60379 can lose a run to an end-of-run race fixed since
+    for tries_left in reversed(range(1 if tree == REPO else 2)):
+        shutil.rmtree(log_dir, ignore_errors=True)
+        proc = subprocess.Popen(
+            argv, cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        _, status, usage = os.wait4(proc.pid, 0)
+        code = proc.returncode = os.waitstatus_to_exitcode(status)
+        if code in (0, 1) and not (code and duration_s > 1):  # 1: a failed verdict
+            break
         kept = Path(tempfile.mkdtemp(prefix=f"qddhand-bench-{tag}-"))
         shutil.copytree(log_dir, kept, dirs_exist_ok=True)  # tmp goes when the bench ends
-        raise SystemExit(f"stack run of {tree} failed (exit {proc.returncode}); logs in {kept}")
+        if not tries_left:
+            raise SystemExit(f"stack run of {tree} failed (exit {code}); logs in {kept}")
+        print(f"  stack run of {tree} failed (exit {code}; logs in {kept}); again", flush=True)
     dones = [physics_done(p) for p in sorted(log_dir.glob("physics*.log"))]
     out = dict(dones[0])
     out["rtf_min"] = min(d["real_time_factor"] for d in dones)
