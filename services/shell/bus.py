@@ -329,8 +329,6 @@ class Bus:
     def ended_by(self, name: str) -> bool:
         """Realtime loops: whether ``name`` (watched) was alive and has now gone."""
         self.watch([name])
-        if name in self.alive:
-            self.seen.add(name)
         return name in self.seen and name in self.lost
 
     def check_stop(self, sources: Iterable[str] | None = None) -> None:

@@ -6,10 +6,9 @@ left it waiting for good)."""
 from __future__ import annotations
 
 import threading
-import time
 
 import zenoh
-from helpers import standalone_router
+from helpers import client, standalone_router, wait_for
 
 from proto import keys
 from proto import messages as m
@@ -18,13 +17,6 @@ from recorder.writer import SessionWriter
 from services.shell.bus import Bus
 from services.shell.config import resolve
 from services.shell.log import service_log
-
-
-def _until(cond, what: str, timeout_s: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.01)
 
 
 def test_services_gone_before_the_first_look_end_the_recording(hand_id, tmp_path):
@@ -37,14 +29,11 @@ def test_services_gone_before_the_first_look_end_the_recording(hand_id, tmp_path
                 keys.everything(hand_id), zenoh.handlers.FifoChannel(QUEUE)
             )
             bus.watch(services)
-            zc = zenoh.Config()
-            zc.insert_json5("mode", '"client"')
-            zc.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-            with zenoh.open(zc) as stack:
+            with client(port) as stack:
                 tokens = [
                     stack.liveliness().declare_token(keys.alive(hand_id, s)) for s in services
                 ]
-                _until(lambda: services <= bus.seen, "the tokens at the recorder")
+                wait_for(lambda: services <= bus.seen, 10, "the tokens at the recorder")
                 verdict = m.Verdict(
                     tick=200,
                     t_ns=200_000_000,
@@ -56,7 +45,7 @@ def test_services_gone_before_the_first_look_end_the_recording(hand_id, tmp_path
                 stack.put(keys.verdict(hand_id), verdict.encode())
                 for t in tokens:
                     t.undeclare()
-                _until(lambda: not bus.alive & services, "the tokens gone")
+                wait_for(lambda: not bus.alive & services, 10, "the tokens gone")
             # the whole run is over before the recorder's loop first looks
             result: list = []
             with SessionWriter(tmp_path / "short.mcap", {"session": {}}) as w:

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import threading
 
-import zenoh
-from helpers import standalone_router
+from helpers import client, standalone_router
 
 from proto import keys
 from services.shell.bus import Bus
@@ -50,10 +49,7 @@ def test_a_lockstep_loop_starts_once_the_recorder_is_up_and_may_lose_it(hand_id,
             driver = Driver(bus, log, _Silent(seen, up), 0.001, 50)
             done = threading.Event()
             threading.Thread(target=lambda: (driver.run(), done.set()), daemon=True).start()
-            zc = zenoh.Config()
-            zc.insert_json5("mode", '"client"')
-            zc.insert_json5("connect/endpoints", f'["tcp/127.0.0.1:{port}"]')
-            with zenoh.open(zc) as recorder:
+            with client(port) as recorder:
                 up.set()
                 token = recorder.liveliness().declare_token(keys.alive(hand_id, "recorder"))
                 assert done.wait(15), "the loop did not run once the recorder was up"
