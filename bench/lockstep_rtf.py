@@ -15,7 +15,8 @@ physics<->foc round trip per tick could reach) and the achieved RTF against it.
                              [--rt-priority 50]
 
 ``--rt-priority N`` runs this tree's loop services under SCHED_FIFO (QDD_RT_PRIORITY=N) and,
-interleaved, the same tree under normal scheduling as "normal sched", the ratios' baseline.
+interleaved, the same tree under normal scheduling as "normal sched". Ratios are printed for
+each against the baseline revision, and for this tree against "normal sched".
 """
 
 from __future__ import annotations
@@ -326,12 +327,23 @@ def main() -> None:
     report(runs, rtt, p90)
 
 
+def ratio_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
+    """(measured, reference) pairs to print ratios for: this tree, and the same tree at
+    normal scheduling, each against the baseline revision (the issue's ratio), then this
+    tree against normal scheduling (what the realtime policy alone buys)."""
+    rev = [n for n in names if n not in ("this tree", "normal sched")]
+    own = [n for n in ("this tree", "normal sched") if n in names]
+    pairs = [(n, r) for r in rev for n in own]
+    if len(own) == 2:
+        pairs.append(("this tree", "normal sched"))
+    return pairs
+
+
 def report(runs: dict[str, list[dict[str, float]]], rtt: float, p90: float) -> None:
     med = {
         name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()
     }
     cur = med["this tree"]
-    base = next((v for k, v in med.items() if k != "this tree"), None)
     tick_us = 1000.0
     bound = tick_us / rtt
     print()
@@ -357,16 +369,22 @@ def report(runs: dict[str, list[dict[str, float]]], rtt: float, p90: float) -> N
         print(f"  {'total ' + name:<22}{med[name]['cpu_total']:7.2f}   (whole stack, wait4)")
     rtf = cur["real_time_factor"]
     total = cur["cpu_total"]
-    if base:
-        print()
+    print()
+    for name, ref in ratio_pairs(list(med)):
         print(
-            f"vs baseline: CPU per simulated s / {base['cpu_total'] / total:.2f}, "
-            f"real-time factor x {rtf / base['real_time_factor']:.2f}"
+            f"{name} vs {ref}: CPU per simulated s / "
+            f"{med[ref]['cpu_total'] / med[name]['cpu_total']:.2f}, "
+            f"real-time factor x {med[name]['real_time_factor'] / med[ref]['real_time_factor']:.2f}"
         )
     print(
         f"targets: RTF >= 2: {'met' if rtf >= 2 else 'NOT met'}; "
         f"total CPU <= 0.8 core-s per simulated s: {'met' if total <= 0.8 else 'NOT met'}"
     )
+    for ref in (n for n in med if n not in ("this tree", "normal sched")):
+        cut = med[ref]["cpu_total"] / total
+        print(
+            f"target: CPU / 2.5 against {ref}: {'met' if cut >= 2.5 else 'NOT met'} (/ {cut:.2f})"
+        )
 
 
 if __name__ == "__main__":

@@ -15,7 +15,11 @@ stack (``lockstep_rtf``'s recorded press) for the ratio. What the stack costs be
 floor is what any work on the services can still win; the floor itself only falls with
 fewer messages or processes.
 
-    ./dev bench message_floor [--repeat 3] [--duration 5]
+With ``--baseline REV`` the same press of that revision runs too, interleaved, and the
+report says what a cut of 2.5x against it (the headroom issue's title) would leave beyond
+the floor for all the services' own work, beside PyBullet's step alone.
+
+    ./dev bench message_floor [--repeat 3] [--duration 5] [--baseline 9f60379]
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
-from lockstep_rtf import checked, per_sim_s  # noqa: E402
+from lockstep_rtf import baseline_tree, checked, per_sim_s, remove_tree  # noqa: E402
 
 from qddhand.launcher import free_port  # noqa: E402
 
@@ -181,6 +185,11 @@ def main() -> None:
     )
     ap.add_argument("--repeat", type=int, default=3, help="runs of each (medians)")
     ap.add_argument("--duration", type=float, default=5.0, help="simulated s per run")
+    ap.add_argument(
+        "--baseline",
+        metavar="REV",
+        help="git revision whose press runs alongside, interleaved, for the 2.5x budget",
+    )
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--ticks", type=int, help=argparse.SUPPRESS)
@@ -190,12 +199,26 @@ def main() -> None:
         return
     checked(a)
     ticks = round(a.duration * 1000) + WARMUP
-    floors, stacks = [], []
+    floors, stacks, bases = [], [], []
     with tempfile.TemporaryDirectory() as d:
-        for i in range(a.repeat):
-            print(f"run {i + 1}/{a.repeat}: the messages alone, then the stack ...", flush=True)
-            floors.append(floor_run(ticks))
-            stacks.append(per_sim_s(REPO, a.duration, Path(d), f"s{i}", cli="qddhand", mode="auto"))
+        tmp = Path(d)
+        base = baseline_tree(a.baseline, tmp) if a.baseline else None
+        try:
+            for i in range(a.repeat):
+                also = f", then {a.baseline}'s stack" if base else ""
+                print(
+                    f"run {i + 1}/{a.repeat}: the messages alone, then the stack{also} ...",
+                    flush=True,
+                )
+                floors.append(floor_run(ticks))
+                stacks.append(per_sim_s(REPO, a.duration, tmp, f"s{i}", cli="qddhand", mode="auto"))
+                if base:
+                    bases.append(
+                        per_sim_s(base[0], a.duration, tmp, f"b{i}", cli=base[1], mode="auto")
+                    )
+        finally:
+            if base:
+                remove_tree(base[0])
     f = {k: statistics.median(r[k] for r in floors) for k in floors[0]}
     rtf = statistics.median(r["real_time_factor"] for r in stacks)
     cpu = statistics.median(r["cpu_total"] for r in stacks)
@@ -211,6 +234,31 @@ def main() -> None:
         f"at {f['rtf']:.2f}; the headroom targets (CPU <= 0.8, RTF >= 2) are "
         + ("within" if f["total"] <= 0.8 and f["rtf"] >= 2 else "beyond")
         + " this pattern's reach"
+    )
+    if bases:
+        budget(
+            a.baseline,
+            bases,
+            f["total"],
+            cpu,
+            statistics.median(r["step_us_per_tick"] for r in stacks),
+        )
+
+
+def budget(
+    rev: str, bases: list[dict[str, float]], floor: float, cpu: float, step_us: float
+) -> None:
+    """What a 2.5x cut against ``rev`` leaves beyond the ``floor`` (core-s per simulated s)
+    for the services' own work, against what that work costs now (``cpu`` less the floor)
+    and PyBullet's step alone (``step_us`` per 1 ms tick)."""
+    base = statistics.median(r["cpu_total"] for r in bases)
+    target = base / 2.5
+    step = step_us * 1e-3
+    print(
+        f"{rev}: {base:.2f} core-s per simulated s; this tree / {base / cpu:.2f}. "
+        f"A cut of 2.5x is {target:.2f}: beyond the floor that leaves {target - floor:.2f} "
+        f"for all the services' own work, which now takes {cpu - floor:.2f}, "
+        f"PyBullet's step alone {step:.2f}"
     )
 
 
