@@ -17,6 +17,7 @@ from recorder.errors import RecordingError
 from scenarios.errors import ScenarioError
 from services.errors import ServiceError
 from services.shell import config as cfgmod
+from services.shell import deadlines
 from services.shell.security.profile import AUTHS, PROFILES
 from services.shell.stamps import STAMP_CLOCKS
 
@@ -123,6 +124,12 @@ def cmd_run(a: argparse.Namespace) -> int:
             print(f"verdict{of}: {'PASS' if v.passed else 'FAIL'} - {v.reason}")
             for k, val in sorted(v.metrics.items()):
                 print(f"  {k} = {val:.6g}")
+        if h.loops:
+            print(f"deadlines{of}:")
+            for line in deadlines.describe(h.loops):
+                print(f"  {line}")
+            if tip := deadlines.hint(h.loops):
+                print(f"  note: {tip}")
         if h.record_path:
             print(f"recording{of}: {h.record_path}")
     print(f"logs: {res.log_dir}/")

@@ -39,6 +39,7 @@ from qddhand.topology import SHARED, ServiceSpec, hand_var, load_topology
 from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
+from services.shell.deadlines import DeadlineTally, LoopOutcome
 from services.shell.params import hand_params
 
 EXIT_PASS, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
@@ -87,6 +88,7 @@ class HandResult:
     events: list[m.Event]
     record_path: str
     failed: str = ""
+    loops: tuple[LoopOutcome, ...] = ()  # realtime: how its loops kept their deadlines
 
 
 @dataclasses.dataclass
@@ -212,8 +214,8 @@ def _wait_file(stack: Stack, name: str, path: Path, timeout_s: float) -> None:
 
 
 class Operator:
-    """The launcher's own Zenoh session (the operator identity): follows the verdict and
-    events of each hand of ``hands``."""
+    """The launcher's own Zenoh session (the operator identity): follows the verdict,
+    events and the loops' health of each hand of ``hands``."""
 
     def __init__(
         self, cfg: ServiceConfig, hands: Sequence[str], on_event: Callable[[str, m.Event], None]
@@ -221,6 +223,7 @@ class Operator:
         self.session = open_session(cfg)
         self.verdicts: dict[str, m.Verdict] = {}
         self.events: dict[str, list[m.Event]] = {h: [] for h in hands}
+        self.deadlines = {h: DeadlineTally() for h in hands}
         self._on_event = on_event
         self._lock = threading.Lock()
         self._judged = threading.Condition(self._lock)
@@ -229,6 +232,7 @@ class Operator:
             self.session.declare_subscriber(
                 f"{keys.hand(h)}/event/*", lambda s, h=h: self._event(h, s)
             )
+            self.session.declare_subscriber(keys.health_all(h), lambda s, h=h: self._health(h, s))
 
     def _verdict(self, hand_id: str, s: zenoh.Sample) -> None:
         with contextlib.suppress(ProtoError):
@@ -242,6 +246,16 @@ class Operator:
             e = m.Event.decode(s.payload.to_bytes())
             self.events[hand_id].append(e)
             self._on_event(hand_id, e)
+
+    def _health(self, hand_id: str, s: zenoh.Sample) -> None:
+        with contextlib.suppress(ProtoError):
+            h = m.Health.decode(s.payload.to_bytes())
+            with self._lock:
+                self.deadlines[hand_id].add(h)
+
+    def loops(self, hand_id: str) -> tuple[LoopOutcome, ...]:
+        with self._lock:
+            return self.deadlines[hand_id].outcomes()
 
     def wait_verdicts(self, hands: Iterable[str], timeout_s: float) -> None:
         """Until every hand of ``hands`` has its verdict, or ``timeout_s``."""
@@ -418,6 +432,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             stack=stack,
             out=out,
             several=bool(opts.hands),
+            deadlines=opts.clock == "realtime",
         )
         for h in hands
     )
@@ -439,11 +454,15 @@ def _judged(
     stack: Stack,
     out: Callable[[str], None],
     several: bool,
+    deadlines: bool,
 ) -> HandResult:
-    """One hand's outcome, its error (if any) printed with the end of the failed log."""
+    """One hand's outcome, its error (if any) printed with the end of the failed log;
+    with ``deadlines`` (realtime), how its loops kept them."""
     verdict = operator.verdicts.get(hand_id) if operator else None
     events = operator.events[hand_id] if operator else []
     res = HandResult(hand_id, EXIT_ERROR, verdict, events, record_path)
+    if deadlines and operator is not None:
+        res.loops = operator.loops(hand_id)
     if interrupted:
         res.failed = "interrupted"
     elif failed:

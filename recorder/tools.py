@@ -22,6 +22,7 @@ from recorder.errors import RecordingError
 from recorder.reader import Recording, open_recording
 from recorder.salvage import recover
 from recorder.selection import Selection
+from services.shell import deadlines
 
 __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
 
@@ -64,6 +65,13 @@ def info(path: str | os.PathLike[str]) -> str:
     lines += [f"  {why}" for why in rec.skipped]
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))
+    if not rec.lockstep and "hand_id" in s:  # lockstep loops have no deadlines
+        prefix = f"{keys.hand(s['hand_id'])}/health/"
+        health = [k for k in rec.channels if k.startswith(prefix)]
+        outcomes = deadlines.tally(h for _, _, h in rec.decoded(health)) if health else ()
+        if outcomes:
+            lines.append("deadlines")
+            lines += [f"  {line}" for line in deadlines.describe(outcomes)]
     return "\n".join(lines)
 
 

@@ -380,6 +380,32 @@ class RecordedPublisher:
         self.sent.append(msg)
 
 
+def health_msg(**kw) -> m.Health:
+    """A health message of a running foc0 (``kw``: other fields)."""
+    base = dict(
+        tick=1,
+        t_ns=1,
+        service="foc0",
+        state="running",
+        loop_hz=1000.0,
+        period_p50_us=1000.0,
+        period_p99_us=1100.0,
+        period_max_us=1500.0,
+        deadline_misses=0,
+        rejected=4,
+        queue_drops=0,
+        input_age_p50_us=1500.0,
+        input_age_p99_us=4200.0,
+        input_age_max_us=12300.0,
+        rejected_stale=3,
+        sent={},
+        wall_ns=1,
+        cpu_s=2.0,
+        cpu_pct=28.6,
+    )
+    return m.Health(**{**base, **kw})
+
+
 class RecordingBus:
     """What a node's constructor and step use of the bus, without Zenoh: publishers that
     record (``pubs[key].sent``), a queryable with nothing pending, refusals counted in

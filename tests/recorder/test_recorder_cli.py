@@ -58,6 +58,7 @@ def test_info(session, capsys):
     assert run(["info", session]) == 0
     out = capsys.readouterr().out
     assert "scenario=press" in out and "hand/h0/rotor" in out and "PASSED" in out
+    assert "deadlines" not in out  # a lockstep loop has none
 
 
 def test_digest(session, capsys):

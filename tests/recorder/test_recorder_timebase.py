@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import pytest
+from helpers import health_msg
 
 from proto import keys
 from proto import messages as m
@@ -55,6 +56,23 @@ def test_writer_refuses_stamps_outside_the_time_base(tmp_path):
     assert rec.origin_ns == tb.log_ns(tb.origin_ns) and 0 <= rec.session_s(log_ns) < 1
     assert rec.metadata["receive_stats"][key]["rejected"] == 2
     assert "since 20" in info(p)  # a realtime file says when it started, in UTC
+
+
+def test_info_of_a_realtime_file_says_how_each_loop_kept_its_deadlines(tmp_path):
+    p = tmp_path / "rt.mcap"
+    meta = {"session": {"scenario": "press", "clock": "realtime", "hand_id": "h0"}}
+    with SessionWriter(p, meta, time_base=TimeBase.realtime()) as w:
+        now = time.monotonic_ns()
+        for service, sent, misses in (
+            ("physics", {"rotor": 2000, "truth": 2000}, 20),
+            ("foc0", {"finger/0/encoder": 2000}, 0),
+            ("recorder", {"recorded": 9000}, 0),
+        ):
+            h = health_msg(t_ns=now, service=service, sent=sent, deadline_misses=misses)
+            assert w.record(keys.health("h0", service), h.encode(), 0, 0) == ""
+    lines = info(p).splitlines()
+    at = lines.index("deadlines")
+    assert [ln.split()[:2] for ln in lines[at + 1 :]] == [["physics", "1.00"], ["foc0", "0.00"]]
 
 
 def test_selection_globs_and_window(tmp_path):

@@ -7,6 +7,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
+from helpers import health_msg
 from service_cores import DT, encoder_readings, hold_coordinator
 
 from hand_model.params import DEFAULT_PARAMS as P
@@ -59,34 +60,9 @@ def test_admit_input_counts_a_refusal_as_rejected_on_the_bus():
     assert [k for k, _ in rejected] == ["k"] and s.refused == 1
 
 
-def _health(**kw) -> m.Health:
-    base = dict(
-        tick=1,
-        t_ns=1,
-        service="foc0",
-        state="running",
-        loop_hz=1000.0,
-        period_p50_us=1000.0,
-        period_p99_us=1100.0,
-        period_max_us=1500.0,
-        deadline_misses=0,
-        rejected=4,
-        queue_drops=0,
-        input_age_p50_us=1500.0,
-        input_age_p99_us=4200.0,
-        input_age_max_us=12300.0,
-        rejected_stale=3,
-        sent={},
-        wall_ns=1,
-        cpu_s=2.0,
-        cpu_pct=28.6,
-    )
-    return m.Health(**{**base, **kw})
-
-
 def test_status_table_shows_input_age_and_stale_refusals():
     view = StackView()
-    view.health["foc0"] = (_health(), time.monotonic())
+    view.health["foc0"] = (health_msg(), time.monotonic())
     view.alive.add("foc0")
     header, row = view.table().splitlines()
     assert all(n in header for n in ("IN P99 ms", "IN MAX ms", "STALE", "CPU %"))

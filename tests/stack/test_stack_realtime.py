@@ -57,6 +57,20 @@ def test_realtime_press_passes_and_records_loop_timing(hand_id, tmp_path):
         print(service, "input age p50/p99/max ms", [round(a / 1e3, 2) for a in ages])
         assert 0 < ages[0] <= ages[1] <= ages[2] and ages[1] < 100e3, (service, ages)
         assert all(h.rejected_stale == 0 for h in health), service
+    # the run's deadline report, from the health the launcher heard: each loop's steps are
+    # those of its own stream (within the last health period of the recording's count)
+    loops = {o.service: o for o in rt.hands[0].loops}
+    assert list(loops) == ["physics", "foc0", "foc1", "coordinator"]
+    streams = {
+        "physics": keys.rotor(hand_id),
+        "foc0": keys.encoder(hand_id, 0),
+        "foc1": keys.encoder(hand_id, 1),
+        "coordinator": keys.command(hand_id, 0),
+    }
+    for service, key in streams.items():
+        o, n = loops[service], sum(1 for _ in r.messages([key]))
+        assert n // 2 <= o.steps <= n and 0 <= o.misses <= o.steps, (service, o, n)
+        assert o.worst_period_us >= 1000, (service, o)  # never shorter than 1 ms
 
 
 def test_realtime_hold_ball3_holds_the_ball_with_three_boards(hand_id, tmp_path):
@@ -132,6 +146,9 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
     stats = r.metadata["receive_stats"][keys.event(hand_id, "coordinator")]
     assert stats["rejected"] == 2
     text = info(rec)
+    lines = text.splitlines()
+    reported = [ln.split()[0] for ln in lines[lines.index("deadlines") + 1 :]]
+    assert reported == ["physics", "foc0", "foc1", "coordinator"], text
     sent_hz = sender_hz(r, hand_id)
     print("rates as sent (Hz):", {keys.split(k)[1]: round(v) for k, v in sent_hz.items()})
     # the scenario's ticks over physics' own rate: its wall duration (3 s at RTF 1)
