@@ -4,8 +4,8 @@ Runs the realtime ball grasp (``--duration`` s each, recorded, nothing else star
 ``--runs`` times in a row and counts the passed verdicts; with ``--flood RATE`` a Zenoh
 client publishes RATE malformed messages per second spread over every key the services
 subscribe to, for the whole run. Per run it prints the verdict, the loops' worst period and
-deadline misses (from physics' log and the recorded health), and every watchdog or fault
-event: the cause of a drop is in the recording named on the line.
+deadline misses (the run's deadline report, services.shell.deadlines), and every watchdog
+or fault event: the cause of a drop is in the recording named on the line.
 
     ./dev bench hold_ball_runs [--runs 20] [--duration 14] [--flood 1000]
 """
@@ -96,16 +96,12 @@ def one_run(i: int, tmp: Path, duration_s: float, flood_hz: float) -> dict:
         for _, _, e in r.decoded([k for k in r.channels if "/event/" in k])
         if e.kind in (m.EventKind.WATCHDOG, m.EventKind.FAULT)
     ]
-    health = {}  # the control loops' last health (the router's and recorder's health
-    # "loop" is their 4 Hz report, whose 250 ms period says nothing about a stall)
-    for _, _, h in r.decoded([k for k in r.channels if "/health/" in k]):
-        if h.service not in ("router", "recorder"):
-            health[h.service] = h
+    loops = res.hands[0].loops  # the control loops, from their health (deadlines.tally)
     return {
         "passed": res.verdict is not None and res.verdict.passed,
         "reason": res.verdict.reason if res.verdict else f"no verdict (exit {res.code})",
-        "max_period_ms": max(h.period_max_us for h in health.values()) / 1e3,
-        "misses": {n: h.deadline_misses for n, h in sorted(health.items()) if h.deadline_misses},
+        "max_period_ms": max(o.worst_period_us for o in loops) / 1e3,
+        "misses": {o.service: o.misses for o in loops if o.misses},
         "trips": [f"{e.source}: {e.detail}" for e in events],
         "flood": sent[0],
         "path": rec,
