@@ -5,10 +5,11 @@ message: docs/design.md §9); the liveliness token is declared after it, so phys
 waits for the recorder) starts only once the recorder is subscribed. The file is flushed
 every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
 ``DRAIN_S``) or when every watched service (:func:`watched`: one foc per finger of the
-session's hand) seen alive is gone and the verdict arrived (or ``GRACE_S`` after they are
-all gone). Log time follows the session's time base
-(recorder.timebase: control time in lockstep, wall epoch ns in realtime); a stamp outside
-the session is refused like a malformed message. Publishes nothing but its health and token.
+session's hand) seen alive is gone, the queue is empty once, and the verdict arrived (or
+``GRACE_S`` after that): a backlog is recorded in full however long it takes. Log time
+follows the session's time base (recorder.timebase: control time in lockstep, wall epoch ns
+in realtime); a stamp outside the session is refused like a malformed message. Publishes
+nothing but its health and token.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from services.shell.stamps import StampClock
 
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
-GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone
+GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone, queue empty
 DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
 BATCH = 4096  # samples handled between two checks of the loop conditions
 IDLE_S = 0.01  # wall s asleep when the queue is empty: the loop drains it in batches
@@ -203,8 +204,11 @@ def _record(
         # come and go between two looks at ``alive``
         seen = bus.seen & services
         if seen and not bus.alive & services:
-            gone_since = now if gone_since is None else gone_since
-            if verdict is not None or now - gone_since > GRACE_S:
+            # the grace runs from the first pass that emptied the queue: a backlog (a
+            # starved recorder's, up to QUEUE samples) is recorded whatever it takes
+            if n < BATCH and gone_since is None:
+                gone_since = now
+            if gone_since is not None and (verdict is not None or now - gone_since > GRACE_S):
                 log.info("session over", participants=",".join(sorted(seen)))
                 break
         else:
