@@ -36,6 +36,8 @@ from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
 from qddhand.topology import SHARED, ServiceSpec, hand_var, load_topology
+from recorder.errors import RecordingError
+from recorder.reader import open_recording
 from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
@@ -474,6 +476,24 @@ def _judged(
     elif verdict is None:
         res.failed = "no verdict"
         out("error: the run ended without a verdict" + f" (hand {hand_id})" * several)
+    elif record_path and (why := recording_gap(record_path)):
+        res.failed = "recording"
+        out(f"error: {why}" + f" (hand {hand_id})" * several)
     else:
         res.code = EXIT_PASS if verdict.passed else EXIT_FAIL
     return res
+
+
+def recording_gap(path: str) -> str:
+    """What is wrong with the recording of a judged run ('' if it holds the verdict)."""
+    try:
+        rec = open_recording(path)
+    except RecordingError as e:
+        return str(e)
+    if rec.outcome is None:
+        return (
+            f"{path} lacks the session's end and its verdict: the recorder did not receive "
+            "them (a recorder that reads nothing for 5 s loses its links: docs/design.md §9; "
+            "its log says what it saw)"
+        )
+    return ""

@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
+import threading
 import time
 
 import jsonschema
 import pytest
 import zenoh
-from helpers import client_when_up, qddhand, run_scenario, service_pid, wait_for
+from helpers import client_when_up, qddhand, run_scenario, service_pid, start_run, wait_for
 from mcap.reader import make_reader
 
 from proto import keys
@@ -100,6 +102,38 @@ def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port,
     ticks = [t.tick for _, _, t in rec.decoded([keys.truth(hand_id)])]
     assert ticks == list(range(len(ticks)))  # nothing missing before the end
     assert ticks[-1] >= kill_tick - 1000, (ticks[-1], kill_tick)  # at most ~1 s lost
+
+
+def test_a_recording_that_missed_the_end_fails_the_run_loudly(hand_id, port, tmp_path):
+    """A recorder that reads nothing for longer than Zenoh's 5 s ``wait_before_close``
+    (stopped with SIGSTOP from tick 0) loses its links; the loops run on and pass, and the
+    run then says the recording lacks the session's end (exit 2) instead of passing."""
+    p = start_run(
+        hand_id, port, tmp_path, "--set", "duration_s=5", "--record-path", str(tmp_path / "r.mcap")
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
+    reader.start()
+    pid = None
+    try:
+        wait_for(lambda: any("task_start" in ln for ln in lines), 60, "tick 0")
+        pid = service_pid(hand_id, "service recorder")
+        os.kill(pid, signal.SIGSTOP)
+        physics = tmp_path / "physics.log"
+        wait_for(lambda: "loop done" in physics.read_text(), 90, "the loops to end")
+        os.kill(pid, signal.SIGCONT)
+        code = p.wait(timeout=60)
+    finally:
+        if pid is not None:
+            with contextlib.suppress(ProcessLookupError):  # continued and ended
+                os.kill(pid, signal.SIGCONT)
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    reader.join(10)
+    out = "".join(lines)
+    assert code == 2, out
+    assert "verdict: PASS" in out and "lacks the session's end and its verdict" in out, out
 
 
 def test_replay_under_new_hand_id_records_the_same_messages(hand_id, port, tmp_path):
