@@ -1,0 +1,198 @@
+"""Every Zenoh key expression of the system; no key string is written anywhere else.
+
+All keys live under ``hand/{hand_id}/`` so several hands share one Zenoh network.
+"""
+
+from __future__ import annotations
+
+import re
+
+from proto import messages as m
+from proto.errors import ProtoError
+
+ROOT = "hand"
+_ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
+_SERVICE = re.compile(r"[a-z][a-z0-9_]{0,31}")
+_FOC = re.compile(r"foc([0-7])")
+
+
+def check_hand_id(hand_id: str) -> str:
+    """Validate a hand id (it becomes a key segment)."""
+    if not isinstance(hand_id, str) or not _ID.fullmatch(hand_id):
+        raise ProtoError(f"hand id must match [A-Za-z0-9_-]{{1,32}} (got {hand_id!r})")
+    return hand_id
+
+
+def hand(hand_id: str) -> str:
+    return f"{ROOT}/{check_hand_id(hand_id)}"
+
+
+def everything(hand_id: str) -> str:
+    """Every stream of one hand (what the recorder subscribes to)."""
+    return f"{hand(hand_id)}/**"
+
+
+def rotor(hand_id: str) -> str:
+    """Every finger's rotor state, one message per tick (every foc reads its row)."""
+    return f"{hand(hand_id)}/rotor"
+
+
+def encoder(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/encoder"
+
+
+def command(hand_id: str, finger: int) -> str:
+    return f"{hand(hand_id)}/finger/{int(finger)}/command"
+
+
+def encoder_all(hand_id: str) -> str:
+    """Encoder readings of every finger the coordinator reads (its one subscription): in
+    lockstep those of the impedance ticks, in realtime all of them."""
+    return f"{hand(hand_id)}/finger/*/encoder"
+
+
+def encoder_between(hand_id: str, finger: int) -> str:
+    """Lockstep: finger's readings of the ticks between impedance ticks, which the
+    coordinator never reads; on their own key so its subscription does not receive them
+    (docs/design.md §2). Recorded under :func:`encoder`."""
+    return f"{encoder(hand_id, finger)}/between"
+
+
+def board(hand_id: str, finger: int) -> str:
+    """An emulated board's own report to physics (``qddhand board-emulator``): its
+    reading with the torque it applies, while its bridge serves ``encoder`` from the serial
+    line (``qddhand run --serial-boards``)."""
+    return f"{hand(hand_id)}/finger/{int(finger)}/board"
+
+
+def board_all(hand_id: str) -> str:
+    """Every emulated board's report (physics with ``serial_boards``)."""
+    return f"{hand(hand_id)}/finger/*/board"
+
+
+def encoder_every_tick_all(hand_id: str) -> str:
+    """Every encoder reading of every finger, on either key (physics, the recorder)."""
+    return f"{encoder_all(hand_id)}/**"
+
+
+def recorded(key: str) -> str:
+    """The channel a key's messages are recorded and replayed on (one per stream)."""
+    return key.removesuffix("/between") if key.endswith("/encoder/between") else key
+
+
+def truth(hand_id: str) -> str:
+    return f"{hand(hand_id)}/truth"
+
+
+def state(hand_id: str) -> str:
+    return f"{hand(hand_id)}/coordinator/state"
+
+
+def event(hand_id: str, service: str) -> str:
+    return f"{hand(hand_id)}/event/{_service(service)}"
+
+
+def health(hand_id: str, service: str) -> str:
+    return f"{hand(hand_id)}/health/{_service(service)}"
+
+
+def health_all(hand_id: str) -> str:
+    return f"{hand(hand_id)}/health/*"
+
+
+def alive(hand_id: str, service: str) -> str:
+    """Liveliness token of one service."""
+    return f"{hand(hand_id)}/alive/{_service(service)}"
+
+
+def alive_all(hand_id: str) -> str:
+    return f"{hand(hand_id)}/alive/*"
+
+
+def verdict(hand_id: str) -> str:
+    return f"{hand(hand_id)}/verdict"
+
+
+def control(hand_id: str) -> str:
+    """The coordinator's control queryable (payload ControlRequest, reply ControlReply)."""
+    return f"{hand(hand_id)}/control"
+
+
+def foc_service(finger: int) -> str:
+    """The service name of finger ``finger``'s motor board: ``foc0``, ``foc1``, ..."""
+    return f"foc{int(finger)}"
+
+
+def board_service(finger: int) -> str:
+    """The service name of finger ``finger``'s emulated board: ``board0``, ..."""
+    return f"board{int(finger)}"
+
+
+def foc_services(n_fingers: int) -> tuple[str, ...]:
+    """Every board's service name of an ``n_fingers`` hand, in finger order."""
+    return tuple(foc_service(f) for f in range(n_fingers))
+
+
+def foc_finger(name: str) -> int | None:
+    """The finger of a motor board's service name (``foc1`` -> 1); None for another name."""
+    match = _FOC.fullmatch(name)
+    return int(match.group(1)) if match else None
+
+
+def _service(name: str) -> str:
+    if not _SERVICE.fullmatch(name):
+        raise ProtoError(f"service name must match [a-z][a-z0-9_]{{0,31}} (got {name!r})")
+    return name
+
+
+# Key suffix patterns (after hand/{id}/) -> message type, for readers of arbitrary keys.
+_PATTERNS = (
+    (re.compile(r"^rotor$"), m.RotorState),
+    (re.compile(r"^finger/[0-7]/(encoder(/between)?|board)$"), m.EncoderReading),
+    (re.compile(r"^finger/[0-7]/command$"), m.TorqueCommand),
+    (re.compile(r"^truth$"), m.GroundTruth),
+    (re.compile(r"^coordinator/state$"), m.CoordinatorState),
+    (re.compile(r"^event/[a-z][a-z0-9_]*$"), m.Event),
+    (re.compile(r"^health/[a-z][a-z0-9_]*$"), m.Health),
+    (re.compile(r"^verdict$"), m.Verdict),
+)
+
+
+# Keys of earlier contracts that no message is published on any more, and where their
+# content went (a recording reader skips their channels with this note).
+_RETIRED = (
+    (re.compile(r"^finger/[0-7]/applied$"), "encoder v2 carries the applied torque"),
+    (re.compile(r"^finger/[0-7]/rotor$"), "rotor v2 is one message per hand, on rotor"),
+)
+
+
+def retired(key: str) -> str:
+    """Why ``key`` carries nothing in this contract ('' for a key that was never in it)."""
+    try:
+        _, suffix = split(key)
+    except ProtoError:
+        return ""
+    return next((why for pattern, why in _RETIRED if pattern.fullmatch(suffix)), "")
+
+
+def split(key: str) -> tuple[str, str]:
+    """``hand/h0/finger/0/encoder`` -> (``h0``, ``finger/0/encoder``)."""
+    parts = key.split("/", 2)
+    if len(parts) != 3 or parts[0] != ROOT:
+        raise ProtoError(f"not a hand key: {key!r}")
+    return check_hand_id(parts[1]), parts[2]
+
+
+def message_type(key: str) -> type:
+    """The message type published on ``key``; ProtoError for a key outside the contract."""
+    _, suffix = split(key)
+    for pattern, cls in _PATTERNS:
+        if pattern.fullmatch(suffix):
+            return cls
+    raise ProtoError(f"no message type is published on {key!r}")
+
+
+def rehome(key: str, new_hand_id: str) -> str:
+    """The same stream under another hand id (replay under a new hand)."""
+    _, suffix = split(key)
+    return f"{hand(new_hand_id)}/{suffix}"

@@ -1,0 +1,3 @@
+from qddhand.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,254 @@
+"""Reading recordings: ``open_recording(path)`` checks the file and returns a :class:`Recording`.
+
+Only complete files are opened (``make_reader``, which raises at once on a truncated file:
+docs/design.md §9); a truncated one raises :class:`RecordingError` pointing to
+``qddhand recover``, which salvages its complete chunks (recorder.salvage).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import struct
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, Schema
+
+from proto import keys
+from proto.errors import ProtoError
+from recorder import format as fmt
+from recorder.errors import RecordingError
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclasses.dataclass(frozen=True)
+class ChannelInfo:
+    """One recorded key: its message type, schema name and message count."""
+
+    key: str
+    msg_type: type
+    schema_name: str
+    count: int
+
+
+def check_file(path: str | os.PathLike[str]) -> Path:
+    """A readable, non-empty file starting with the MCAP magic, else RecordingError."""
+    p = Path(path)
+    if p.is_dir():
+        raise RecordingError(f"{p} is a directory, not an MCAP recording")
+    if not p.exists():
+        raise RecordingError(f"no such recording: {p}")
+    if not p.is_file():
+        raise RecordingError(f"{p} is not a regular file")
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as f:
+            head = f.read(len(MAGIC))
+    except OSError as e:
+        raise RecordingError(f"cannot read {p}: {e}") from None
+    if size == 0:
+        raise RecordingError(f"{p} is empty (0 bytes): nothing was ever recorded into it")
+    if head != MAGIC:
+        raise RecordingError(f"{p} is not an MCAP file (it starts with {head!r})")
+    return p
+
+
+def is_complete(path: Path) -> bool:
+    """Whether the file ends with the MCAP magic (a finished writer's footer)."""
+    with open(path, "rb") as f:
+        f.seek(0, os.SEEK_END)
+        if f.tell() < 2 * len(MAGIC):
+            return False
+        f.seek(-len(MAGIC), os.SEEK_END)
+        return f.read() == MAGIC
+
+
+def _truncated(p: Path, detail: str = "") -> RecordingError:
+    return RecordingError(
+        f"{p} is truncated or unfinished ({p.stat().st_size} bytes{detail}): the recorder "
+        f"did not close it. Salvage its complete chunks with `qddhand recover {p} -o OUT.mcap`"
+    )
+
+
+def check_channel(channel: Channel, schema: Schema | None) -> type:
+    """The message type of a channel written by our recorder, else RecordingError."""
+    topic = channel.topic
+    if channel.message_encoding != fmt.MESSAGE_ENCODING:
+        raise RecordingError(
+            f"channel {topic!r} has message encoding {channel.message_encoding!r} "
+            f"(expected {fmt.MESSAGE_ENCODING!r})"
+        )
+    if schema is None:
+        raise RecordingError(f"channel {topic!r} has no schema")
+    if schema.encoding != fmt.SCHEMA_ENCODING:
+        raise RecordingError(
+            f"channel {topic!r} has schema encoding {schema.encoding!r} "
+            f"(expected {fmt.SCHEMA_ENCODING!r})"
+        )
+    try:
+        cls = keys.message_type(topic)
+    except ProtoError as e:
+        why = keys.retired(topic)
+        if why:
+            raise OlderSchema(f"channel {topic!r}: a retired key ({why}), skipped") from None
+        raise RecordingError(f"channel {topic!r}: {e}") from None
+    if schema.name != fmt.schema_name(cls):
+        raise RecordingError(
+            f"channel {topic!r} has schema {schema.name!r} (expected {fmt.schema_name(cls)!r})"
+        )
+    try:
+        version = json.loads(schema.data)["properties"]["v"]["const"]
+    except (ValueError, KeyError, TypeError):
+        version = None
+    if type(version) is int and 0 < version < cls.VERSION:
+        raise OlderSchema(
+            f"channel {topic!r}: schema version {version} (this reader: {cls.VERSION}), skipped"
+        )
+    if version != cls.VERSION:
+        raise RecordingError(
+            f"channel {topic!r} was recorded with schema version {version!r}; "
+            f"this reader understands version {cls.VERSION}"
+        )
+    return cls
+
+
+class OlderSchema(RecordingError):
+    """A channel written with an older schema version of its message type: the reader skips
+    it (listed in :attr:`Recording.skipped`) and reads the rest of the file."""
+
+
+class Recording:
+    """A complete qddhand recording (times in ns; log time: recorder.timebase)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                raise RecordingError("it has no MCAP summary section")
+            self.metadata: dict[str, dict[str, Any]] = {
+                r.name: fmt.decode_metadata(r.metadata) for r in reader.iter_metadata()
+            }
+            self.attachments: dict[str, bytes] = {a.name: a.data for a in reader.iter_attachments()}
+        stats = summary.statistics
+        self.channels: dict[str, ChannelInfo] = {}
+        self.schemas: dict[str, dict] = {}
+        self.skipped: list[str] = []  # why each skipped channel is not read
+        for cid, ch in sorted(summary.channels.items()):
+            schema = summary.schemas.get(ch.schema_id)
+            try:
+                cls = check_channel(ch, schema)
+            except OlderSchema as e:
+                self.skipped.append(str(e))
+                continue
+            count = stats.channel_message_counts.get(cid, 0)
+            self.channels[ch.topic] = ChannelInfo(ch.topic, cls, schema.name, count)
+            self.schemas[schema.name] = json.loads(schema.data)  # checked by check_channel
+        if fmt.SESSION not in self.metadata:
+            raise RecordingError(f"it has no {fmt.SESSION!r} metadata record")
+        self.message_count: int = stats.message_count
+        self.chunk_count: int = stats.chunk_count
+        self.start_ns: int = stats.message_start_time if stats.message_count else 0
+        self.end_ns: int = stats.message_end_time if stats.message_count else 0
+        base = self.session.get("time_base") or {}
+        #: Log time of the session's start (recorder.timebase): 0 in lockstep; a realtime
+        #: file written before the time base was recorded starts at its first message.
+        self.origin_ns: int = base.get("origin_log_ns", 0 if self.lockstep else self.start_ns)
+
+    @property
+    def duration_ns(self) -> int:
+        return self.end_ns - self.start_ns
+
+    @property
+    def lockstep(self) -> bool:
+        return self.session.get("clock", "lockstep") == "lockstep"
+
+    def session_s(self, log_ns: int) -> float:
+        """Seconds since the session's start of a log time (control time in lockstep)."""
+        return (log_ns - self.origin_ns) / 1e9
+
+    def log_ns(self, session_s: float) -> int:
+        """Inverse of :meth:`session_s`."""
+        return self.origin_ns + round(session_s * 1e9)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {k: c.count for k, c in self.channels.items()}
+
+    @property
+    def session(self) -> dict[str, Any]:
+        return self.metadata[fmt.SESSION]
+
+    @property
+    def hand_params(self) -> dict[str, Any]:
+        """The recorded hand's parameters ({} in a recording without them)."""
+        return self.metadata.get(fmt.HAND_PARAMS) or {}
+
+    @property
+    def n_fingers(self) -> int:
+        """The recorded hand's finger count (:func:`recorder.format.n_fingers`): every
+        per-finger array has this many rows."""
+        return fmt.n_fingers(self.hand_params)
+
+    @property
+    def outcome(self) -> dict[str, Any] | None:
+        """The verdict written at finish; None when the session had none (or was salvaged)."""
+        return self.metadata.get(fmt.OUTCOME) or None
+
+    def messages(
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[tuple[str, int, int, bytes]]:
+        """(key, log_time_ns, publish_time_ns, payload) in log-time order (default: every
+        channel read, the skipped ones left out), log time in [``start_ns``, ``end_ns``)."""
+        wanted = list(self.channels if topics is None else topics)
+        with open(self.path, "rb") as f:
+            try:
+                for _, ch, msg in make_reader(f).iter_messages(
+                    wanted, starting_at=start_ns, ending_before=end_ns, log_time_order=True
+                ):
+                    yield ch.topic, msg.log_time, msg.publish_time, msg.data
+            except (McapError, ValueError, struct.error) as e:
+                raise RecordingError(
+                    f"{self.path}: corrupt data ({type(e).__name__}: {e})"
+                ) from None
+
+    def decoded(
+        self,
+        topics: Iterable[str] | None = None,
+        *,
+        start_ns: int | None = None,
+        end_ns: int | None = None,
+    ) -> Iterator[tuple[str, int, Any]]:
+        """(key, log_time_ns, message) with the validating decoder (per-finger arrays of the
+        recorded hand's :attr:`n_fingers`); RecordingError if invalid."""
+        n = self.n_fingers
+        for key, log_ns, _, data in self.messages(topics, start_ns=start_ns, end_ns=end_ns):
+            try:
+                yield key, log_ns, self.channels[key].msg_type.decode(data, n_fingers=n)
+            except ProtoError as e:
+                raise RecordingError(f"{self.path}: {key} at {log_ns} ns: {e}") from None
+
+
+def open_recording(path: str | os.PathLike[str]) -> Recording:
+    """Open a complete recording; RecordingError says what is wrong with anything else."""
+    p = check_file(path)
+    if not is_complete(p):
+        raise _truncated(p, ", no MCAP footer")
+    try:
+        rec = Recording(p)
+    except RecordingError as e:
+        raise RecordingError(f"{p} is not a qddhand recording: {e}") from None
+    except (McapError, ValueError, struct.error, EOFError, KeyError) as e:
+        raise _truncated(p, f", unreadable summary: {type(e).__name__}: {e}") from None
+    return rec

@@ -1,0 +1,224 @@
+"""recorder service: every message of one hand into one MCAP file (docs/design.md §6).
+
+One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python callback per
+message: docs/design.md §9); the liveliness token is declared after it, so physics (which
+waits for the recorder) starts only once the recorder is subscribed. The file is flushed
+every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
+``DRAIN_S``) or when every watched service (:func:`watched`: one foc per finger of the
+session's hand) seen alive is gone, the queue is empty once, and the verdict arrived (or
+``GRACE_S`` after that): a backlog is recorded in full however long it takes. Log time
+follows the session's time base (recorder.timebase: control time in lockstep, wall epoch ns
+in realtime); a stamp outside the session is refused like a malformed message. Publishes
+nothing but its health and token.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+
+import zenoh
+
+from hand_model.params import HandParams, hand_path
+from proto import keys
+from proto import messages as m
+from proto.errors import ProtoError
+from recorder import format as fmt
+from recorder.errors import RecordingError
+from recorder.timebase import TimeBase
+from recorder.writer import SessionWriter
+from scenarios.loader import Scenario, load_scenario
+from services.errors import ServiceError
+from services.shell.bus import WAKE, Bus
+from services.shell.config import ServiceConfig
+from services.shell.health import HealthReporter, LoopStats
+from services.shell.log import ServiceLog
+from services.shell.params import hand_params, hand_source
+from services.shell.stamps import StampClock
+
+QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
+FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
+GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone, queue empty
+DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
+BATCH = 4096  # samples handled between two checks of the loop conditions
+IDLE_S = 0.01  # wall s asleep when the queue is empty: the loop drains it in batches
+
+
+def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = None) -> Path:
+    """``cfg.record_path``, else ``{record_dir}/{YYYYmmdd-HHMMSS}_{scenario}_{hand}.mcap``."""
+    if cfg.record_path:
+        return Path(cfg.record_path)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now_s))
+    name = re.sub(r"[^A-Za-z0-9_-]", "-", scenario_name)
+    base = Path(cfg.record_dir) / f"{stamp}_{name}_{cfg.hand_id}"
+    p, n = base.with_suffix(".mcap"), 1
+    while p.exists():  # two sessions started within one second
+        n += 1
+        p = base.parent / f"{base.name}-{n}.mcap"
+    return p
+
+
+def watched(n_fingers: int) -> frozenset[str]:
+    """The services of a hand of ``n_fingers`` whose end ends the session."""
+    return frozenset({"physics", *keys.foc_services(n_fingers), "coordinator"})
+
+
+def session_records(cfg: ServiceConfig, scenario: Scenario, params: HandParams) -> dict[str, dict]:
+    """The ``session`` and ``hand_params`` metadata records (units in names)."""
+    return {
+        fmt.SESSION: {
+            "scenario": scenario.name,
+            "seed": cfg.seed,
+            "clock": cfg.clock,
+            "hand_id": cfg.hand_id,
+            "duration_s": scenario.duration_s,
+            "dt_s": scenario.dt_s,
+            "impedance_every": scenario.impedance_every,
+            "health_hz": cfg.health_hz,
+            "overrides": cfg.overrides(),
+            "config": cfg.to_dict(),
+        },
+        fmt.HAND_PARAMS: params.to_dict(),
+    }
+
+
+def time_base(cfg: ServiceConfig, scenario: Scenario, stamps: StampClock) -> TimeBase:
+    """Lockstep: control time up to the scenario's end; realtime: this moment as the start,
+    the stamps on ``stamps`` (the bus's)."""
+    if cfg.clock == "realtime":
+        return TimeBase.realtime(stamps=stamps)
+    return TimeBase.lockstep(scenario.duration_s)
+
+
+def attachments(cfg: ServiceConfig, scenario: Scenario) -> list[tuple[str, bytes]]:
+    """The scenario TOML and the hand parameter file (if any: ``--params`` or the scenario's
+    ``hand``), by file name."""
+    hand = hand_source(cfg, scenario)
+    files = [Path(scenario.source)] + ([hand_path(hand)] if hand else [])
+    try:
+        return [(p.name, p.read_bytes()) for p in files]
+    except OSError as e:
+        raise ServiceError(f"cannot read a file to attach: {e}") from None
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    params = hand_params(cfg, scenario)
+    path = output_path(cfg, scenario.name)
+    sub = bus.session.declare_subscriber(
+        keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(QUEUE)
+    )
+    try:
+        writer = SessionWriter(
+            path,
+            session_records(cfg, scenario, params),
+            attachments(cfg, scenario),
+            time_base(cfg, scenario, bus.stamps),
+        )
+    except RecordingError as e:
+        raise ServiceError(str(e)) from None
+    log.info("recording", path=str(path))
+    try:
+        with writer:
+            outcome = _record(cfg, bus, log, sub, writer, services=watched(params.n_fingers))
+            writer.finish(outcome)
+    except RecordingError as e:
+        raise ServiceError(str(e)) from None
+    finally:
+        sub.undeclare()
+    for key, n in writer.counts().items():
+        log.info("channel", key=keys.split(key)[1], messages=n, rejected=writer.stats[key].rejected)
+    log.info("recording", path=str(path), messages=sum(writer.counts().values()))
+
+
+def _record(
+    cfg: ServiceConfig,
+    bus: Bus,
+    log: ServiceLog,
+    sub: zenoh.Subscriber,
+    w: SessionWriter,
+    *,
+    services: frozenset[str],
+) -> dict | None:
+    """The receive loop until ``services`` have ended; returns the verdict as a dict (None
+    if none arrived)."""
+    stats = LoopStats()
+    recorded = [0]
+    verdict: m.Verdict | None = None
+
+    def keep(key: str, payload: bytes, pub_ns: int | None) -> None:
+        nonlocal verdict
+        why = w.record(key, payload, time.time_ns(), pub_ns)
+        if why:
+            bus.reject(key, RecordingError(why))
+            return
+        recorded[0] += 1
+        if key == verdict_key and verdict is None:
+            try:
+                verdict = m.Verdict.decode(payload)
+            except ProtoError as e:
+                bus.reject(key, e)
+
+    verdict_key = keys.verdict(cfg.hand_id)
+    # its own health straight to the file: delivered through its own full queue, the put
+    # would block the thread that drains it (and so the recorder, for good)
+    health = HealthReporter(
+        bus,
+        stats,
+        extra_counts=lambda: {"recorded": recorded[0]},
+        own=lambda k, p: keep(k, p, None),
+    )
+    bus.watch(services)
+    bus.declare_token()
+    try_recv = sub.try_recv
+    gone_since: float | None = None
+    next_flush = time.monotonic() + FLUSH_S
+
+    def handle(s: zenoh.Sample) -> None:
+        att = s.attachment
+        if att is not None and att.to_bytes() == WAKE:
+            return
+        ts = s.timestamp
+        keep(
+            str(s.key_expr),
+            s.payload.to_bytes(),
+            ts.get_time_as_ntp64().as_nanos() if ts is not None else None,
+        )
+
+    while True:
+        n = 0
+        while n < BATCH and (s := try_recv()) is not None:
+            handle(s)
+            n += 1
+        now = time.monotonic()
+        if now >= next_flush:
+            w.flush()
+            next_flush = now + FLUSH_S
+        stats.mark(now)
+        health.poll(w.last_tick, w.last_t_ns)
+        if bus.stop.is_set():
+            log.info("stopping", reason=bus.stop_reason or "stop requested")
+            break
+        # seen by the liveliness callback, not here: a short run (a starved recorder) can
+        # come and go between two looks at ``alive``
+        seen = bus.seen & services
+        if seen and not bus.alive & services:
+            # the grace runs from the first pass that emptied the queue: a backlog (a
+            # starved recorder's, up to QUEUE samples) is recorded whatever it takes
+            if n < BATCH and gone_since is None:
+                gone_since = now
+            if gone_since is not None and (verdict is not None or now - gone_since > GRACE_S):
+                log.info("session over", participants=",".join(sorted(seen)))
+                break
+        else:
+            gone_since = None
+        if n == 0:
+            time.sleep(IDLE_S)
+    deadline = time.monotonic() + DRAIN_S
+    while time.monotonic() < deadline and (s := try_recv()) is not None:
+        handle(s)
+    health.poll(w.last_tick, w.last_t_ns, state="done", force=True)
+    if verdict is None:
+        log.warning("no verdict received")
+    return verdict.to_dict() if verdict is not None else None

@@ -1,0 +1,186 @@
+"""Inspection tools behind the CLI subcommands: info, digest, export, recover.
+
+Each takes a path, returns data or text and raises :class:`RecordingError` on bad input.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import os
+import struct
+import time
+from pathlib import Path
+from typing import Any
+
+import msgpack
+
+from proto import keys
+from proto import messages as m
+from recorder import format as fmt
+from recorder.errors import RecordingError
+from recorder.reader import Recording, open_recording
+from recorder.salvage import recover
+from recorder.selection import Selection
+from services.shell import deadlines
+
+__all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
+
+
+def info(path: str | os.PathLike[str]) -> str:
+    """Human-readable summary: duration, session, outcome and channels with counts and rates."""
+    rec = open_recording(path)
+    s = rec.session
+    spans = {k: _span(rec, k) for k in rec.channels}
+    run = spans.get(keys.truth(s.get("hand_id", ""))) if "hand_id" in s else None
+    if run is None:
+        run_s, what = rec.duration_ns / 1e9, "the whole recording"
+    else:
+        run_s, what = run[0], f"ground truth {run[1]:.3f} .. {run[2]:.3f} s"
+    size_mib = rec.path.stat().st_size / 2**20
+    since = "control time" if rec.lockstep else f"since {_utc(rec.origin_ns)}"
+    lines = [
+        f"recording  {rec.path} ({size_mib:.2f} MiB)",
+        f"duration   {run_s:.3f} s ({what}); the file spans {rec.session_s(rec.start_ns):.3f} "
+        f".. {rec.session_s(rec.end_ns):.3f} s session time ({since}), "
+        f"{rec.message_count} messages, {rec.chunk_count} chunks",
+        "session    "
+        + " ".join(
+            f"{k}={s.get(k)}"
+            for k in ("scenario", "seed", "clock", "hand_id", "start_wall_utc", "git_revision")
+        ),
+        f"hand       {rec.n_fingers} fingers",
+        "versions   " + " ".join(f"{k}={v}" for k, v in (s.get("versions") or {}).items()),
+        "outcome    " + _outcome_line(rec.outcome),
+    ]
+    if "recovered" in rec.metadata:
+        r = rec.metadata["recovered"]
+        lines.append(f"recovered  from {r.get('source')} ({r.get('chunks')} chunks salvaged)")
+    lines.append("channels")
+    width = max((len(k) for k in rec.channels), default=10)
+    for key, ch in rec.channels.items():
+        dur_s = spans[key][0] if spans[key] else rec.duration_ns / 1e9
+        rate = f"{ch.count / dur_s:10.1f} Hz" if dur_s > 0 else "         - Hz"
+        lines.append(f"  {key:<{width}}  {ch.schema_name:<20} {ch.count:>9}  {rate}")
+    lines += [f"  {why}" for why in rec.skipped]
+    if rec.attachments:
+        lines.append("attachments " + ", ".join(sorted(rec.attachments)))
+    if not rec.lockstep and "hand_id" in s:  # lockstep loops have no deadlines
+        prefix = f"{keys.hand(s['hand_id'])}/health/"
+        health = [k for k in rec.channels if k.startswith(prefix)]
+        outcomes = deadlines.tally(h for _, _, h in rec.decoded(health)) if health else ()
+        if outcomes:
+            lines.append("deadlines")
+            lines += [f"  {line}" for line in deadlines.describe(outcomes)]
+    return "\n".join(lines)
+
+
+def _span(rec: Recording, key: str) -> tuple[float, float, float] | None:
+    """(duration s, first s, last s) of a stream from the recorder's receive stats: a stream
+    of n messages over first .. last covers n periods, (last - first) * n / (n - 1); None
+    for fewer than two messages or a file without per-stream log times."""
+    st = (rec.metadata.get(fmt.RECEIVE_STATS) or {}).get(key) or {}
+    first, last, n = st.get("first_log_ns"), st.get("last_log_ns"), st.get("count", 0)
+    if first is None or last is None or n < 2 or last <= first:
+        return None
+    return (last - first) / 1e9 * n / (n - 1), rec.session_s(first), rec.session_s(last)
+
+
+def _utc(wall_ns: int) -> str:
+    return time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime(wall_ns / 1e9))
+
+
+def _outcome_line(outcome: dict[str, Any] | None) -> str:
+    if not outcome:
+        return "none (no verdict recorded)"
+    verdict = "PASSED" if outcome.get("passed") else "FAILED"
+    metrics = " ".join(f"{k}={v:.6g}" for k, v in sorted((outcome.get("metrics") or {}).items()))
+    return f"{verdict} {outcome.get('scenario', '')}: {outcome.get('reason', '')}  {metrics}"
+
+
+def _strip_wall(v: Any) -> Any:
+    """Drop ``wall_*`` fields at any depth and sort map keys (a canonical form)."""
+    if isinstance(v, dict):
+        return {k: _strip_wall(v[k]) for k in sorted(v) if not str(k).startswith("wall_")}
+    if isinstance(v, list):
+        return [_strip_wall(x) for x in v]
+    return v
+
+
+def canonical_payload(payload: bytes) -> bytes:
+    """The payload without wall-clock fields, re-packed with sorted keys."""
+    try:
+        return msgpack.packb(_strip_wall(msgpack.unpackb(payload, raw=False)))
+    except Exception as e:  # msgpack raises several unrelated types
+        raise RecordingError(f"payload is not msgpack: {e}") from None
+
+
+def digest(path: str | os.PathLike[str]) -> str:
+    """sha256 (hex) of every non-health message in (key, log time, canonical payload) order.
+
+    Two lockstep runs of the same scenario, seed and code give the same digest; wall-clock
+    fields and health messages (wall-timed by nature) do not enter it.
+    """
+    rec = open_recording(path)
+    wanted = [k for k, ch in rec.channels.items() if ch.msg_type is not m.Health]
+    items = sorted(
+        (key, log_ns, canonical_payload(data)) for key, log_ns, _, data in rec.messages(wanted)
+    )
+    h = hashlib.sha256()
+    for key, log_ns, data in items:
+        k = key.encode()
+        h.update(struct.pack("<I", len(k)) + k + struct.pack("<QI", log_ns, len(data)) + data)
+    return h.hexdigest()
+
+
+def flatten(v: Any, prefix: str = "", out: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Nested maps/lists -> one level with dotted names (``fingertip_m.0.1``)."""
+    out = {} if out is None else out
+    if isinstance(v, dict):
+        for k, x in v.items():
+            flatten(x, f"{prefix}.{k}" if prefix else str(k), out)
+    elif isinstance(v, (list, tuple)):
+        for i, x in enumerate(v):
+            flatten(x, f"{prefix}.{i}", out)
+    else:
+        out[prefix] = v
+    return out
+
+
+def csv_name(key: str) -> str:
+    """``hand/h0/finger/0/encoder`` -> ``finger_0_encoder.csv``."""
+    return keys.split(key)[1].replace("/", "_") + ".csv"
+
+
+def export_csv(
+    path: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    selection: Selection | None = None,
+) -> list[Path]:
+    """One CSV per selected channel in ``out_dir`` (decoded and validated); columns are the
+    flattened fields in first-seen order (variable-length fields leave cells empty), then
+    ``session_s`` (session time, recorder.selection). Returns the files."""
+    rec: Recording = open_recording(path)
+    selection = selection or Selection()
+    topics = selection.topics(rec)
+    start_ns, end_ns = selection.window_ns(rec)
+    rows: dict[str, list[dict[str, Any]]] = {k: [] for k in topics}
+    for key, log_ns, msg in rec.decoded(topics, start_ns=start_ns, end_ns=end_ns):
+        row = flatten(msg.to_dict())
+        row["session_s"] = f"{rec.session_s(log_ns):.9f}"
+        rows[key].append(row)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RecordingError(f"cannot create {out}: {e}") from None
+    files = []
+    for key, recs in rows.items():
+        columns = list(dict.fromkeys(c for r in recs for c in r))
+        p = out / csv_name(key)
+        with open(p, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=columns, restval="")
+            w.writeheader()
+            w.writerows(recs)
+        files.append(p)
+    return files

@@ -1,0 +1,320 @@
+"""Writing recordings: a durable chunked MCAP file and the session writer of the recorder.
+
+Durability: :meth:`McapOut.flush` closes the chunk in progress, writes it with its message
+indexes and ``fsync``s the file. Everything written before a flush survives a kill or a
+crash and is salvaged by ``qddhand recover``; what a killed recorder loses is bounded by the
+flush period (the recorder flushes every 0.5 s) plus its receive queue.
+
+Publish time of a message (wall ns): the Zenoh sample's timestamp when the session adds one,
+else the payload's ``wall_ns`` field (health messages), else the receive wall time.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from importlib import metadata as pkg_metadata
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from proto import keys
+from proto.errors import ProtoError
+from recorder import format as fmt
+from recorder.errors import RecordingError
+from recorder.timebase import TimeBase
+
+CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
+PACKAGES = ("qddhand", "eclipse-zenoh", "mcap", "pybullet", "numpy", "msgpack")
+
+
+class McapOut:
+    """One MCAP file being written: chunked, zstd, one channel per topic, durable flushes."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._f = open(self.path, "wb")  # noqa: SIM115 -- closed in close()
+        except OSError as e:
+            raise RecordingError(f"cannot create recording {self.path}: {e}") from None
+        self._w = Writer(self._f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
+        self._w.start(profile=fmt.PROFILE, library=f"qddhand {_version('qddhand')}")
+        self._schemas: dict[tuple[str, str, bytes], int] = {}
+        self.channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self.closed = False
+
+    def schema(self, name: str, encoding: str, data: bytes) -> int:
+        """The id of this schema, registered on first use."""
+        k = (name, encoding, data)
+        sid = self._schemas.get(k)
+        if sid is None:
+            sid = self._schemas[k] = self._w.register_schema(name, encoding, data)
+        return sid
+
+    def channel(self, topic: str, schema_id: int, encoding: str = fmt.MESSAGE_ENCODING) -> int:
+        """Register the channel of ``topic`` (once) and return its id."""
+        cid = self.channels.get(topic)
+        if cid is None:
+            cid = self.channels[topic] = self._w.register_channel(topic, encoding, schema_id)
+            self._seq[cid] = 0
+        return cid
+
+    def message(self, cid: int, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
+        seq = self._seq[cid] = self._seq[cid] + 1
+        self._w.add_message(cid, log_time_ns, data, publish_time_ns, seq)
+
+    def metadata(self, name: str, d: dict[str, Any]) -> None:
+        """A metadata record; values are stored as JSON text (recorder.format)."""
+        self.metadata_raw(name, fmt.encode_metadata(d))
+
+    def metadata_raw(self, name: str, m: dict[str, str]) -> None:
+        """A metadata record copied verbatim (str -> str)."""
+        self._w.add_metadata(name, m)
+
+    def attachment(self, name: str, data: bytes, media_type: str = "", log_time_ns: int = 0):
+        media_type = media_type or _media_type(name)
+        self._w.add_attachment(time.time_ns(), log_time_ns, name, media_type, data)
+
+    def flush(self) -> None:
+        """Close the current chunk and fsync: everything so far is on disk and salvageable."""
+        try:
+            self._w.flush()
+            os.fsync(self._f.fileno())
+        except OSError as e:
+            raise RecordingError(f"cannot write recording {self.path}: {e}") from None
+
+    def close(self) -> None:
+        """Write the summary and footer, fsync and close (idempotent)."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._w.finish()
+            self._f.flush()
+            os.fsync(self._f.fileno())
+        except OSError as e:
+            raise RecordingError(f"cannot finish recording {self.path}: {e}") from None
+        finally:
+            self._f.close()
+
+
+class ChannelStats:
+    """Receive statistics of one key (wall ns); written as the ``receive_stats`` record.
+
+    ``count`` recorded messages, ``rejected`` payloads skipped (not msgpack, no valid
+    ``t_ns``, a stamp outside the session's time base, wrong schema version, too large, or a
+    key outside the contract), ``first/last_receive_wall_ns``, ``first/last_log_ns`` (the
+    stream's span on the recording's timeline), ``max_latency_ns`` = max(receive - publish) over the
+    messages whose publish time came from the sender (None when none did).
+    """
+
+    __slots__ = ("count", "first_log", "first_rx", "last_log", "last_rx", "max_latency", "rejected")
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.rejected = 0
+        self.first_rx: int | None = None
+        self.last_rx: int | None = None
+        self.first_log: int | None = None
+        self.last_log: int | None = None
+        self.max_latency: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "count": self.count,
+            "rejected": self.rejected,
+            "first_receive_wall_ns": self.first_rx,
+            "last_receive_wall_ns": self.last_rx,
+            "first_log_ns": self.first_log,
+            "last_log_ns": self.last_log,
+            "max_latency_ns": self.max_latency,
+        }
+
+
+class SessionWriter:
+    """The recording of one session: metadata and attachments first, messages, outcome last.
+
+    ``metadata`` maps record names to JSON-able dicts (e.g. ``session``, ``hand_params``);
+    the ``session`` record is completed with package versions, git revision, start time and
+    ``time_base``. ``time_base`` turns ``t_ns`` into log time and admits stamps
+    (recorder.timebase); None: log time = ``t_ns``, every stamp admitted (synthetic files).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        metadata: dict[str, dict],
+        attachments: list[tuple[str, bytes]] = (),  # type: ignore[assignment]
+        time_base: TimeBase | None = None,
+    ) -> None:
+        self.time_base = time_base
+        self.n_fingers = fmt.n_fingers(metadata.get(fmt.HAND_PARAMS))
+        self.out = McapOut(path)
+        self.path = self.out.path
+        self.stats: dict[str, ChannelStats] = {}
+        self._types: dict[str, type | None] = {}
+        self.last_tick = 0
+        self.last_t_ns = 0
+        self.finished = False
+        session = {**metadata.get(fmt.SESSION, {}), **environment()}
+        if time_base is not None:
+            session["time_base"] = time_base.to_dict()
+        self.out.metadata(fmt.SESSION, session)
+        for name, d in metadata.items():
+            if name != fmt.SESSION:
+                self.out.metadata(name, d)
+        for name, data in attachments:
+            self.out.attachment(name, data)
+        self.out.flush()
+
+    def _stats(self, key: str) -> ChannelStats:
+        st = self.stats.get(key)
+        if st is None:
+            st = self.stats[key] = ChannelStats()
+        return st
+
+    def _type(self, key: str) -> type | None:
+        """The message type of ``key`` (None outside the contract), registering its channel."""
+        if key in self._types:
+            return self._types[key]
+        try:
+            cls = keys.message_type(key)
+        except ProtoError:
+            cls = None
+        else:
+            sid = self.out.schema(fmt.schema_name(cls), fmt.SCHEMA_ENCODING, fmt.schema_data(cls))
+            self.out.channel(key, sid)
+        self._types[key] = cls
+        return cls
+
+    def write(
+        self,
+        key: str,
+        payload: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        *,
+        receive_ns: int | None = None,
+        sender_time: bool = True,
+    ) -> None:
+        """Append one message (no validation). ``receive_ns``: receive wall ns (default now);
+        ``sender_time``: whether ``publish_time_ns`` came from the sender (latency stats)."""
+        if self._type(key) is None:
+            raise RecordingError(f"no message type is published on {key!r}")
+        rx = time.time_ns() if receive_ns is None else receive_ns
+        self.out.message(self.out.channels[key], log_time_ns, publish_time_ns, payload)
+        st = self._stats(key)
+        st.count += 1
+        if st.first_rx is None:
+            st.first_rx, st.first_log, st.last_log = rx, log_time_ns, log_time_ns
+        st.last_rx = rx
+        st.first_log = min(st.first_log, log_time_ns)
+        st.last_log = max(st.last_log, log_time_ns)
+        if sender_time and (st.max_latency is None or rx - publish_time_ns > st.max_latency):
+            st.max_latency = rx - publish_time_ns
+
+    def record(self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None) -> str:
+        """Record a received payload if it validates against its message declaration, with
+        the hand's :attr:`n_fingers` rows (so a recording holds only valid messages, and
+        only those of its hand); returns "" when written, else why it was
+        skipped (and counts it). A stream published on two keys is filed on one channel
+        (``keys.recorded``: lockstep's ``encoder/between`` on ``encoder``)."""
+        key = keys.recorded(key)
+        cls = self._type(key)
+        if cls is None:
+            self._stats(key).rejected += 1
+            return "key outside the wire contract"
+        try:
+            msg = cls.decode(payload, n_fingers=self.n_fingers)
+        except ProtoError as e:
+            self._stats(key).rejected += 1
+            return str(e)
+        t_ns = msg.t_ns
+        log_ns = t_ns
+        if (base := self.time_base) is not None:
+            why = base.admit(t_ns, base.now_ns())
+            if why:
+                self._stats(key).rejected += 1
+                return why
+            log_ns = base.log_ns(t_ns)
+        if t_ns > self.last_t_ns:
+            self.last_t_ns = t_ns
+            self.last_tick = msg.tick
+        sender = publish_ns is not None
+        if not sender:
+            wall = getattr(msg, "wall_ns", None)
+            sender = wall is not None
+            publish_ns = wall if sender else receive_ns
+        self.write(key, payload, log_ns, publish_ns, receive_ns=receive_ns, sender_time=sender)
+        return ""
+
+    def flush(self) -> None:
+        self.out.flush()
+
+    def finish(self, outcome: dict | None) -> None:
+        """Write ``outcome`` ({} when none) and ``receive_stats``, then summary and footer."""
+        if self.finished:
+            return
+        self.finished = True
+        try:
+            self.out.metadata(fmt.OUTCOME, outcome or {})
+            self.out.metadata(
+                fmt.RECEIVE_STATS, {k: st.to_dict() for k, st in sorted(self.stats.items())}
+            )
+        finally:
+            self.out.close()
+
+    def counts(self) -> dict[str, int]:
+        """Recorded messages per key."""
+        return {k: st.count for k, st in sorted(self.stats.items())}
+
+    def __enter__(self) -> SessionWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.finish(None)
+
+
+def environment() -> dict[str, Any]:
+    """Package versions, git revision (best effort) and start wall time of this process."""
+    now = time.time_ns()
+    return {
+        "versions": {p: _version(p) for p in PACKAGES},
+        "git_revision": _git_revision(),
+        "start_wall_ns": now,
+        "start_wall_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(now / 1e9)),
+    }
+
+
+def _version(package: str) -> str | None:
+    try:
+        return pkg_metadata.version(package)
+    except pkg_metadata.PackageNotFoundError:
+        return None
+
+
+def _git_revision() -> str | None:
+    try:
+        r = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=2,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    rev = r.stdout.strip()
+    return rev if r.returncode == 0 and rev else None
+
+
+def _media_type(name: str) -> str:
+    suffix = Path(name).suffix.lower()
+    return {".toml": "application/toml", ".json": "application/json"}.get(
+        suffix, "application/octet-stream"
+    )

@@ -1,0 +1,136 @@
+"""coordinator service: impedance control and task state machines, as a node.
+
+Each step (every ``impedance_every`` ticks, from every finger's encoder reading of that
+tick): answer pending control queries, run :meth:`Coordinator.step`, publish one torque
+command per finger (acting from k+1), the coordinator state and any events. Realtime adds
+the stale-input stop and the zero-torque end of session (docs/design.md §8).
+"""
+
+from __future__ import annotations
+
+import math
+
+from proto import keys
+from proto import messages as m
+from proto.errors import ProtoError
+from scenarios.loader import Scenario, load_scenario
+from services.coordinator.controller import Coordinator, StepOutput
+from services.errors import ConfigError
+from services.shell.bus import Bus, Queryable
+from services.shell.config import ServiceConfig
+from services.shell.drivers import Driver
+from services.shell.log import ServiceLog
+from services.shell.node import Input, Node, Tick
+from services.shell.params import hand_params
+
+#: A reading stamped this many ``stale_s`` ago is stale however recently it arrived.
+BACKLOG_STALE = 5
+
+
+class CoordinatorNode(Node):
+    """The control loop under either clock. A finger with no new reading for ``stale_s``
+    or whose foc vanished stops the task: zero torque on every finger and an
+    event saying why; ``set_task`` restarts it. When the session is over (physics ended or
+    vanished, or a stop signal) a last step commands zero torque with a ``stop`` event, so
+    the boards are left at rest rather than to their watchdogs."""
+
+    steps = None
+    ends_with = "physics"
+    stop_ends_session = True
+
+    def __init__(
+        self, bus: Bus, log: ServiceLog, ctl: Coordinator, scenario: Scenario, stale_s: float
+    ) -> None:
+        h = bus.cfg.hand_id
+        self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
+        self.period_ticks = scenario.impedance_every
+        fingers = ctl.fingers
+        self.focs = keys.foc_services(len(fingers))
+        self.inputs = (
+            Input(
+                "encoder",
+                keys.encoder_all(h),
+                m.EncoderReading,
+                tuple(fingers),
+                dict(enumerate(self.focs)),
+                every=scenario.impedance_every,
+                sampled=True,
+                after_barrier=True,
+                capacity=4096,
+            ),
+        )
+        self.control: Queryable = bus.queryable(keys.control(h))
+        self.commands = [bus.publisher(keys.command(h, f)) for f in fingers]
+        self.state = bus.publisher(keys.state(h))
+        self.events = bus.publisher(keys.event(h, "coordinator"))
+
+    def _answer_queries(self, tick: Tick) -> None:
+        """Reply to pending control queries (applied at this step)."""
+        key = self.control.key
+        for query in self.control.drain():
+            try:
+                req = m.ControlRequest.decode(query.payload.to_bytes() if query.payload else b"")
+                reply = self.ctl.request(tick.k, req, tick.t_ns)
+            except ProtoError as e:
+                self.bus.reject(key, e)
+                reply = m.ControlReply(tick=tick.k, t_ns=tick.t_ns, accepted=False, reason=str(e))
+            query.reply(key, reply.encode())
+            query.drop()
+
+    def _publish(self, out: StepOutput) -> None:
+        for f, c in enumerate(out.commands):
+            self.commands[f].put(c)
+        self.state.put(out.state)
+        for e in out.events:
+            self.events.put(e)
+            self.log.info("event", kind=e.kind, detail=f'"{e.detail}"', tick=e.tick)
+
+    def _faults(self, tick: Tick) -> list[str]:
+        """Why the task must stop: a finger's foc vanished, no new reading of it came in for
+        ``stale_s`` of this loop's own running time (a stall of the machine is not a silent
+        board: :class:`~services.shell.pacer.ScheduledClock`), its newest reading is
+        stamped more than ``BACKLOG_STALE`` x ``stale_s`` ago (a backlogged link), or it
+        says its bridge has no board (``LINK_DOWN``: the serial line lost or re-configuring)."""
+        why = []
+        latest, got = tick.latest["encoder"], tick.received_s["encoder"]
+        for foc, e, got_s in zip(self.focs, latest, got, strict=True):
+            age_s = (tick.t_ns - e.t_ns) * 1e-9
+            if foc in tick.lost:
+                why.append(f"{foc} vanished")
+            elif tick.now_s - got_s > self.stale_s:
+                why.append(f"{foc}: no new reading for {(tick.now_s - got_s) * 1e3:.0f} ms")
+            elif age_s > BACKLOG_STALE * self.stale_s:
+                why.append(f"{foc} readings {age_s * 1e3:.0f} ms old")
+            elif e.status & m.Status.LINK_DOWN:
+                why.append(f"{foc}: no board on its serial line")
+        return why
+
+    def step(self, tick: Tick) -> str:
+        latest = tick.latest["encoder"]
+        self._answer_queries(tick)
+        if tick.ending:
+            self.ctl.halt(tick.k, tick.ending, tick.t_ns, kind=m.EventKind.STOP)
+        if None in latest:  # realtime: not every finger has reported yet
+            return "running"
+        for e in latest:
+            tick.used(e.t_ns)
+        why = self._faults(tick)
+        if why and not self.ctl.stopped:
+            self.ctl.halt(tick.k, "; ".join(why), tick.t_ns)
+        self._publish(self.ctl.step(tick.k, latest, tick.t_ns))
+        return "fault" if why else "running"
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    try:
+        ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s)
+    except ValueError as e:
+        raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
+    # lockstep: every reading is the tick's own, nothing can be stale
+    stale_s = cfg.stale_s if cfg.clock == "realtime" else math.inf
+    node = CoordinatorNode(bus, log, ctl, scenario, stale_s)
+    driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
+    bus.declare_token()
+    log.info("running", task=ctl.task.name, clock=cfg.clock, period_s=driver.period_s)
+    driver.run()

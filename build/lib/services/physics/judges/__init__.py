@@ -1,0 +1,55 @@
+"""Success criteria evaluated on ground truth (physics owns the truth; pure code).
+
+A judge observes every GroundTruth of the run and returns a Verdict at the end
+(:mod:`.base`). The scenario's ``[success]`` table names its ``kind``, one of
+:data:`JUDGES`; every other key is a parameter of that kind (see its module).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from hand_model.errors import TableError
+from hand_model.params import DEFAULT_PARAMS, HandParams
+from hand_model.tables import choice
+from services.errors import ConfigError
+from services.physics.judges.base import Judge
+from services.physics.judges.coin_pick import CoinPickJudge
+from services.physics.judges.contact_force import ContactForceJudge
+from services.physics.judges.force_displacement import ForceDisplacementJudge
+from services.physics.judges.grasp import GraspJudge
+from services.physics.judges.palm_regrasp import PalmRegraspJudge
+from services.physics.judges.track import TrackJudge
+
+__all__ = ["JUDGES", "Judge", "make_judge"]
+
+JUDGES: dict[str, type[Judge]] = {
+    cls.name: cls
+    for cls in (
+        ContactForceJudge,
+        TrackJudge,
+        ForceDisplacementJudge,
+        GraspJudge,
+        CoinPickJudge,
+        PalmRegraspJudge,
+    )
+}
+
+
+def make_judge(
+    spec: Mapping[str, Any],
+    dt_s: float,
+    task: Mapping[str, Any] | None = None,
+    params: HandParams | None = None,
+) -> Judge:
+    """The judge of a ``[success]`` table; ``task`` (the scenario's [task] table: the
+    commanded schedule) and ``params`` (hand parameters, the paper's hand by default: the
+    finger count sizes per-finger arrays) are given to judges that compare truth with what
+    was commanded. ConfigError names the bad key."""
+    try:
+        return JUDGES[choice(spec.get("kind"), "success.kind", JUDGES)](
+            spec, dt_s, task=task, params=params or DEFAULT_PARAMS
+        )
+    except TableError as e:
+        raise ConfigError(str(e)) from None

@@ -1,0 +1,29 @@
+"""router service: the stack's Zenoh router (Python zenoh in router mode, JSON5 config).
+
+Listens on ``--connect`` endpoints (loopback by default) and links to the routers of
+``--router-links`` (one router per host, services on a host clients of its own:
+docs/deployment.md); declares a liveliness token and publishes health so compose
+healthchecks and ``qddhand status`` can see it.
+"""
+
+from __future__ import annotations
+
+import time
+
+from services.shell.bus import Bus
+from services.shell.config import ServiceConfig
+from services.shell.health import HealthReporter, LoopStats
+from services.shell.log import ServiceLog
+
+PERIOD_S = 0.25
+
+
+def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    stats = LoopStats()
+    health = HealthReporter(bus, stats)
+    bus.declare_token()
+    log.info("listening", endpoints=",".join(cfg.connect), links=",".join(cfg.router_links))
+    while not bus.stop.wait(PERIOD_S):
+        stats.mark(time.monotonic())
+        health.poll(0, 0)
+    bus.check_stop()

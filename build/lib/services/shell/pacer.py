@@ -1,0 +1,120 @@
+"""Realtime pacing: a loop at a fixed period on the monotonic clock (sleep, then spin).
+
+``Pacer.wait()`` sleeps until shortly before the next deadline and spins the rest, so the
+wake-up jitter is the spin's, not the scheduler's; with no spin it sleeps to the deadline
+(on fewer cores than busy loops a spin only takes the CPU another loop needs: docs/design.md
+§3.3). A loop that overran its deadline skips ahead instead of bursting to catch up (each
+loop uses the newest input it has); :class:`LoopStats` counts a period over 1.5 nominal as a
+deadline miss. Optional SCHED_FIFO priority and CPU affinity, with one log line and a quiet
+fallback when the process is not allowed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+
+from services.shell.health import LoopStats
+from services.shell.log import ServiceLog
+
+SPIN_S = 150e-6
+#: The stack's loops at 1 kHz (physics and two boards) plus the coordinator's.
+BUSY_LOOPS = 4
+
+
+def spin_s(setting: str, cpus: int | None = None) -> float:
+    """The spin of a ``spin_us`` setting, s: ``auto`` spins only with more cores than busy
+    loops (``cpus``: default, the CPUs this process may run on)."""
+    if setting != "auto":
+        return float(setting) * 1e-6
+    return SPIN_S if (cpus or len(os.sched_getaffinity(0))) > BUSY_LOOPS else 0.0
+
+
+class Pacer:
+    def __init__(self, period_s: float, stats: LoopStats, spin_s: float = SPIN_S) -> None:
+        self.period_s = period_s
+        self.stats = stats
+        self.spin_s = min(spin_s, period_s / 4)
+        self.next_s = time.monotonic() + period_s
+
+    def wait(self) -> float:
+        """Block until the next deadline; returns the monotonic time it woke (s)."""
+        target = self.next_s
+        now = time.monotonic()
+        if now > target:  # this iteration overran its deadline: skip ahead
+            self.next_s = now + self.period_s
+            self.stats.mark(now)
+            return now
+        if target - now > self.spin_s:
+            time.sleep(target - now - self.spin_s)
+        while (now := time.monotonic()) < target:
+            pass
+        self.next_s = target + self.period_s
+        self.stats.mark(now)
+        return now
+
+
+class ScheduledClock:
+    """A loop's own clock: monotonic time less the gaps in which the loop did not run.
+
+    Each ``advance(now_s)`` (one per loop iteration) adds the time since the last one, but
+    at most ``max_gap_s``: a longer gap means this process was not scheduled (the machine
+    stalled, or the process was stopped), and that time did not pass for the loop. Timeouts
+    on it (foc's command watchdog, the coordinator's stale readings, physics' torque hold)
+    then measure how long a peer was silent while this loop was running to hear it, so a
+    stall of the whole machine trips nothing, while a peer that is really gone still trips
+    them on time (docs/design.md §8)."""
+
+    def __init__(self, max_gap_s: float) -> None:
+        self.max_gap_s = max_gap_s
+        self.now_s = 0.0
+        self._last: float | None = None
+
+    def advance(self, monotonic_s: float) -> float:
+        """The clock at this iteration, s."""
+        if self._last is not None:
+            self.now_s += min(monotonic_s - self._last, self.max_gap_s)
+        self._last = monotonic_s
+        return self.now_s
+
+
+def process_threads() -> list[int]:
+    """The native ids of this process's threads (Linux ``/proc/self/task``)."""
+    return sorted(int(t) for t in os.listdir("/proc/self/task"))
+
+
+def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
+    """CPU affinity for every thread of the process, and SCHED_FIFO (``priority`` 0: leave
+    the scheduler alone): the calling loop thread at ``priority``, every other thread at
+    ``priority - 1`` (docs/design.md §9).
+
+    The others are Zenoh's runtime threads, which deliver and send the loop's messages, and
+    the alarm thread, which shares the loop's GIL. One step below the loop they never preempt
+    it, and normal work (the recorder, tools) never preempts them: on this 2-core VM the 1 kHz
+    loops missed 0.03-0.11 % of their deadlines so, against 0.06-0.51 % with only the loop
+    thread FIFO (bench/realtime_jitter). Threads started later inherit their creator's
+    policy."""
+    me = threading.get_native_id()
+    others = [t for t in process_threads() if t != me]
+    if cpus:
+        try:
+            mask = {int(c) for c in cpus.split(",")}
+            os.sched_setaffinity(me, mask)
+            for tid in others:
+                with contextlib.suppress(ProcessLookupError):  # a thread that has ended
+                    os.sched_setaffinity(tid, mask)
+            log.info("cpu affinity set", cpus=cpus, threads=1 + len(others))
+        except (OSError, ValueError) as e:
+            log.info("cpu affinity not applied", cpus=cpus, reason=str(e))
+    if priority > 0:
+        helper = os.sched_param(max(priority - 1, 1))
+        try:
+            os.sched_setscheduler(me, os.SCHED_FIFO, os.sched_param(priority))
+            for tid in others:
+                with contextlib.suppress(ProcessLookupError):  # a thread that has ended
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, helper)
+            log.info("SCHED_FIFO priority set", priority=priority, threads=1 + len(others))
+        except (OSError, PermissionError) as e:
+            log.info("SCHED_FIFO not permitted, normal priority", reason=str(e))

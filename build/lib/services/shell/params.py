@@ -1,0 +1,29 @@
+"""Loading the hand parameters of a service: ``--params`` if given, else the scenario's
+``hand``, else the paper's two-finger hand."""
+
+from __future__ import annotations
+
+from hand_model.errors import HandModelError
+from hand_model.params import HandParams, load_params
+from scenarios.loader import Scenario, load_scenario
+from services.errors import ConfigError
+from services.shell.config import ServiceConfig
+
+
+def hand_source(cfg: ServiceConfig, scenario: Scenario | None = None) -> str:
+    """Where the hand comes from: ``--params``, else the ``hand`` of ``scenario`` (default:
+    cfg's scenario with its ``--set`` overrides); "" = the paper's hand."""
+    if cfg.params:
+        return cfg.params
+    if scenario is None:
+        scenario = load_scenario(cfg.scenario, cfg.overrides())
+    return scenario.hand
+
+
+def hand_params(cfg: ServiceConfig, scenario: Scenario | None = None) -> HandParams:
+    """The hand parameters of :func:`hand_source`; ConfigError names the source."""
+    source = hand_source(cfg, scenario)
+    try:
+        return load_params(source or None)
+    except HandModelError as e:
+        raise ConfigError(f"hand parameters {source or '(defaults)'}: {e}") from None
