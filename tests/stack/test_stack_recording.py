@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -105,28 +104,21 @@ def test_killed_recorder_file_is_recovered_minus_at_most_a_second(hand_id, port,
 
 
 def test_a_recording_that_missed_the_end_fails_the_run_loudly(hand_id, port, tmp_path):
-    """A recorder that reads nothing for longer than Zenoh's 5 s ``wait_before_close``
-    (stopped with SIGSTOP from tick 0) loses its links; the loops run on and pass, and the
-    run then says the recording lacks the session's end (exit 2) instead of passing."""
-    p = start_run(
-        hand_id, port, tmp_path, "--set", "duration_s=5", "--record-path", str(tmp_path / "r.mcap")
-    )
+    """A recorder stopped at tick 0 (SIGTERM: it closes its file cleanly, without the
+    session's end) leaves the loops running to a passing verdict; the run then says the
+    recording lacks the end and its verdict and exits 2 instead of passing. The same check
+    catches a recorder that lost its links (one that read nothing for 5 s: docs/design.md
+    §9)."""
+    rec = tmp_path / "r.mcap"
+    p = start_run(hand_id, port, tmp_path, "--set", "duration_s=3", "--record-path", str(rec))
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
     reader.start()
-    pid = None
     try:
         wait_for(lambda: any("task_start" in ln for ln in lines), 60, "tick 0")
-        pid = service_pid(hand_id, "service recorder")
-        os.kill(pid, signal.SIGSTOP)
-        physics = tmp_path / "physics.log"
-        wait_for(lambda: "loop done" in physics.read_text(), 90, "the loops to end")
-        os.kill(pid, signal.SIGCONT)
+        os.kill(service_pid(hand_id, "service recorder"), signal.SIGTERM)
         code = p.wait(timeout=60)
     finally:
-        if pid is not None:
-            with contextlib.suppress(ProcessLookupError):  # continued and ended
-                os.kill(pid, signal.SIGCONT)
         if p.poll() is None:
             p.kill()
             p.wait(timeout=10)
@@ -134,6 +126,7 @@ def test_a_recording_that_missed_the_end_fails_the_run_loudly(hand_id, port, tmp
     out = "".join(lines)
     assert code == 2, out
     assert "verdict: PASS" in out and "lacks the session's end and its verdict" in out, out
+    assert open_recording(rec).outcome is None  # a complete file, without the end
 
 
 def test_replay_under_new_hand_id_records_the_same_messages(hand_id, port, tmp_path):
