@@ -1,3 +1,0 @@
-from qddhand.cli import main
-
-raise SystemExit(main())

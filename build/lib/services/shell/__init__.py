@@ -1,1 +1,0 @@
-"""The thin I/O shell shared by every service: configuration, the Zenoh bus, health, logging."""
