@@ -216,11 +216,15 @@ def _wait_file(stack: Stack, name: str, path: Path, timeout_s: float) -> None:
 
 
 class Operator:
-    """The launcher's own Zenoh session (the operator identity): follows the verdict,
-    events and the loops' health of each hand of ``hands``."""
+    """The launcher's own Zenoh session (the operator identity): follows the verdict and
+    events of each hand of ``hands`` and, with ``deadlines`` (realtime), its loops' health."""
 
     def __init__(
-        self, cfg: ServiceConfig, hands: Sequence[str], on_event: Callable[[str, m.Event], None]
+        self,
+        cfg: ServiceConfig,
+        hands: Sequence[str],
+        on_event: Callable[[str, m.Event], None],
+        deadlines: bool = False,
     ) -> None:
         self.session = open_session(cfg)
         self.verdicts: dict[str, m.Verdict] = {}
@@ -234,7 +238,10 @@ class Operator:
             self.session.declare_subscriber(
                 f"{keys.hand(h)}/event/*", lambda s, h=h: self._event(h, s)
             )
-            self.session.declare_subscriber(keys.health_all(h), lambda s, h=h: self._health(h, s))
+            if deadlines:
+                self.session.declare_subscriber(
+                    keys.health_all(h), lambda s, h=h: self._health(h, s)
+                )
 
     def _verdict(self, hand_id: str, s: zenoh.Sample) -> None:
         with contextlib.suppress(ProtoError):
@@ -256,6 +263,7 @@ class Operator:
                 self.deadlines[hand_id].add(h)
 
     def loops(self, hand_id: str) -> tuple[LoopOutcome, ...]:
+        """How the hand's loops kept their deadlines (none without ``deadlines``)."""
         with self._lock:
             return self.deadlines[hand_id].outcomes()
 
@@ -378,7 +386,10 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         stack.start(topo["router"])
         _wait_port(stack, "router", port, 10.0)
         operator = Operator(
-            op_cfg, hands, lambda h, e: say(f"  [{who(h, e.source)}] {e.kind}: {e.detail}")
+            op_cfg,
+            hands,
+            lambda h, e: say(f"  [{who(h, e.source)}] {e.kind}: {e.detail}"),
+            deadlines=opts.clock == "realtime",
         )
         viewer = [n for n in topo if n.split("-")[0] == "viewer"]
         for name in viewer:  # subscribed once it serves, before any other service starts
@@ -434,7 +445,6 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             stack=stack,
             out=out,
             several=bool(opts.hands),
-            deadlines=opts.clock == "realtime",
         )
         for h in hands
     )
@@ -456,14 +466,13 @@ def _judged(
     stack: Stack,
     out: Callable[[str], None],
     several: bool,
-    deadlines: bool,
 ) -> HandResult:
-    """One hand's outcome, its error (if any) printed with the end of the failed log;
-    with ``deadlines`` (realtime), how its loops kept them."""
+    """One hand's outcome, its error (if any) printed with the end of the failed log, and
+    (realtime) how its loops kept their deadlines."""
     verdict = operator.verdicts.get(hand_id) if operator else None
     events = operator.events[hand_id] if operator else []
     res = HandResult(hand_id, EXIT_ERROR, verdict, events, record_path)
-    if deadlines and operator is not None:
+    if operator is not None:
         res.loops = operator.loops(hand_id)
     if interrupted:
         res.failed = "interrupted"

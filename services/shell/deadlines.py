@@ -12,10 +12,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable
 
+from proto import keys
 from proto import messages as m
 
-#: The services whose loops have deadlines (a board is ``foc`` + its finger).
-DEADLINE_SERVICES = ("physics", "foc", "coordinator")
 #: Above this share of missed deadlines the run's report suggests the realtime policy
 #: (issue #13's target for the 1 kHz loops).
 MISSED_HINT = 0.005
@@ -38,33 +37,40 @@ class LoopOutcome:
         return self.misses / self.steps if self.steps else 0.0
 
 
+def _rank(name: str) -> tuple[int, int] | None:
+    """Where a loop with deadlines sorts (physics, the boards by finger, the coordinator);
+    None for a service without them (the recorder, routers, a viewer)."""
+    if name == "physics":
+        return (0, 0)
+    finger = keys.foc_finger(name)
+    if finger is not None:
+        return (1, finger)
+    return (2, 0) if name == "coordinator" else None
+
+
 class DeadlineTally:
-    """Folds health messages (any services, any order) into each deadline loop's outcome."""
+    """Folds health messages (any services, any order) into each deadline loop's outcome:
+    the totals only grow, so each figure is the largest any message reported."""
 
     def __init__(self) -> None:
-        self._steps: dict[str, int] = {}
-        self._misses: dict[str, int] = {}
-        self._worst: dict[str, float] = {}
+        self._loops: dict[str, LoopOutcome] = {}
 
     def add(self, health: m.Health) -> None:
         name = health.service
-        if name.rstrip("0123456789") not in DEADLINE_SERVICES:
+        if _rank(name) is None:
             return
         steps = max(health.sent.values(), default=0)
-        self._steps[name] = max(self._steps.get(name, 0), steps)
-        self._misses[name] = max(self._misses.get(name, 0), health.deadline_misses)
-        self._worst[name] = max(self._worst.get(name, 0.0), health.period_max_us)
+        was = self._loops.get(name) or LoopOutcome(name, 0, 0, 0.0)
+        self._loops[name] = LoopOutcome(
+            name,
+            max(was.steps, steps),
+            max(was.misses, health.deadline_misses),
+            max(was.worst_period_us, health.period_max_us),
+        )
 
     def outcomes(self) -> tuple[LoopOutcome, ...]:
         """Physics, the boards by finger, then the coordinator."""
-        order = {s: i for i, s in enumerate(DEADLINE_SERVICES)}
-
-        def rank(name: str) -> tuple[int, int]:
-            kind = name.rstrip("0123456789")
-            return order[kind], int(name[len(kind) :] or 0)
-
-        names = sorted(self._steps, key=rank)
-        return tuple(LoopOutcome(n, self._steps[n], self._misses[n], self._worst[n]) for n in names)
+        return tuple(self._loops[n] for n in sorted(self._loops, key=_rank))
 
 
 def tally(healths: Iterable[m.Health]) -> tuple[LoopOutcome, ...]:
