@@ -85,9 +85,9 @@ def link_inertia_diagonals(
     parallel to its joint gives exactly +J_refl on that joint's diagonal of the mass matrix
     for link 1. For link 2, whose angular velocity is theta1dot + theta2dot, the same term
     also lands on M11 and on the coupling M12 (the true rotor inertia is diagonal in joint
-    space), i.e. joint 1 sees 2 n1^2 (1 + n2^2) J instead of 2 n1^2 J. Accepted: it is a
-    reflected-inertia error of the order of the rotor term on joint 1 only, and the paper's
-    controllers neglect finger inertia altogether."""
+    space), i.e. joint 1 sees 2 n1^2 (1 + n2^2) J instead of 2 n1^2 J, and the finger has a
+    mode 2.4 times lighter than the hand's, which a delayed damping term can set swinging
+    (docs/design.md §9: measured, and the geared flywheel that removes it)."""
     t, w = LINK_THICKNESS_M, LINK_WIDTH_M
     i1 = _box_inertia(finger.link_mass_kg, t, w, finger.link1_m)
     i2 = _box_inertia(finger.link_mass_kg, t, w, finger.link2_m)
