@@ -92,6 +92,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         raise ServiceError("--stamp-clock needs --clock realtime (lockstep stamps control time)")
     if a.serial_boards and a.profile == "secure":
         raise ServiceError("--serial-boards runs in the open profile (no `board` identity)")
+    if not 0 < a.recorder_timeout_s < 1e6:
+        raise ServiceError(f"--recorder-timeout-s must be > 0 s (got {a.recorder_timeout_s:g})")
     hands = hand_ids(a)
     if a.view and len(hands) > 1:
         raise ServiceError("--view watches one hand: run without --hands (or `qddhand view`)")
@@ -114,6 +116,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         view=a.view,
         view_port=a.view_port,
         serial_boards=a.serial_boards,
+        recorder_timeout_s=a.recorder_timeout_s,
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = launcher.run(opts)
@@ -247,6 +250,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
     s.add_argument("--timeout-s", type=float, default=10.0, help="longest wait for one message")
+    s.add_argument(
+        "--recorder-timeout-s",
+        type=float,
+        default=60.0,
+        help="longest wait for a recorder once the other services have ended (it writes what "
+        "is still queued): past it the recorder is stopped and the run fails (default 60)",
+    )
     s.add_argument(
         "--profile",
         choices=PROFILES,

@@ -53,6 +53,14 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+#: The longest a hand's recorder may go on once the hand's other services have ended, s: it
+#: writes what is still queued (up to 65536 samples, a few seconds when the loops starved
+#: it) and waits up to 2 s for the verdict; past this it is stopped and the run fails.
+RECORDER_TIMEOUT_S = 60.0
+#: When the launcher says it is still waiting for a recorder, s after the loops ended.
+RECORDER_NOTICE_S = 5.0
+
+
 @dataclasses.dataclass
 class RunOptions:
     """``hands``: several hands on one router (ids; empty: the one hand ``hand_id``)."""
@@ -77,6 +85,7 @@ class RunOptions:
     view_port: int = 8765
     serial_boards: bool = False  # boards emulated behind serial lines (compose profile `serial`)
     stop: threading.Event | None = None  # set: stop the stack, as SIGINT would (batch threads)
+    recorder_timeout_s: float = RECORDER_TIMEOUT_S  # a hand's recorder, after its loops ended
 
 
 @dataclasses.dataclass
@@ -382,6 +391,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         }
     operator = None
     failed: dict[str, str] = {}  # hand -> its first failed service
+    stuck: dict[str, float] = {}  # hand -> how long its recorder was waited for, s
     try:
         stack.start(topo["router"])
         _wait_port(stack, "router", port, 10.0)
@@ -407,12 +417,20 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         say(f"stack up on {link}/127.0.0.1:{port} (hand {', '.join(hands)}), logs in {log_dir}/")
         finals = {h: [n for n in g if topo[n].attach] for h, g in groups.items()}
         running = set(hands)
+        waiting = {h: RecorderWait([n for n in finals[h] if _is_recorder(n)]) for h in hands}
         while running and not interrupted:
             if opts.stop is not None and opts.stop.is_set():
                 interrupted.append(signal.SIGINT)
                 break
             for h in sorted(running):
                 codes = {n: stack.procs[n].poll() for n in finals[h]}
+                late = waiting[h].late(codes, time.monotonic(), opts.recorder_timeout_s, say)
+                if late and h not in failed:
+                    failed[h] = late
+                    stuck[h] = opts.recorder_timeout_s
+                    running.discard(h)
+                    stack.stop(names=groups[h])
+                    continue
                 bad = [n for n, c in codes.items() if c not in (None, 0)]
                 if bad and h not in failed:
                     failed[h] = bad[0]
@@ -441,6 +459,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             operator=operator,
             record_path=paths[h],
             failed=failed.get(h, ""),
+            stuck_s=stuck.get(h),
             interrupted=bool(interrupted),
             stack=stack,
             out=out,
@@ -462,6 +481,7 @@ def _judged(
     operator: Operator | None,
     record_path: str,
     failed: str,
+    stuck_s: float | None,
     interrupted: bool,
     stack: Stack,
     out: Callable[[str], None],
@@ -478,9 +498,17 @@ def _judged(
         res.failed = "interrupted"
     elif failed:
         res.failed = failed
-        code = stack.procs[failed].returncode
         log = stack.log_dir / f"{failed}.log"
-        out(f"error: service {failed} exited with code {code}; end of {log}:")
+        if stuck_s is not None:
+            out(
+                f"error: {failed} had not finished {stuck_s:g} s after the other services "
+                f"ended (--recorder-timeout-s): stopped, its recording may be cut; end of {log}:"
+            )
+        else:
+            out(
+                f"error: service {failed} exited with code {stack.procs[failed].returncode}; "
+                f"end of {log}:"
+            )
         out(stack.tail(failed))
     elif verdict is None:
         res.failed = "no verdict"
@@ -491,6 +519,42 @@ def _judged(
     else:
         res.code = EXIT_PASS if verdict.passed else EXIT_FAIL
     return res
+
+
+def _is_recorder(name: str) -> bool:
+    return name.split("-", 1)[0] == "recorder"
+
+
+class RecorderWait:
+    """How long one hand's recorders have outlived its other attached services."""
+
+    def __init__(self, recorders: list[str]) -> None:
+        self.recorders = recorders
+        self.since: float | None = None  # when the others had all ended (monotonic, s)
+        self.told = False
+
+    def late(
+        self,
+        codes: dict[str, int | None],
+        now_s: float,
+        timeout_s: float,
+        say: Callable[[str], None],
+    ) -> str:
+        """The recorder still running ``timeout_s`` after the others ended ('' if none);
+        says once, after RECORDER_NOTICE_S, that it is being waited for."""
+        busy = [n for n in self.recorders if codes[n] is None]
+        others_done = all(c is not None for n, c in codes.items() if n not in self.recorders)
+        if not busy or not others_done:
+            return ""
+        if self.since is None:
+            self.since = now_s
+        waited = now_s - self.since
+        if waited >= timeout_s:
+            return busy[0]
+        if waited >= RECORDER_NOTICE_S and not self.told:
+            self.told = True
+            say(f"  waiting for {busy[0]} to finish writing (up to {timeout_s:g} s)")
+        return ""
 
 
 def recording_gap(path: str) -> str:

@@ -112,6 +112,12 @@ def test_run_bad_view_port(capsys: pytest.CaptureFixture[str]) -> None:
     assert "--view-port 70000" in line
 
 
+@pytest.mark.parametrize("value", ["0", "-3", "nan"])
+def test_run_bad_recorder_timeout(capsys: pytest.CaptureFixture[str], value) -> None:
+    line = _user_error(capsys, "run", "press", "--recorder-timeout-s", value)
+    assert "--recorder-timeout-s must be > 0 s" in line
+
+
 def test_run_bad_set(capsys: pytest.CaptureFixture[str]) -> None:
     line = _user_error(capsys, "run", "press", "--set", "badformat")
     assert "badformat" in line

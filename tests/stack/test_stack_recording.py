@@ -16,6 +16,7 @@ from mcap.reader import make_reader
 
 from proto import keys
 from proto import messages as m
+from qddhand.launcher import RECORDER_NOTICE_S, RecorderWait
 from recorder.reader import open_recording
 from recorder.replay import replay
 from recorder.tools import recover
@@ -110,23 +111,61 @@ def test_a_recording_that_missed_the_end_fails_the_run_loudly(hand_id, port, tmp
     catches a recorder that lost its links (one that read nothing for 5 s: docs/design.md
     §9)."""
     rec = tmp_path / "r.mcap"
-    p = start_run(hand_id, port, tmp_path, "--set", "duration_s=3", "--record-path", str(rec))
+    code, out = signal_recorder_at_tick_0(
+        hand_id, port, tmp_path, signal.SIGTERM, "--set", "duration_s=3", "--record-path", str(rec)
+    )
+    assert code == 2, out
+    assert "verdict: PASS" in out and "lacks the session's end and its verdict" in out, out
+    assert open_recording(rec).outcome is None  # a complete file, without the end
+
+
+def test_a_recorder_that_does_not_finish_is_stopped_and_fails_the_run(hand_id, port, tmp_path):
+    """A recorder frozen at tick 0 (SIGSTOP) never ends: once the loops have, the run waits
+    --recorder-timeout-s for it, then stops it (SIGKILL reaches a stopped process) and exits
+    2 saying why, instead of waiting for good."""
+    args = ("--set", "duration_s=0.5", "--recorder-timeout-s", "1")
+    code, out = signal_recorder_at_tick_0(hand_id, port, tmp_path, signal.SIGSTOP, *args)
+    assert code == 2, out
+    assert "error: recorder had not finished 1 s after the other services ended" in out, out
+    assert service_pid(hand_id, "service recorder") is None
+
+
+def test_the_recorder_is_waited_for_only_once_the_others_ended_and_said_once():
+    """RecorderWait: no clock while a loop still runs; the recorder named when the bound
+    is reached; the waiting said once, after RECORDER_NOTICE_S."""
+    said: list[str] = []
+    w = RecorderWait(["recorder"])
+    running = {"physics": None, "coordinator": 0, "recorder": None}
+    assert w.late(running, 0.0, 10.0, said.append) == ""
+    assert w.late(running, 100.0, 10.0, said.append) == ""  # a loop still runs: no clock
+    ended = {**running, "physics": 0}
+    assert w.late(ended, 100.0, 10.0, said.append) == ""
+    for t in (100.0 + RECORDER_NOTICE_S, 107.0, 109.9):
+        assert w.late(ended, t, 10.0, said.append) == ""
+    assert said == ["  waiting for recorder to finish writing (up to 10 s)"]
+    assert w.late(ended, 110.0, 10.0, said.append) == "recorder"
+    assert w.late({**ended, "recorder": 0}, 200.0, 10.0, said.append) == ""  # it finished
+
+
+def signal_recorder_at_tick_0(
+    hand_id: str, port: int, d, sig: signal.Signals, *args: str
+) -> tuple[int, str]:
+    """``qddhand run press ARGS``, ``sig`` to its recorder once the task has started: (exit
+    code, stdout)."""
+    p = start_run(hand_id, port, d, *args)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
     reader.start()
     try:
         wait_for(lambda: any("task_start" in ln for ln in lines), 60, "tick 0")
-        os.kill(service_pid(hand_id, "service recorder"), signal.SIGTERM)
+        os.kill(service_pid(hand_id, "service recorder"), sig)
         code = p.wait(timeout=60)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait(timeout=10)
     reader.join(10)
-    out = "".join(lines)
-    assert code == 2, out
-    assert "verdict: PASS" in out and "lacks the session's end and its verdict" in out, out
-    assert open_recording(rec).outcome is None  # a complete file, without the end
+    return code, "".join(lines)
 
 
 def test_replay_under_new_hand_id_records_the_same_messages(hand_id, port, tmp_path):
