@@ -391,7 +391,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         }
     operator = None
     failed: dict[str, str] = {}  # hand -> its first failed service
-    stuck: dict[str, float] = {}  # hand -> how long its recorder was waited for, s
+    stuck: set[str] = set()  # hands whose recorder outlived the others too long
     try:
         stack.start(topo["router"])
         _wait_port(stack, "router", port, 10.0)
@@ -425,9 +425,12 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             for h in sorted(running):
                 codes = {n: stack.procs[n].poll() for n in finals[h]}
                 late = waiting[h].late(codes, time.monotonic(), opts.recorder_timeout_s, say)
-                if late and h not in failed:
-                    failed[h] = late
-                    stuck[h] = opts.recorder_timeout_s
+                if late:
+                    if h in failed:  # realtime: a service failed before; that is the error
+                        say(f"  {late} had not finished either: stopped")
+                    else:
+                        failed[h] = late
+                        stuck.add(h)
                     running.discard(h)
                     stack.stop(names=groups[h])
                     continue
@@ -459,7 +462,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             operator=operator,
             record_path=paths[h],
             failed=failed.get(h, ""),
-            stuck_s=stuck.get(h),
+            stuck_s=opts.recorder_timeout_s if h in stuck else None,
             interrupted=bool(interrupted),
             stack=stack,
             out=out,
