@@ -38,6 +38,7 @@ from proto.errors import ProtoError
 from qddhand.topology import SHARED, ServiceSpec, hand_var, load_topology
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
+from recorder.tools import missing_text
 from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
@@ -571,5 +572,10 @@ def recording_gap(path: str) -> str:
             f"{path} lacks the session's end and its verdict: the recorder did not receive "
             "them (a recorder that reads nothing for 5 s loses its links: docs/design.md §9; "
             "its log says what it saw)"
+        )
+    if rec.lockstep and (gaps := missing_text(rec)):
+        return (
+            f"{path} lacks messages its senders counted ({gaps}): the recorder lost them "
+            "(a recorder that reads nothing for 5 s loses its links: docs/design.md §9)"
         )
     return ""

@@ -17,6 +17,7 @@ import msgpack
 
 from proto import keys
 from proto import messages as m
+from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
 from recorder.reader import Recording, open_recording
@@ -66,13 +67,52 @@ def info(path: str | os.PathLike[str]) -> str:
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))
     if not rec.lockstep and "hand_id" in s:  # lockstep loops have no deadlines
-        prefix = f"{keys.hand(s['hand_id'])}/health/"
-        health = [k for k in rec.channels if k.startswith(prefix)]
-        outcomes = deadlines.tally(h for _, _, h in rec.decoded(health)) if health else ()
+        outcomes = deadlines.tally(_health(rec))
         if outcomes:
             lines.append("deadlines")
             lines += [f"  {line}" for line in deadlines.describe(outcomes)]
+    if rec.lockstep and "hand_id" in s:
+        lines.append("streams    " + (missing_text(rec) or "every message its sender counted"))
     return "\n".join(lines)
+
+
+def _health(rec: Recording) -> list[m.Health]:
+    prefix = f"{keys.hand(rec.session['hand_id'])}/health/"
+    health = [k for k in rec.channels if k.startswith(prefix)]
+    return [h for _, _, h in rec.decoded(health)] if health else []
+
+
+def sent_per_channel(rec: Recording) -> dict[str, int]:
+    """Messages per recorded channel that the senders counted in their last health message
+    in the file (``encoder/between`` on ``encoder``: keys.recorded); a service's own counters
+    that are no stream (e.g. ``recorded``) left out."""
+    hand = keys.hand(rec.session["hand_id"])
+    sent: dict[str, int] = {}
+    for counts in {h.service: h.sent for h in _health(rec)}.values():
+        for suffix, n in counts.items():
+            key = f"{hand}/{suffix}"
+            try:
+                keys.message_type(key)
+            except ProtoError:
+                continue
+            channel = keys.recorded(key)
+            sent[channel] = sent.get(channel, 0) + n
+    return sent
+
+
+def missing(rec: Recording) -> list[tuple[str, int, int]]:
+    """(channel, sent, recorded) of each stream whose senders counted more messages than the
+    file holds: a gap (docs/design.md §9, a put blocked for 5 s). Lockstep only: there every
+    loop waits for the recorder before its first message, so nothing sent is before it."""
+    have = rec.counts
+    sent = sent_per_channel(rec)
+    return [(k, n, have.get(k, 0)) for k, n in sorted(sent.items()) if have.get(k, 0) < n]
+
+
+def missing_text(rec: Recording) -> str:
+    """:func:`missing` in words ('' when nothing is missing)."""
+    gaps = missing(rec)
+    return "; ".join(f"{k}: {got} of {n} recorded" for k, n, got in gaps)
 
 
 def _span(rec: Recording, key: str) -> tuple[float, float, float] | None:

@@ -19,7 +19,7 @@ from proto import messages as m
 from qddhand.launcher import RECORDER_NOTICE_S, RecorderWait
 from recorder.reader import open_recording
 from recorder.replay import replay
-from recorder.tools import recover
+from recorder.tools import recover, sent_per_channel
 
 pytestmark = pytest.mark.stack
 SERVICES = ("physics", "foc0", "foc1", "coordinator", "router")
@@ -28,15 +28,9 @@ SERVICES = ("physics", "foc0", "foc1", "coordinator", "router")
 def test_every_published_message_is_recorded_and_validates(hand_id, tmp_path):
     res = run_scenario("press", hand_id, tmp_path)
     rec = open_recording(res.record_path)
-    last = {}
-    for _, _, h in rec.decoded([keys.health(hand_id, s) for s in SERVICES]):
-        last[h.service] = h
-    assert set(last) == set(SERVICES)
-    published: dict[str, int] = {}  # per recorded channel (encoder/between files on encoder)
-    for h in last.values():
-        for suffix, sent in h.sent.items():
-            key = keys.recorded(f"{keys.hand(hand_id)}/{suffix}")
-            published[key] = published.get(key, 0) + sent
+    seen = {h.service for _, _, h in rec.decoded([keys.health(hand_id, s) for s in SERVICES])}
+    assert seen == set(SERVICES)
+    published = sent_per_channel(rec)  # per recorded channel (encoder/between on encoder)
     for key, sent in published.items():
         assert rec.counts.get(key, 0) == sent, f"{sent} published on {key}"
     assert len(published) >= 9 and keys.encoder_between(hand_id, 0) not in rec.counts
