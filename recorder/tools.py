@@ -72,7 +72,13 @@ def info(path: str | os.PathLike[str]) -> str:
             lines.append("deadlines")
             lines += [f"  {line}" for line in deadlines.describe(outcomes)]
     if rec.lockstep and "hand_id" in s:
-        lines.append("streams    " + (missing_text(rec) or "every message its sender counted"))
+        gaps = missing_text(rec)
+        lines.append(
+            f"streams    short of their senders' counts: {gaps} (a gap in the recording, or a "
+            "replay of part of a session)"
+            if gaps
+            else "streams    every message its sender counted"
+        )
     return "\n".join(lines)
 
 
