@@ -35,7 +35,7 @@ import zenoh
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
-from qddhand.topology import SHARED, ServiceSpec, hand_var, load_topology
+from qddhand.topology import SHARED, ServiceSpec, base_name, hand_var, load_topology
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.tools import missing_text
@@ -155,7 +155,7 @@ class Stack:
         recorded."""
         wanted = None if names is None else set(names)
         mine = [n for n in self.procs if wanted is None or n in wanted]
-        last = [n for n in mine if n.split("-")[0] in ("recorder", "router")]
+        last = [n for n in mine if base_name(n) in ("recorder", "router")]
         first = [n for n in mine if n not in last]
         for group in (first, last):
             deadline = time.monotonic() + grace_s
@@ -319,7 +319,7 @@ def stack_topology(
     ``opts.hands``, with the profiles the options ask for, the recorders only if recording."""
     profiles = ("view",) * opts.view + ("serial",) * opts.serial_boards
     topo = load_topology(env, profiles=profiles, fingers=n_fingers, hands=opts.hands)
-    return {n: s for n, s in topo.items() if opts.record or n.split("-")[0] != "recorder"}
+    return {n: s for n, s in topo.items() if opts.record or base_name(n) != "recorder"}
 
 
 def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
@@ -402,7 +402,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             lambda h, e: say(f"  [{who(h, e.source)}] {e.kind}: {e.detail}"),
             deadlines=opts.clock == "realtime",
         )
-        viewer = [n for n in topo if n.split("-")[0] == "viewer"]
+        viewer = [n for n in topo if base_name(n) == "viewer"]
         for name in viewer:  # subscribed once it serves, before any other service starts
             stack.start(topo[name])
             _wait_port(stack, name, opts.view_port, 30.0)
@@ -418,7 +418,9 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         say(f"stack up on {link}/127.0.0.1:{port} (hand {', '.join(hands)}), logs in {log_dir}/")
         finals = {h: [n for n in g if topo[n].attach] for h, g in groups.items()}
         running = set(hands)
-        waiting = {h: RecorderWait([n for n in finals[h] if _is_recorder(n)]) for h in hands}
+        waiting = {
+            h: RecorderWait([n for n in finals[h] if base_name(n) == "recorder"]) for h in hands
+        }
         while running and not interrupted:
             if opts.stop is not None and opts.stop.is_set():
                 interrupted.append(signal.SIGINT)
@@ -438,7 +440,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
                 bad = [n for n, c in codes.items() if c not in (None, 0)]
                 if bad and h not in failed:
                     failed[h] = bad[0]
-                    if opts.clock != "realtime" or bad[0].split("-")[0] == "physics":
+                    if opts.clock != "realtime" or base_name(bad[0]) == "physics":
                         running.discard(h)  # lockstep cannot go on without a participant
                         stack.stop(names=groups[h])  # the other hands go on
                         continue
@@ -523,10 +525,6 @@ def _judged(
     else:
         res.code = EXIT_PASS if verdict.passed else EXIT_FAIL
     return res
-
-
-def _is_recorder(name: str) -> bool:
-    return name.split("-", 1)[0] == "recorder"
 
 
 class RecorderWait:

@@ -279,6 +279,11 @@ def _hands(services: dict[str, Any], hands: Sequence[str]) -> dict[str, Any]:
     return out
 
 
+def base_name(name: str) -> str:
+    """The compose service a stack's process runs: a hand's copy ``physics-h1`` -> ``physics``."""
+    return name.split("-", 1)[0]
+
+
 def _ordered(specs: dict[str, ServiceSpec], path: Path) -> dict[str, ServiceSpec]:
     out: dict[str, ServiceSpec] = {}
     visiting: set[str] = set()

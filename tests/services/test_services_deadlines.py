@@ -8,27 +8,16 @@ from services.shell import deadlines as d
 
 
 def test_each_loop_takes_its_most_steps_misses_and_worst_period_in_any_order():
+    loops = [  # service, sent, misses, worst period (µs)
+        ("foc0", {"finger/0/encoder": 900, "event/foc0": 1}, 9, 3000.0),
+        ("foc0", {"finger/0/encoder": 400}, 2, 7000.0),  # an earlier message, arriving late
+        ("physics", {"rotor": 1000, "truth": 1000}, 0, 1400.0),
+        ("coordinator", {"finger/0/command": 200}, 1, 9000.0),
+    ]
     msgs = [
-        health_msg(
-            service="foc0",
-            sent={"finger/0/encoder": 900, "event/foc0": 1},
-            deadline_misses=9,
-            period_max_us=3000.0,
-        ),
-        health_msg(
-            service="foc0", sent={"finger/0/encoder": 400}, deadline_misses=2, period_max_us=7000.0
-        ),  # an earlier message, arriving late
-        health_msg(
-            service="physics",
-            sent={"rotor": 1000, "truth": 1000},
-            deadline_misses=0,
-            period_max_us=1400.0,
-        ),
-        health_msg(
-            service="coordinator",
-            sent={"finger/0/command": 200},
-            deadline_misses=1,
-            period_max_us=9000.0,
+        *(
+            health_msg(service=s, sent=sent, deadline_misses=n, period_max_us=worst)
+            for s, sent, n, worst in loops
         ),
         health_msg(service="recorder", sent={"recorded": 50000}),  # no deadline
         health_msg(service="router", sent={}),
