@@ -36,6 +36,7 @@ x-env: &env
   QDD_VIEW_PORT: ${QDD_VIEW_PORT:-8765}
   QDD_SERIAL_BOARDS: ${QDD_SERIAL_BOARDS:-false}
   QDD_ROUTER_LINKS: ${QDD_ROUTER_LINKS:-} # router: other routers to link to (docs/deployment.md)
+  QDD_GRAPH: ${QDD_GRAPH:-} # the graph as JSON (`qddhand graph --json`); empty: this file's
 
 # Healthchecks run `qddhand health NAME` inside the container: it opens its own Zenoh
 # session (QDD_CONNECT, QDD_HAND_ID from the environment above) and passes only when NAME's
@@ -78,6 +79,7 @@ services:
 
   recorder:
     <<: *service
+    x-qddhand: { records: true, sched: background }
     command: ["qddhand", "service", "recorder"]
     user: "${QDD_UID:-1000}:${QDD_GID:-1000}"
     volumes:
@@ -90,6 +92,16 @@ services:
 
   physics:
     <<: *service
+    x-qddhand:
+      barrier: true
+      clock: true
+      inputs:
+        finger/*/encoder/**: encoder # each board's report: the torque it applies over the tick
+        finger/*/board: { type: encoder, optional: true } # --serial-boards: the emulated boards'
+      outputs:
+        rotor: { type: rotor, lead: 1 } # published at step k for tick k + 1: it is the clock
+        truth: truth
+        verdict: verdict
     command: ["qddhand", "service", "physics"]
     healthcheck:
       <<: *health
@@ -99,6 +111,15 @@ services:
 
   foc0:
     <<: *service
+    x-qddhand:
+      finger: 0
+      barrier: true
+      inputs:
+        rotor: rotor
+        finger/{finger}/command: { type: command, lag: 1 }
+      outputs:
+        finger/{finger}/encoder: encoder
+        finger/{finger}/encoder/between: encoder # lockstep: the ticks the coordinator skips
     # --serial PORT: the bridge to finger 0's board on that port (empty: simulated in-process)
     command: ["qddhand", "service", "foc", "--finger", "0", "--serial", "${QDD_SERIAL0:-}"]
     healthcheck:
@@ -109,6 +130,15 @@ services:
 
   foc1:
     <<: *service
+    x-qddhand:
+      finger: 1
+      barrier: true
+      inputs:
+        rotor: rotor
+        finger/{finger}/command: { type: command, lag: 1 }
+      outputs:
+        finger/{finger}/encoder: encoder
+        finger/{finger}/encoder/between: encoder # lockstep: the ticks the coordinator skips
     # --serial PORT: the bridge to finger 1's board on that port (empty: simulated in-process)
     command: ["qddhand", "service", "foc", "--finger", "1", "--serial", "${QDD_SERIAL1:-}"]
     healthcheck:
@@ -119,6 +149,14 @@ services:
 
   coordinator:
     <<: *service
+    x-qddhand:
+      barrier: true
+      inputs:
+        finger/*/encoder: encoder
+      outputs:
+        finger/*/command: command
+        coordinator/state: state
+      serves: [control]
     command: ["qddhand", "service", "coordinator"]
     healthcheck:
       <<: *health
@@ -131,6 +169,7 @@ services:
   # returns when the run is over (it serves until `docker compose down`).
   viewer:
     <<: *service
+    x-qddhand: { sched: background, health: false }
     profiles: [view]
     command: ["qddhand", "service", "viewer"]
     attach: false
@@ -145,6 +184,13 @@ services:
   # board's device into foc's container instead: README "Running the real hand").
   board0:
     <<: *service
+    x-qddhand:
+      finger: 0
+      barrier: true
+      inputs:
+        rotor: rotor
+      outputs:
+        finger/{finger}/board: encoder
     profiles: [serial]
     command: ["qddhand", "service", "board", "--finger", "0", "--serial", "${QDD_SERIAL0:-/tmp/qddhand-board0}"]
     x-ready-file: ${QDD_SERIAL0:-/tmp/qddhand-board0}
@@ -156,6 +202,13 @@ services:
 
   board1:
     <<: *service
+    x-qddhand:
+      finger: 1
+      barrier: true
+      inputs:
+        rotor: rotor
+      outputs:
+        finger/{finger}/board: encoder
     profiles: [serial]
     command: ["qddhand", "service", "board", "--finger", "1", "--serial", "${QDD_SERIAL1:-/tmp/qddhand-board1}"]
     x-ready-file: ${QDD_SERIAL1:-/tmp/qddhand-board1}

@@ -55,7 +55,11 @@ def cmd_service(a: argparse.Namespace) -> int:
 
     serial = a.name == "board" or (a.name == "foc" and getattr(a, "serial", None))
     env = cfgmod.realtime_default() if serial else None
-    cfg = cfgmod.resolve(a.name, a, env=env, finger=a.finger)
+    if a.node_name:
+        if a.finger is not None:
+            raise ServiceError("--node-name names a node that has no --finger")
+        cfgmod.check_node_name(a.node_name)
+    cfg = cfgmod.resolve(a.node_name or a.name, a, env=env, finger=a.finger)
     if a.name == "board":  # `qddhand board-emulator`, its link at --serial
         from services.foc.emulator import run_board
 
@@ -72,6 +76,7 @@ def cmd_service(a: argparse.Namespace) -> int:
 
 def cmd_run(a: argparse.Namespace) -> int:
     from qddhand import launcher
+    from qddhand.graph_command import files_of
     from qddhand.hand_options import hand_ids
     from qddhand.scenario_check import check_scenario
     from scenarios.loader import load_scenario
@@ -117,6 +122,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         view_port=a.view_port,
         serial_boards=a.serial_boards,
         recorder_timeout_s=a.recorder_timeout_s,
+        files=tuple(map(str, files_of(a))),
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = launcher.run(opts)
@@ -249,6 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
         "one per hand: {hand} in it is the hand id, else _ID is added before .mcap",
     )
     s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
+    from qddhand.graph_command import add_file_option
+
+    add_file_option(s)
     s.add_argument("--timeout-s", type=float, default=10.0, help="longest wait for one message")
     s.add_argument(
         "--recorder-timeout-s",
@@ -307,6 +316,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.add_argument("name", choices=SERVICES, help="which service")
     s.add_argument("--finger", type=int, help="finger index (foc, board)")
+    s.add_argument(
+        "--node-name",
+        metavar="NAME",
+        help="its node's name in the graph (default: the service's, with the finger: foc0); "
+        "the compose service of a renamed node, e.g. a second coordinator",
+    )
     cfgmod.add_arguments(s)
     s.set_defaults(fn=cmd_service)
 
@@ -415,11 +430,13 @@ def build_parser() -> argparse.ArgumentParser:
     from qddhand.compose_command import add_command as add_compose
     from qddhand.control import add_command as add_control
     from qddhand.force_plot import add_command as add_force_plot
+    from qddhand.graph_command import add_command as add_graph
     from recorder.cli import add_commands
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)
     add_compose(sub)
+    add_graph(sub)
     add_batch(sub)
     add_force_plot(sub)
     add_board_emulator(sub)

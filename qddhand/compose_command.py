@@ -1,5 +1,5 @@
 """``qddhand compose``: compose.yaml (or its secure overlay) expanded for N fingers and
-several hands, as a file for Docker Compose (:func:`qddhand.topology.expand`)."""
+several hands, as a file for Docker Compose (:func:`services.shell.topology.expand`)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import yaml
 
 from hand_model.params import MAX_FINGERS
 from qddhand.hand_options import add_hand_options, hand_ids
-from qddhand.topology import default_compose_path, expand, read_compose
 from services.errors import ServiceError
+from services.shell.topology import default_compose_path, expand, read_compose
 
 
 class _Dumper(yaml.SafeDumper):

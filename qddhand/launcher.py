@@ -9,7 +9,7 @@ Whatever happens (a service crash, Ctrl-C, SIGTERM) no process is left behind: c
 in their own process groups, receive SIGTERM then SIGKILL, and stop by themselves when the
 launcher dies (``QDD_PARENT_PID``, watched by each service's alarm thread).
 
-The topology is compose.yaml's expanded (:func:`qddhand.topology.expand`) for the finger
+The topology is compose.yaml's expanded (:func:`services.shell.topology.expand`) for the finger
 count of the hand parameters the scenario runs with and, with ``hands``, one copy of every
 service but the router per hand: each hand has its own physics, boards, coordinator and
 recording, is judged on its own and, in lockstep, stops alone when one of its services fails.
@@ -35,7 +35,6 @@ import zenoh
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
-from qddhand.topology import SHARED, ServiceSpec, base_name, hand_var, load_topology
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.tools import missing_text
@@ -43,7 +42,16 @@ from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
 from services.shell.deadlines import DeadlineTally, LoopOutcome
+from services.shell.graph import Graph
 from services.shell.params import hand_params
+from services.shell.topology import (
+    SHARED,
+    ServiceSpec,
+    base_name,
+    hand_var,
+    load_graph,
+    load_topology,
+)
 
 EXIT_PASS, EXIT_FAIL, EXIT_ERROR = 0, 1, 2
 
@@ -87,6 +95,7 @@ class RunOptions:
     serial_boards: bool = False  # boards emulated behind serial lines (compose profile `serial`)
     stop: threading.Event | None = None  # set: stop the stack, as SIGINT would (batch threads)
     recorder_timeout_s: float = RECORDER_TIMEOUT_S  # a hand's recorder, after its loops ended
+    files: tuple[str, ...] = ()  # compose files merged in order (-f; empty: compose.yaml)
 
 
 @dataclasses.dataclass
@@ -120,9 +129,12 @@ class RunResult:
 class Stack:
     """The running processes of one stack; ``stop()`` is idempotent and kills everything."""
 
-    def __init__(self, env: Mapping[str, str], log_dir: Path) -> None:
+    def __init__(self, env: Mapping[str, str], log_dir: Path, last: Iterable[str] = ()) -> None:
+        """``last``: the base names of the services stopped last (the recorders; the
+        router is always among them)."""
         self.env = dict(env)
         self.log_dir = log_dir
+        self.last = {*SHARED, *last}
         self.procs: dict[str, subprocess.Popen] = {}
 
     def start(self, spec: ServiceSpec) -> subprocess.Popen:
@@ -155,7 +167,7 @@ class Stack:
         recorded."""
         wanted = None if names is None else set(names)
         mine = [n for n in self.procs if wanted is None or n in wanted]
-        last = [n for n in mine if base_name(n) in ("recorder", "router")]
+        last = [n for n in mine if base_name(n) in self.last]
         first = [n for n in mine if n not in last]
         for group in (first, last):
             deadline = time.monotonic() + grace_s
@@ -308,18 +320,29 @@ def record_paths(opts: RunOptions, hands: Sequence[str], tag: str) -> dict[str, 
 
 
 def _var(opts: RunOptions, name: str, hand_id: str) -> str:
-    """The variable a hand's services read ``name`` from (:func:`qddhand.topology.expand`)."""
+    """The variable a hand's services read ``name`` from (topology.expand)."""
     return hand_var(name, hand_id) if opts.hands else name
+
+
+def _profiles(opts: RunOptions) -> tuple[str, ...]:
+    return ("view",) * opts.view + ("serial",) * opts.serial_boards
+
+
+def stack_graph(opts: RunOptions, n_fingers: int) -> Graph:
+    """The checked graph of one hand of the run's compose files (ConfigError: one line)."""
+    return load_graph(list(opts.files) or None, _profiles(opts), n_fingers)
 
 
 def stack_topology(
     opts: RunOptions, env: Mapping[str, str], n_fingers: int
 ) -> dict[str, ServiceSpec]:
-    """The services ``run`` starts: compose.yaml's, for ``n_fingers`` fingers and
-    ``opts.hands``, with the profiles the options ask for, the recorders only if recording."""
-    profiles = ("view",) * opts.view + ("serial",) * opts.serial_boards
-    topo = load_topology(env, profiles=profiles, fingers=n_fingers, hands=opts.hands)
-    return {n: s for n, s in topo.items() if opts.record or base_name(n) != "recorder"}
+    """The services ``run`` starts: those of its compose files, for ``n_fingers`` fingers
+    and ``opts.hands``, with the profiles the options ask for, the recorders only if
+    recording."""
+    recorders = stack_graph(opts, n_fingers).recorders
+    files = list(opts.files) or None
+    topo = load_topology(env, files, profiles=_profiles(opts), fingers=n_fingers, hands=opts.hands)
+    return {n: s for n, s in topo.items() if opts.record or base_name(n) not in recorders}
 
 
 def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
@@ -372,15 +395,17 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
                 env[_var(opts, f"QDD_SERIAL{f}", h)] = str((log_dir / link).resolve())
     for router in (True, False):  # the credentials are checked before anything starts
         zenoh_config(op_cfg, router)
+    graph = stack_graph(opts, n_fingers)
+    env["QDD_GRAPH"] = graph.to_json()  # every service runs in this graph
     for h in opts.hands:  # and each hand's own identities (one of them stands for all)
-        zenoh_config(resolve("physics", env={**env, "QDD_HAND_ID": h}), False)
+        zenoh_config(resolve(graph.barrier[0], env={**env, "QDD_HAND_ID": h}), False)
     topo = stack_topology(opts, env, n_fingers)
     # each hand's services (one hand: all but the router)
     groups = {
         h: [n for n, s in topo.items() if n not in SHARED and (s.hand or hands[0]) == h]
         for h in hands
     }
-    stack = Stack(env, log_dir)
+    stack = Stack(env, log_dir, last=graph.recorders)
     say = (lambda s: None) if opts.quiet else out
     who = (lambda h, src: f"{h} {src}") if opts.hands else (lambda h, src: src)
     interrupted: list[int] = []
@@ -419,7 +444,8 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         finals = {h: [n for n in g if topo[n].attach] for h, g in groups.items()}
         running = set(hands)
         waiting = {
-            h: RecorderWait([n for n in finals[h] if base_name(n) == "recorder"]) for h in hands
+            h: RecorderWait([n for n in finals[h] if base_name(n) in graph.recorders])
+            for h in hands
         }
         while running and not interrupted:
             if opts.stop is not None and opts.stop.is_set():
@@ -440,7 +466,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
                 bad = [n for n, c in codes.items() if c not in (None, 0)]
                 if bad and h not in failed:
                     failed[h] = bad[0]
-                    if opts.clock != "realtime" or base_name(bad[0]) == "physics":
+                    if opts.clock != "realtime" or base_name(bad[0]) == graph.clock:
                         running.discard(h)  # lockstep cannot go on without a participant
                         stack.stop(names=groups[h])  # the other hands go on
                         continue

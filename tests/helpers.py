@@ -409,11 +409,13 @@ def health_msg(**kw) -> m.Health:
 class RecordingBus:
     """What a node's constructor and step use of the bus, without Zenoh: publishers that
     record (``pubs[key].sent``), a queryable with nothing pending, refusals counted in
-    ``rejected`` (``reasons``). ``cfg``: hand ``hn``, realtime, plus ``cfg_extra``."""
+    ``rejected`` (``reasons``). ``cfg``: hand ``hn``, realtime, compose.yaml's graph, plus
+    ``cfg_extra``."""
 
     def __init__(self, name: str, **cfg_extra) -> None:
         self.name = name
-        self.cfg = SimpleNamespace(hand_id="hn", clock="realtime", **cfg_extra)
+        base = {"hand_id": "hn", "clock": "realtime", "graph": "", "serial_boards": False}
+        self.cfg = SimpleNamespace(**{**base, **cfg_extra})
         self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
         self.pubs: dict[str, RecordedPublisher] = {}
         self.rejected = 0

@@ -25,7 +25,15 @@ class StepOutput:
 
 
 class Coordinator:
-    def __init__(self, params: HandParams, task_spec: Mapping[str, Any], dt_s: float) -> None:
+    def __init__(
+        self,
+        params: HandParams,
+        task_spec: Mapping[str, Any],
+        dt_s: float,
+        source: str = "coordinator",
+    ) -> None:
+        """``source``: the node name its events carry."""
+        self.source = source
         self.core = ImpedanceCore(params)
         self.n_fingers = params.n_fingers
         self.fingers = range(self.n_fingers)
@@ -40,7 +48,7 @@ class Coordinator:
         self, tick: int, t_ns: int, kind: m.EventKind, detail: str, finger: int = -1
     ) -> m.Event:
         return m.Event(
-            tick=tick, t_ns=t_ns, source="coordinator", kind=kind, finger=finger, detail=detail
+            tick=tick, t_ns=t_ns, source=self.source, kind=kind, finger=finger, detail=detail
         )
 
     def step(

@@ -21,7 +21,7 @@ from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import Input, Node, Tick
-from services.shell.params import hand_params
+from services.shell.params import hand_params, node_graph
 
 #: A reading stamped this many ``stale_s`` ago is stale however recently it arrived.
 BACKLOG_STALE = 5
@@ -35,7 +35,6 @@ class CoordinatorNode(Node):
     the boards are left at rest rather than to their watchdogs."""
 
     steps = None
-    ends_with = "physics"
     stop_ends_session = True
 
     def __init__(
@@ -45,7 +44,9 @@ class CoordinatorNode(Node):
         self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
         self.period_ticks = scenario.impedance_every
         fingers = ctl.fingers
-        self.focs = keys.foc_services(len(fingers))
+        graph = node_graph(bus.cfg, len(fingers))
+        self.ends_with = graph.clock
+        self.focs = tuple(graph.sources("finger/*/encoder", fingers).values())
         self.inputs = (
             Input(
                 "encoder",
@@ -62,7 +63,7 @@ class CoordinatorNode(Node):
         self.control: Queryable = bus.queryable(keys.control(h))
         self.commands = [bus.publisher(keys.command(h, f)) for f in fingers]
         self.state = bus.publisher(keys.state(h))
-        self.events = bus.publisher(keys.event(h, "coordinator"))
+        self.events = bus.publisher(keys.event(h, bus.name))
 
     def _answer_queries(self, tick: Tick) -> None:
         """Reply to pending control queries (applied at this step)."""
@@ -124,7 +125,7 @@ class CoordinatorNode(Node):
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     try:
-        ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s)
+        ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s, source=cfg.name)
     except ValueError as e:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
     # lockstep: every reading is the tick's own, nothing can be stale

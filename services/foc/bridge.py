@@ -33,12 +33,13 @@ from services.foc.board_link import RUNNING, BoardLink
 from services.foc.commander import BoardSample, Refused
 from services.foc.link_budget import budget, capacity_bps
 from services.foc.serial_port import LinkLost, SerialPort
-from services.foc.service import CommandGate, board_params, command_input
+from services.foc.service import CommandGate, board_params, command_input, command_source
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Node, Tick
+from services.shell.params import node_graph
 
 START_TIMEOUT_S = 1.0
 REOPEN_S = 0.25  # a lost port is tried again this often (a re-plugged adapter)
@@ -50,8 +51,6 @@ class BridgeNode(Node):
 
     period_ticks = 1
     steps = None
-    ends_with = "physics"  # (simulated hand only: a real hand has no physics to end)
-    linger_for = "coordinator"
     stop_ends_session = False
 
     def __init__(
@@ -70,7 +69,10 @@ class BridgeNode(Node):
         self.kt, self.torque_limit_nm = motor.kt_nm_per_a, motor.torque_limit_nm
         self.cpr = params.encoder_cpr
         self.every = scenario.impedance_every
-        self.inputs = (command_input(h, f, self._refused_command),)
+        graph = node_graph(bus.cfg, params.n_fingers)
+        self.ends_with = graph.clock  # the simulated hand only: a real hand has no clock node
+        self.linger_for = command_source(graph, f)
+        self.inputs = (command_input(h, f, graph, self._refused_command),)
         self.encoder = bus.publisher(keys.encoder(h, f))
         self.events = EventPort(bus, log, bus.name)
         self.gate = CommandGate(

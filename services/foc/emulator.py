@@ -33,6 +33,7 @@ from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import Node, Tick
+from services.shell.params import node_graph
 from services.shell.runner import run_service
 
 
@@ -94,7 +95,6 @@ class EmulatedBoardNode(Node):
 
     period_ticks = 1
     steps = None
-    ends_with = "physics"
     linger_factor = 2  # its bridge lingers for the coordinator: the board goes after it
     stop_ends_session = False
 
@@ -104,8 +104,11 @@ class EmulatedBoardNode(Node):
         h, f = bus.cfg.hand_id, board.finger
         self.board, self.firmware, self.pty = board, firmware, pty
         self.kt = board.params.motor.kt_nm_per_a
-        self.linger_for = keys.foc_service(f)  # its bridge: it disables the motors last
-        self.inputs = (rotor_input(h, f, board.params.n_fingers),)
+        graph = node_graph(bus.cfg, board.params.n_fingers)
+        self.ends_with = graph.clock
+        # its bridge (the publisher of its finger's readings): it disables the motors last
+        self.linger_for = graph.publisher(f"finger/{f}/encoder")
+        self.inputs = (rotor_input(h, f, board.params.n_fingers, graph),)
         report = bus.publisher(keys.board(h, f))
         self.rotor = RotorSide(board, scenario, report, report)
         self.reset = threading.Event()  # set by SIGUSR1

@@ -24,33 +24,40 @@ from services.foc.board import FocBoard
 from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
+from services.shell.graph import Graph
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input, Node, Tick
-from services.shell.params import hand_params, hand_source
+from services.shell.params import hand_params, hand_source, node_graph
 
 
-def command_input(hand_id: str, finger: int, on_refuse, **kw) -> Input:
-    """The coordinator's torque commands to this finger (``kw``: lockstep timing)."""
+def command_source(graph: Graph, finger: int) -> str:
+    """The node the graph declares as the source of finger ``finger``'s torque commands
+    (the coordinator, or whatever replaces it)."""
+    return graph.publisher(f"finger/{finger}/command")
+
+
+def command_input(hand_id: str, finger: int, graph: Graph, on_refuse, **kw) -> Input:
+    """The command source's torque commands to this finger (``kw``: lockstep timing)."""
     return Input(
         "command",
         keys.command(hand_id, finger),
         m.TorqueCommand,
         (finger,),
-        {finger: "coordinator"},
+        {finger: command_source(graph, finger)},
         on_refuse=on_refuse,
         **kw,
     )
 
 
-def rotor_input(hand_id: str, finger: int, n_fingers: int) -> Input:
-    """The rotor state physics publishes (hand-level: this board reads its finger's row; a
-    state of another finger count than its hand's ``n_fingers`` is refused)."""
+def rotor_input(hand_id: str, finger: int, n_fingers: int, graph: Graph) -> Input:
+    """The rotor state the clock publishes (hand-level: this board reads its finger's row;
+    a state of another finger count than its hand's ``n_fingers`` is refused)."""
     return Input(
         "rotor",
         keys.rotor(hand_id),
         m.RotorState,
         (finger,),
-        {finger: "physics"},
+        {finger: graph.publisher("rotor")},
         after_barrier=True,
         hand_level=True,
         n_fingers=n_fingers,
@@ -155,8 +162,6 @@ class BoardNode(Node):
 
     period_ticks = 1
     steps = None
-    ends_with = "physics"
-    linger_for = "coordinator"  # its last step commands zero torque; then the board goes
     stop_ends_session = False
 
     def __init__(
@@ -169,9 +174,13 @@ class BoardNode(Node):
     ) -> None:
         f, h = board.finger, bus.cfg.hand_id
         self.board = board
+        graph = node_graph(bus.cfg, board.params.n_fingers)
+        self.ends_with = graph.clock
+        # its last step commands zero torque; then the board goes
+        self.linger_for = command_source(graph, f)
         self.inputs = (
-            rotor_input(h, f, board.params.n_fingers),
-            command_input(h, f, board.refuse, lag=1, every=scenario.impedance_every),
+            rotor_input(h, f, board.params.n_fingers, graph),
+            command_input(h, f, graph, board.refuse, lag=1, every=scenario.impedance_every),
         )
         encoder: Publisher = bus.publisher(keys.encoder(h, f))
         # lockstep: the coordinator reads impedance ticks only; the others go on their own

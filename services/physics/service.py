@@ -27,7 +27,7 @@ from services.shell.config import ServiceConfig
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input, Node, Tick
-from services.shell.params import hand_params
+from services.shell.params import hand_params, node_graph
 
 
 def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
@@ -51,19 +51,26 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
     )
 
 
+def report_key(cfg: ServiceConfig) -> str:
+    """The key (under hand/{id}/) of the boards' reports, which carry the applied torques:
+    the foc services', or (``serial_boards``) the emulated boards' behind their bridges'
+    serial lines."""
+    return "finger/*/board" if cfg.serial_boards else "finger/*/encoder"
+
+
 def boards(cfg: ServiceConfig, n_fingers: int) -> tuple[str, ...]:
-    """Whose reports carry the applied torques, one per finger: the foc services, or
-    (``serial_boards``) the emulated boards behind their bridges' serial lines."""
-    if cfg.serial_boards:
-        return tuple(keys.board_service(f) for f in range(n_fingers))
-    return keys.foc_services(n_fingers)
+    """Whose reports carry the applied torques, one per finger (the graph's publishers of
+    :func:`report_key`)."""
+    sources = node_graph(cfg, n_fingers).sources(report_key(cfg), range(n_fingers))
+    return tuple(sources.values())
 
 
 def participants(cfg: ServiceConfig, n_fingers: int) -> list[str]:
-    """Who physics waits for before tick 0 (a hand of ``n_fingers``)."""
-    bridges = list(keys.foc_services(n_fingers)) if cfg.serial_boards else []
-    who = [*boards(cfg, n_fingers), *bridges, "coordinator"]
-    return who + (["recorder"] if cfg.record else [])
+    """Who physics waits for before tick 0 (a hand of ``n_fingers``): the graph's lockstep
+    participants and, when recording, its recorders."""
+    g = node_graph(cfg, n_fingers)
+    who = [n for n in g.barrier if n != cfg.name]
+    return who + (g.recorders if cfg.record else [])
 
 
 class PhysicsNode(Node):

@@ -18,20 +18,16 @@ from pathlib import Path
 from typing import Any
 
 from hand_model.params import MAX_FINGERS
+from proto import keys
 from proto.errors import ProtoError
 from proto.keys import check_hand_id
 from services.errors import ConfigError
 from services.shell.stamps import STAMP_CLOCKS
+from services.shell.topology import service_graph
 
 ENV_PREFIX = "QDD_"
 CLOCKS = ("lockstep", "realtime")
 MODES = ("auto", "client", "peer")
-#: The loop services and the viewer, which auto mode runs as peers (direct links) in the
-#: open profile. A client viewer has the router forward it every stream: measured on a
-#: realtime press, 13% of a core in the router, 0.17 core-s per simulated s more in lockstep.
-PEER_SERVICES = ("physics", "foc", "board", "coordinator", "recorder", "viewer")
-#: No loop waits for them: ``nice`` auto lowers their priority (docs/design.md §3).
-NICE_SERVICES = ("recorder", "viewer")
 
 
 def _endpoints(s: str) -> tuple[str, ...]:
@@ -269,6 +265,13 @@ OPTIONS: tuple[Option, ...] = (
         "(rotor, encoder, command, truth, coordinator state); 0: all",
     ),
     Option("log_level", _choice("debug", "info", "warning", "error"), "info", "log level"),
+    Option(
+        "graph",
+        str,
+        "",
+        "the graph the service runs in, as JSON (what `qddhand run` and `qddhand compose` "
+        "pass; see `qddhand graph`); empty: compose.yaml's",
+    ),
 )
 _BY_NAME = {o.name: o for o in OPTIONS}
 
@@ -317,6 +320,7 @@ class ServiceConfig:
     view_port: int
     view_max_hz: float
     log_level: str
+    graph: str
     sources: Mapping[str, str] = dataclasses.field(default_factory=dict, compare=False)
 
     @property
@@ -347,6 +351,17 @@ def add_arguments(parser: argparse.ArgumentParser, names: Sequence[str] | None =
             parser.add_argument(flag, action="append", metavar="KEY=VALUE", help=o.help + extra)
         else:
             parser.add_argument(flag, help=o.help + extra)
+
+
+def check_node_name(name: str) -> str:
+    """A node's name (it becomes a key segment: health/NAME); ConfigError if it cannot be."""
+    try:
+        keys.health("h0", name)
+    except ProtoError:
+        raise ConfigError(
+            f"node name {name!r}: must match [a-z][a-z0-9_]{{0,31}} (lower case, digits, _)"
+        ) from None
+    return name
 
 
 def realtime_default() -> dict[str, str]:
@@ -398,11 +413,17 @@ def resolve(
     if service in ("foc", "board") and (finger is None or not 0 <= finger < MAX_FINGERS):
         # the hand's own count is checked where it is loaded (services.foc.service)
         raise ConfigError(f"{service} needs --finger N (0 to {MAX_FINGERS - 1}, one of the hand's)")
+    # the graph's nodes run as peers (direct links) in the open profile: a client viewer has
+    # the router forward it every stream (measured on a realtime press: 13% of a core in the
+    # router, 0.17 core-s per simulated s more in lockstep); a background node (sched:
+    # background: no loop waits for it) gets nice 10 (docs/design.md §3)
+    name = f"{service}{finger}" if finger is not None else service
+    node = service_graph(values["graph"], None, MAX_FINGERS).nodes.get(name)
     if values["nice"] == "auto":
-        values["nice"] = 10 if service in NICE_SERVICES else 0
+        values["nice"] = 10 if node is not None and node.sched == "background" else 0
     values["nice"] = int(values["nice"])
     if values["mode"] == "auto":
-        peer = values["profile"] == "open" and service in PEER_SERVICES
+        peer = values["profile"] == "open" and node is not None
         values["mode"] = "peer" if peer else "client"
     sources = {o.name: raw[o.name][1] for o in OPTIONS}
     return ServiceConfig(service=service, finger=finger, sources=sources, **values)

@@ -27,6 +27,7 @@ from services.shell.lockstep import TickCollector
 from services.shell.log import ServiceLog
 from services.shell.node import Input, Node, Tick
 from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy, spin_s
+from services.shell.topology import service_graph
 
 #: Realtime: a gap between two iterations longer than this many periods (and 5 ms) is time
 #: the loop was not scheduled, not time its peers were silent (:class:`ScheduledClock`).
@@ -101,7 +102,8 @@ class Driver:
             for i in node.inputs
         }
         if cfg.record:  # its first tick's messages reach the recording (the digest's terms)
-            self.bus.wait_alive(["recorder"], cfg.startup_timeout_s, watch=False)
+            recorders = service_graph(cfg.graph).recorders
+            self.bus.wait_alive(recorders, cfg.startup_timeout_s, watch=False)
         node.start(self._tick(0, 0, {}))
         wait_s = step_s = 0.0
         publish0 = self._publish_s()

@@ -8,6 +8,8 @@ from hand_model.params import HandParams, load_params
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ConfigError
 from services.shell.config import ServiceConfig
+from services.shell.graph import Graph
+from services.shell.topology import service_graph
 
 
 def hand_source(cfg: ServiceConfig, scenario: Scenario | None = None) -> str:
@@ -27,3 +29,9 @@ def hand_params(cfg: ServiceConfig, scenario: Scenario | None = None) -> HandPar
         return load_params(source or None)
     except HandModelError as e:
         raise ConfigError(f"hand parameters {source or '(defaults)'}: {e}") from None
+
+
+def node_graph(cfg: ServiceConfig, n_fingers: int) -> Graph:
+    """The graph of the service's hand (``QDD_GRAPH``, else compose.yaml's for ``n_fingers``
+    fingers, its serial profile with ``serial_boards``)."""
+    return service_graph(cfg.graph, ("serial",) * cfg.serial_boards, n_fingers)

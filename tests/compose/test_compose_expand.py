@@ -1,4 +1,4 @@
-"""compose.yaml expanded for N fingers and several hands (qddhand.topology.expand): what
+"""compose.yaml expanded for N fingers and several hands (services.shell.topology.expand): what
 `qddhand run` starts and what `qddhand compose` prints are one topology.
 
 Pure: no process but the in-process CLI. `docker compose config` on the printed files is in
@@ -16,10 +16,10 @@ from compose_env import TOPOLOGY_ENV
 from proto import keys
 from qddhand import cli
 from qddhand.launcher import RunOptions, stack_topology
-from qddhand.topology import expand, hand_var, load_topology, read_compose
 from services.errors import ConfigError
 from services.shell.config import resolve
 from services.shell.params import hand_params
+from services.shell.topology import expand, hand_var, load_topology, read_compose
 
 PER_FINGER = ("foc", "board")
 

@@ -1,7 +1,7 @@
 """compose.yaml as Docker Compose reads it and as the local launcher reads it: one topology.
 
 Pure (no Docker, no compose binary): the YAML is read here independently of
-qddhand.topology (merge keys resolved by the YAML loader, as Compose does) and compared with
+services.shell.topology (merge keys resolved by the YAML loader, as Compose does) and compared with
 ``load_topology``; then the Docker-only parts (host network, init, healthchecks, depends_on,
 the recordings volume, the build) are checked against what the launcher and the CLI expect.
 """
@@ -16,8 +16,8 @@ import yaml
 from compose_env import TOPOLOGY_ENV
 
 from qddhand import cli
-from qddhand.topology import default_compose_path, interpolate, load_topology
 from services.shell import config as cfgmod
+from services.shell.topology import default_compose_path, interpolate, load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"

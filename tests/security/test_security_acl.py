@@ -12,12 +12,12 @@ from helpers import REPO
 from hand_model.params import MAX_FINGERS
 from proto import keys
 from qddhand.certs import init_certs
-from qddhand.topology import load_topology
 from services.errors import ConfigError
 from services.shell.config import resolve
 from services.shell.security import acl
 from services.shell.security.credentials import loose_files
 from services.shell.security.profile import settings, tls_endpoints
+from services.shell.topology import load_topology
 
 
 def rights(ac: dict, ident: str) -> set[tuple[str, str, str]]:

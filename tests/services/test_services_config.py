@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from hand_model.params import MAX_FINGERS
 from services.errors import ConfigError, ServiceError
 from services.shell import config as c
+from services.shell.topology import service_graph
 
 
 def _args(**kw: object) -> argparse.Namespace:
@@ -35,9 +37,20 @@ def _error(
     return msg
 
 
-def test_auto_mode_links_the_loop_services_directly_in_the_open_profile_only() -> None:
-    for service in c.PEER_SERVICES:
-        assert c.resolve(service, env={}, finger=0).mode == "peer"
+def _nodes(sched: str | None = None) -> list[tuple[str, int | None]]:
+    """(service, finger) of every node of compose.yaml's graph (every profile)."""
+    graph = service_graph("", None, MAX_FINGERS)
+    return [
+        (n.name.rstrip("0123456789") if n.finger is not None else n.name, n.finger)
+        for n in graph.nodes.values()
+        if sched is None or n.sched == sched
+    ]
+
+
+def test_auto_mode_links_the_graphs_nodes_directly_in_the_open_profile_only() -> None:
+    for service, finger in _nodes():
+        assert c.resolve(service, env={}, finger=finger).mode == "peer"
+    assert c.resolve("router", env={}).mode == "client"  # a process, not a node
     assert c.resolve("operator", env={}).mode == "client"  # tools go through the router
     secure = {"QDD_PROFILE": "secure"}
     assert c.resolve("physics", env=secure).mode == "client"  # the ACL sees every link
@@ -45,8 +58,9 @@ def test_auto_mode_links_the_loop_services_directly_in_the_open_profile_only() -
 
 
 def test_auto_nice_lowers_only_what_no_loop_waits_for() -> None:
-    for service in c.NICE_SERVICES:
-        assert c.resolve(service, env={}).nice == 10
+    assert {s for s, _ in _nodes("background")} == {"recorder", "viewer"}
+    for service, finger in _nodes("background"):
+        assert c.resolve(service, env={}, finger=finger).nice == 10
     for service in ("physics", "coordinator", "router", "operator"):
         assert c.resolve(service, env={}).nice == 0
     assert c.resolve("foc", env={}, finger=0).nice == 0

@@ -27,6 +27,7 @@ from services.shell.bus import Bus
 from services.shell.config import resolve
 from services.shell.drivers import Driver
 from services.shell.log import service_log
+from services.shell.topology import service_graph
 
 SCENARIO = load_scenario("press")
 #: Three fingers: the paper's two and a copy of finger 0 turned 120 degrees about the palm.
@@ -59,7 +60,8 @@ def test_a_board_of_the_third_finger_reads_its_row_of_the_rotor_state():
 
 
 def test_a_rotor_state_of_another_finger_count_is_refused():
-    two, three = rotor_input("h", 0, 2), rotor_input("h", 0, 3)
+    graph = service_graph("")
+    two, three = rotor_input("h", 0, 2, graph), rotor_input("h", 0, 3, graph)
     for n in (1, 3, 4):
         with pytest.raises(ProtoError, match=rf"RotorState\.angle_rad: .*\(2\) \(got {n}\)"):
             two.decode(_rotor(n).encode())

@@ -1,4 +1,4 @@
-"""qddhand.topology: compose.yaml read as the launcher's topology, with interpolation."""
+"""services.shell.topology: compose.yaml read as the launcher's topology, with interpolation."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from pathlib import Path
 import pytest
 
 from proto import keys
-from qddhand import topology as t
 from services.errors import ConfigError
+from services.shell import topology as t
 
 EXPECTED = {"router", "recorder", "physics", "foc0", "foc1", "coordinator"}
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import functools
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -34,6 +35,7 @@ import yaml
 from proto.errors import ProtoError
 from proto.keys import check_hand_id
 from services.errors import ConfigError
+from services.shell.graph import BLOCK, Graph
 from services.shell.security.acl import scoped
 
 _VAR = re.compile(
@@ -66,7 +68,7 @@ class ServiceSpec:
 
 
 def default_compose_path() -> Path:
-    return Path(__file__).resolve().parent.parent / "compose.yaml"
+    return Path(__file__).resolve().parents[2] / "compose.yaml"
 
 
 def interpolate(value: str, env: Mapping[str, str]) -> str:
@@ -85,22 +87,127 @@ def interpolate(value: str, env: Mapping[str, str]) -> str:
     return _VAR.sub(sub, value)
 
 
-def read_compose(path: Path | None = None) -> dict:
-    """The YAML document of a compose file (merge keys resolved, as Compose does)."""
-    path = path or default_compose_path()
+class _Loader(yaml.SafeLoader):
+    """YAML with Compose's merge tags: ``!reset`` (drop what the earlier files said) and
+    ``!override`` (replace it instead of merging)."""
+
+
+class _Tagged:
+    def __init__(self, tag: str, value: Any) -> None:
+        self.tag, self.value = tag, value
+
+
+def _tag(tag: str) -> Callable:
+    def construct(loader: yaml.SafeLoader, node: yaml.Node) -> _Tagged:
+        if isinstance(node, yaml.MappingNode):
+            value: Any = loader.construct_mapping(node, deep=True)
+        elif isinstance(node, yaml.SequenceNode):
+            value = loader.construct_sequence(node, deep=True)
+        else:
+            value = loader.construct_scalar(node) or None
+        return _Tagged(tag, value)
+
+    return construct
+
+
+_Loader.add_constructor("!reset", _tag("!reset"))
+_Loader.add_constructor("!override", _tag("!override"))
+#: sequences an overlay replaces (Compose's merge rules); every other sequence is appended to
+_REPLACED = {"command", "entrypoint", "test", "profiles"}
+
+
+def merge(base: Any, over: Any, field: str = "") -> Any:
+    """``over`` merged onto ``base`` as ``docker compose -f base -f over`` merges them:
+    mappings key by key, the sequences of :data:`_REPLACED` replaced, others appended
+    (without repeats), scalars replaced; ``!reset`` drops a value, ``!override`` replaces it."""
+    if isinstance(over, _Tagged):
+        return None if over.tag == "!reset" else _plain(over.value)
+    if isinstance(base, dict) and isinstance(over, dict):
+        out = dict(base)
+        for k, v in over.items():
+            if isinstance(v, _Tagged) and v.tag == "!reset":
+                out.pop(k, None)
+            else:
+                out[k] = merge(base.get(k), v, k) if k in base else _plain(v)
+        return out
+    if isinstance(base, list) and isinstance(over, list) and field not in _REPLACED:
+        return base + [x for x in over if x not in base]
+    return _plain(over)
+
+
+def _plain(v: Any) -> Any:
+    """``v`` without merge tags (a first file's tags mean nothing)."""
+    if isinstance(v, _Tagged):
+        return None if v.tag == "!reset" else _plain(v.value)
+    if isinstance(v, dict):
+        return {
+            k: _plain(x) for k, x in v.items() if not (isinstance(x, _Tagged) and x.tag == "!reset")
+        }
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _read_one(path: Path) -> dict:
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.load(path.read_text(), Loader=_Loader)  # a SafeLoader
     except (OSError, yaml.YAMLError) as e:
         raise ConfigError(f"cannot read the topology {path}: {e}") from None
-    services = doc.get("services") if isinstance(doc, dict) else None
-    if not isinstance(services, dict) or not services:
-        raise ConfigError(f"{path}: no services")
+    if not isinstance(doc, dict) or not isinstance(doc.get("services", {}), dict):
+        raise ConfigError(f"{path}: no services (a compose file is a mapping with services:)")
     return doc
+
+
+def read_compose(path: Path | Sequence[Path] | None = None) -> dict:
+    """The YAML document of a compose file, or of several merged in order as ``docker
+    compose -f a -f b`` merges them (:func:`merge`); merge keys resolved, as Compose does."""
+    paths = [path] if isinstance(path, (str, Path)) else list(path or [default_compose_path()])
+    doc: dict = {}
+    for p in map(Path, paths):
+        doc = merge(doc, _read_one(p)) if doc else _plain(_read_one(p))
+    services = doc.get("services")
+    if not isinstance(services, dict) or not services:
+        raise ConfigError(f"{', '.join(map(str, paths))}: no services")
+    for name, svc in services.items():
+        if not isinstance(svc, dict):
+            raise ConfigError(f"{paths[-1]}: services.{name}: must be a mapping")
+    return doc
+
+
+def _first(path: Path | Sequence[Path] | None) -> Path:
+    """The base file of ``path`` (one path or the first of several), for messages."""
+    if path is None:
+        return default_compose_path()
+    return Path(path) if isinstance(path, (str, Path)) else Path(next(iter(path)))
+
+
+def active(services: Mapping[str, Any], profiles: Iterable[str] = ()) -> dict[str, Any]:
+    """The services without ``profiles:`` and those in one of ``profiles``, as in Compose."""
+    wanted = set(profiles)
+    return {
+        n: s for n, s in services.items() if not s.get("profiles") or wanted & set(s["profiles"])
+    }
+
+
+def load_graph(
+    path: Path | Sequence[Path] | None = None,
+    profiles: Iterable[str] | None = (),
+    fingers: int | None = None,
+) -> Graph:
+    """The checked graph of one hand (base service names) of compose file(s) ``path`` with
+    ``profiles`` (None: every profile), for ``fingers`` fingers (:func:`expand`)."""
+    services = expand(read_compose(path)["services"], fingers, (), _first(path))
+    if profiles is None:
+        profiles = {p for s in services.values() for p in s.get("profiles") or ()}
+    source = ", ".join(
+        map(str, [path] if isinstance(path, (str, Path)) else path or [default_compose_path()])
+    )
+    return Graph.from_services(active(services, profiles), source).check()
 
 
 def load_topology(
     env: Mapping[str, str],
-    path: Path | None = None,
+    path: Path | Sequence[Path] | None = None,
     profiles: Iterable[str] = (),
     fingers: int | None = None,
     hands: Sequence[str] = (),
@@ -108,13 +215,10 @@ def load_topology(
     """Services of compose.yaml in dependency order, interpolated with ``env``: those without
     ``profiles:`` and those in one of ``profiles`` (e.g. ``view``: the viewer); ``fingers``
     and ``hands``: the file's stack expanded (:func:`expand`; None / empty: as declared)."""
-    wanted = set(profiles)
-    path = path or default_compose_path()
-    services = expand(read_compose(path)["services"], fingers, hands, path)
+    services = expand(read_compose(path)["services"], fingers, hands, _first(path))
+    path = _first(path)
     specs: dict[str, ServiceSpec] = {}
-    for name, s in services.items():
-        if s.get("profiles") and not wanted & set(s["profiles"]):
-            continue
+    for name, s in active(services, profiles).items():
         cmd = s.get("command")
         if not isinstance(cmd, list) or not cmd:
             raise ConfigError(f"{path}: service {name} needs a command list")
@@ -206,6 +310,8 @@ def _fingers(services: dict[str, Any], family: str, n: int, path: Path) -> dict[
         s = _rewrite(template, subs)
         if cmd is not None:
             s["command"][s["command"].index("--finger") + 1] = str(k)
+        if isinstance(s.get(BLOCK), dict):  # its node's keys are this finger's
+            s[BLOCK]["finger"] = k
         return s
 
     def rename(d: str) -> list[str]:
@@ -301,3 +407,19 @@ def _ordered(specs: dict[str, ServiceSpec], path: Path) -> dict[str, ServiceSpec
     for n in specs:
         visit(n)
     return out
+
+
+@functools.cache
+def _packaged_graph(profiles: tuple[str, ...] | None, fingers: int | None) -> Graph:
+    return load_graph(profiles=profiles, fingers=fingers)
+
+
+def service_graph(
+    graph_json: str, profiles: tuple[str, ...] | None = (), fingers: int | None = None
+) -> Graph:
+    """The graph a service runs in: ``graph_json`` (``QDD_GRAPH``, what ``qddhand run`` and
+    ``qddhand compose`` pass), else compose.yaml's with ``profiles`` (None: all) for
+    ``fingers`` fingers."""
+    if graph_json:
+        return Graph.from_json(graph_json)
+    return _packaged_graph(profiles, fingers)
