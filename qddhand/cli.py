@@ -207,10 +207,11 @@ def cmd_health(a: argparse.Namespace) -> int:
 
 def cmd_status(a: argparse.Namespace) -> int:
     from qddhand.status import hand_services, status
-    from services.shell.params import hand_params
+    from services.shell.params import hand_params, node_graph
 
     cfg = cfgmod.resolve("probe", a)
-    services = hand_services(hand_params(cfg).n_fingers)  # the scenario's (or --params) hand
+    graph = node_graph(cfg, hand_params(cfg).n_fingers)  # the scenario's (or --params) hand
+    services = hand_services(graph)
     return status(cfg, a.once, a.interval, expected=services)
 
 
@@ -431,12 +432,14 @@ def build_parser() -> argparse.ArgumentParser:
     from qddhand.control import add_command as add_control
     from qddhand.force_plot import add_command as add_force_plot
     from qddhand.graph_command import add_command as add_graph
+    from qddhand.node_command import add_command as add_node
     from recorder.cli import add_commands
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)
     add_compose(sub)
     add_graph(sub)
+    add_node(sub)
     add_batch(sub)
     add_force_plot(sub)
     add_board_emulator(sub)

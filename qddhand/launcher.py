@@ -41,7 +41,7 @@ from recorder.tools import missing_text
 from services.errors import ServiceError
 from services.shell.bus import open_session, zenoh_config
 from services.shell.config import ServiceConfig, resolve
-from services.shell.deadlines import DeadlineTally, LoopOutcome
+from services.shell.deadlines import DeadlineTally, LoopOutcome, loops_of
 from services.shell.graph import Graph
 from services.shell.params import hand_params
 from services.shell.topology import (
@@ -247,11 +247,12 @@ class Operator:
         hands: Sequence[str],
         on_event: Callable[[str, m.Event], None],
         deadlines: bool = False,
+        loops: Sequence[str] = (),
     ) -> None:
         self.session = open_session(cfg)
         self.verdicts: dict[str, m.Verdict] = {}
         self.events: dict[str, list[m.Event]] = {h: [] for h in hands}
-        self.deadlines = {h: DeadlineTally() for h in hands}
+        self.deadlines = {h: DeadlineTally(loops) for h in hands}
         self._on_event = on_event
         self._lock = threading.Lock()
         self._judged = threading.Condition(self._lock)
@@ -426,6 +427,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
             hands,
             lambda h, e: say(f"  [{who(h, e.source)}] {e.kind}: {e.detail}"),
             deadlines=opts.clock == "realtime",
+            loops=loops_of(graph),
         )
         viewer = [n for n in topo if base_name(n) == "viewer"]
         for name in viewer:  # subscribed once it serves, before any other service starts

@@ -23,6 +23,7 @@ from proto.errors import ProtoError
 from services.errors import ServiceError
 from services.shell.bus import open_session
 from services.shell.config import ServiceConfig
+from services.shell.graph import Graph
 
 FAULT_KINDS = (m.EventKind.WATCHDOG, m.EventKind.FAULT, m.EventKind.REARMED)
 COLUMNS = (
@@ -45,9 +46,10 @@ COLUMNS = (
 )
 
 
-def hand_services(n_fingers: int) -> tuple[str, ...]:
-    """The services every stack of an ``n_fingers`` hand runs."""
-    return ("physics", *keys.foc_services(n_fingers), "coordinator")
+def hand_services(graph: Graph) -> tuple[str, ...]:
+    """The services of a hand's graph that report health and run a loop: each has a row
+    from the start."""
+    return tuple(n.name for n in graph.nodes.values() if n.health and n.sched == "loop")
 
 
 class StackView:

@@ -12,8 +12,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable
 
-from proto import keys
+from hand_model.params import MAX_FINGERS
 from proto import messages as m
+from services.shell.graph import Graph
+from services.shell.topology import service_graph
 
 #: Above this share of missed deadlines the run's report suggests the realtime policy
 #: (issue #13's target for the 1 kHz loops).
@@ -37,27 +39,19 @@ class LoopOutcome:
         return self.misses / self.steps if self.steps else 0.0
 
 
-def _rank(name: str) -> tuple[int, int] | None:
-    """Where a loop with deadlines sorts (physics, the boards by finger, the coordinator);
-    None for a service without them (the recorder, routers, a viewer)."""
-    if name == "physics":
-        return (0, 0)
-    finger = keys.foc_finger(name)
-    if finger is not None:
-        return (1, finger)
-    return (2, 0) if name == "coordinator" else None
-
-
 class DeadlineTally:
     """Folds health messages (any services, any order) into each deadline loop's outcome:
-    the totals only grow, so each figure is the largest any message reported."""
+    the totals only grow, so each figure is the largest any message reported. ``loops``:
+    the loops with deadlines, in the order they are reported (the graph's loop nodes:
+    :func:`loops_of`); the others' health (the recorder's, a router's) is left out."""
 
-    def __init__(self) -> None:
+    def __init__(self, loops: Iterable[str] | None = None) -> None:
+        self._order = {n: i for i, n in enumerate(loops_of(None) if loops is None else loops)}
         self._loops: dict[str, LoopOutcome] = {}
 
     def add(self, health: m.Health) -> None:
         name = health.service
-        if _rank(name) is None:
+        if name not in self._order:
             return
         steps = max(health.sent.values(), default=0)
         was = self._loops.get(name) or LoopOutcome(name, 0, 0, 0.0)
@@ -69,13 +63,22 @@ class DeadlineTally:
         )
 
     def outcomes(self) -> tuple[LoopOutcome, ...]:
-        """Physics, the boards by finger, then the coordinator."""
-        return tuple(self._loops[n] for n in sorted(self._loops, key=_rank))
+        """In the order of ``loops`` (the graph's: physics, the boards, the coordinator)."""
+        return tuple(self._loops[n] for n in sorted(self._loops, key=self._order.__getitem__))
 
 
-def tally(healths: Iterable[m.Health]) -> tuple[LoopOutcome, ...]:
+def loops_of(graph: Graph | None) -> list[str]:
+    """The loops with deadlines of ``graph`` (None: compose.yaml's, every profile, the most
+    fingers): its nodes with ``sched: loop``."""
+    g = graph or service_graph("", None, MAX_FINGERS)
+    return [n.name for n in g.nodes.values() if n.sched == "loop"]
+
+
+def tally(
+    healths: Iterable[m.Health], loops: Iterable[str] | None = None
+) -> tuple[LoopOutcome, ...]:
     """The outcomes of ``healths`` (:class:`DeadlineTally`)."""
-    t = DeadlineTally()
+    t = DeadlineTally(loops)
     for h in healths:
         t.add(h)
     return t.outcomes()

@@ -19,6 +19,7 @@ block; a service without one (the router) is only a process. The block::
       records: true                  # a recorder: physics waits for it when recording
       sched: loop                    # loop (default) or background (nice 10: no loop waits)
       health: false                  # publishes no health (the viewer)
+      params: {threshold: 0.5}       # the node's own parameters (NodeContext.param)
 
 A message name is a built-in one (``encoder``, ``command``, ...: proto.messages) or a user
 type's (``@message("slip_estimate", ...)``), whose schema its publisher serves at run time
@@ -58,6 +59,7 @@ _BLOCK_FIELDS = {
     "records",
     "sched",
     "health",
+    "params",
 }
 _PORT_FIELDS = {"type", "lag", "lead", "optional"}
 
@@ -90,6 +92,7 @@ class GraphNode:
     records: bool = False
     sched: str = "loop"
     health: bool = True
+    params: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -154,6 +157,11 @@ def parse_node(name: str, block: Any, source: str = "compose.yaml") -> GraphNode
     serves = block.get("serves") or []
     if not isinstance(serves, list) or not all(isinstance(s, str) for s in serves):
         raise ConfigError(f"{where}.serves: must be a list of keys")
+    params = block.get("params") or {}
+    if not isinstance(params, Mapping) or not all(
+        isinstance(v, (int, float, str, bool)) for v in params.values()
+    ):
+        raise ConfigError(f"{where}.params: must be a mapping of name: number or string")
     flags = {}
     for f in ("barrier", "clock", "records", "health"):
         v = block.get(f, f == "health")
@@ -167,6 +175,7 @@ def parse_node(name: str, block: Any, source: str = "compose.yaml") -> GraphNode
         serves=tuple(serves),
         finger=finger,
         sched=sched,
+        params=dict(params),
         **flags,
     )
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Mapping
-from typing import Any, Protocol
+from typing import Any
 
 from proto import keys
 from proto import messages as m
@@ -122,31 +122,30 @@ class EventPort:
         self.log.warning(detail, kind=kind)
 
 
-class Node(Protocol):
+class Node:
     """A service's logic; see the module docstring. ``period_ticks``: it steps every so many
     physics ticks. ``steps``: realtime, how many steps the run lasts (None: until
     ``ends_with`` ends the session). ``linger_for``: once ``ends_with`` has gone, keep
     stepping until this service has gone too (at most ``LINGER_S`` x ``linger_factor``: 2 for
     a node that must outlive another that lingers itself), so it ends first and
     does not read this one's exit as a fault. ``stop_ends_session``: a stop signal ends the
-    session
-    through one last step (``Tick.ending``) instead of stopping the process at once. Nodes
-    subclass it for the no-op ``start`` and ``finish``."""
+    session through one last step (``Tick.ending``) instead of stopping the process at once.
+    Every node subclasses it: the built-in services' and a user's (``qddhand node``) alike."""
 
-    inputs: tuple[Input, ...]
-    period_ticks: int
-    steps: int | None
-    ends_with: str
+    inputs: tuple[Input, ...] = ()
+    period_ticks: int = 1
+    steps: int | None = None
+    ends_with: str = ""
     linger_for: str = ""
     linger_factor: int = 1
-    stop_ends_session: bool
+    stop_ends_session: bool = False
 
     def start(self, tick: Tick) -> None:
         """Before the first step (physics: after its start barrier)."""
 
     def step(self, tick: Tick) -> str:
         """One step; returns the state health reports (``running``, ``fault``, ``done``)."""
-        ...
+        raise NotImplementedError(f"{type(self).__name__}.step")
 
     def finish(self, tick: Tick) -> None:
         """After the last step (``tick.fresh`` is empty)."""

@@ -148,13 +148,34 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _read_one(path: Path) -> dict:
+def _read_one(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    """One compose file, each service's ``extends: {file, service}`` resolved as Compose
+    does (the file relative to this one's directory; the local keys merged over the base's)."""
     try:
         doc = yaml.load(path.read_text(), Loader=_Loader)  # a SafeLoader
     except (OSError, yaml.YAMLError) as e:
         raise ConfigError(f"cannot read the topology {path}: {e}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("services", {}), dict):
         raise ConfigError(f"{path}: no services (a compose file is a mapping with services:)")
+    services = doc.get("services") or {}
+    for name, svc in services.items():
+        ext = svc.get("extends") if isinstance(svc, dict) else None
+        if ext is None:
+            continue
+        where = f"{path}: services.{name}.extends"
+        if isinstance(ext, str):
+            ext = {"service": ext}
+        if not isinstance(ext, dict) or not isinstance(ext.get("service"), str):
+            raise ConfigError(f"{where}: expected {{file: FILE, service: NAME}}")
+        base_path = (path.parent / ext["file"]).resolve() if ext.get("file") else path.resolve()
+        if base_path in seen:
+            raise ConfigError(f"{where}: extends itself through {base_path}")
+        other = _read_one(base_path, (*seen, path.resolve())) if ext.get("file") else doc
+        base = (other.get("services") or {}).get(ext["service"])
+        if not isinstance(base, dict) or (base.get("extends") and not ext.get("file")):
+            raise ConfigError(f"{where}: no service {ext['service']} in {base_path}")
+        local = {k: v for k, v in svc.items() if k != "extends"}
+        services[name] = merge(_plain(base), local)
     return doc
 
 

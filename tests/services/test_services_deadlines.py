@@ -43,8 +43,8 @@ def test_the_hint_names_the_loops_over_half_a_percent_only():
 
 
 def test_boards_sort_by_finger_and_a_loop_before_its_first_step_misses_nothing():
-    msgs = [health_msg(service=f"foc{f}", sent={}) for f in (7, 2, 0)]
-    msgs.append(health_msg(service="foc10", sent={}))  # no board's name (keys.foc_finger)
+    msgs = [health_msg(service=f"foc{f}", sent={}) for f in (3, 2, 0)]
+    msgs.append(health_msg(service="foc7", sent={}))  # no loop of the graph (4 fingers at most)
     out = d.tally(msgs)
-    assert [o.service for o in out] == ["foc0", "foc2", "foc7"]
+    assert [o.service for o in out] == ["foc0", "foc2", "foc3"]
     assert all(o.steps == 0 and o.missed == 0.0 for o in out)

@@ -157,9 +157,9 @@ def test_a_node_counts_a_rotor_state_of_another_hand_rejected_on_a_real_bus(hand
 
 
 def test_status_has_a_row_per_service_of_the_hand_before_they_answer():
-    view = StackView(hand_services(3))
+    view = StackView(hand_services(service_graph("", (), 3)))
     view.alive.add("foc0")
     rows = {r.split()[0]: r.split()[1:3] for r in view.table().splitlines()[1:]}
     assert list(rows) == ["coordinator", "foc0", "foc1", "foc2", "physics"]
     assert rows["foc0"] == ["?", "yes"] and rows["foc2"] == ["?", "no"]
-    assert hand_services(2) == ("physics", "foc0", "foc1", "coordinator")
+    assert hand_services(service_graph("", (), 2)) == ("physics", "foc0", "foc1", "coordinator")

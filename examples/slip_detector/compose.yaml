@@ -1,0 +1,9 @@
+services:
+  slip_detector: # the coordinator's container settings, its own command, health and node
+    extends: { file: ../../compose.yaml, service: coordinator }
+    command: [qddhand, node, examples/slip_detector/slip.py:SlipDetector]
+    healthcheck: { test: [CMD, qddhand, health, slip_detector] }
+    x-qddhand: !override
+      barrier: true
+      inputs: { finger/*/encoder: encoder }
+      outputs: { slip/estimate: slip_estimate }
