@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from lockstep_rtf import pingpong, stack_run
 
 from qddhand.certs import init_certs
-from services.shell.security import acl
+from services.shell.security.profile import every_identity
 
 PROFILES = ("open", "secure")
 
@@ -41,7 +41,7 @@ def main() -> None:
     rtf: dict[str, list[float]] = {p: [] for p in PROFILES}
     with tempfile.TemporaryDirectory() as d:
         certs = Path(d) / "certs"
-        init_certs(certs, acl.IDENTITIES)
+        init_certs(certs, every_identity())
         env = {
             "open": {"QDD_PROFILE": "open"},
             "secure": {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs), "QDD_AUTH": "mtls"},

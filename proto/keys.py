@@ -1,6 +1,16 @@
 """Every Zenoh key expression of the system; no key string is written anywhere else.
 
 All keys live under ``hand/{hand_id}/`` so several hands share one Zenoh network.
+
+User streams (issue 27): a user may publish a message type of their own (declared with
+``proto.message.message``) on a key under ``hand/{id}/`` outside the built-in contract
+(:func:`user_stream`, e.g. ``hand/h0/slip/estimate``); its publisher serves the type's JSON
+Schema on a queryable at :func:`schema` of the stream's suffix,
+``hand/{id}/@schema/{suffix}`` (services.shell.schemas), which readers (the recorder, the
+viewer) ask once per key. ``@schema`` is a verbatim chunk: Zenoh's wildcards never match a
+chunk starting with ``@``, so no subscription or query on ``hand/{id}/**`` (the recorder's,
+the viewer's) ever matches a schema key, and no stream can be published on one (a user
+suffix holds no ``@``).
 """
 
 from __future__ import annotations
@@ -14,6 +24,11 @@ ROOT = "hand"
 _ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
 _SERVICE = re.compile(r"[a-z][a-z0-9_]{0,31}")
 _FOC = re.compile(r"foc([0-7])")
+#: The verbatim chunk under which user streams' schemas are served (see the module docstring).
+SCHEMA = "@schema"
+#: A user stream's suffix: 1 to 8 chunks of [A-Za-z0-9_-], at most 128 characters.
+_USER_SUFFIX = re.compile(r"[A-Za-z0-9_-]+(?:/[A-Za-z0-9_-]+){0,7}")
+_USER_SUFFIX_MAX = 128
 
 
 def check_hand_id(hand_id: str) -> str:
@@ -196,3 +211,61 @@ def rehome(key: str, new_hand_id: str) -> str:
     """The same stream under another hand id (replay under a new hand)."""
     _, suffix = split(key)
     return f"{hand(new_hand_id)}/{suffix}"
+
+
+def is_builtin(key: str) -> bool:
+    """Whether ``key`` is a stream of the built-in contract (:func:`message_type` knows it)."""
+    try:
+        message_type(key)
+    except ProtoError:
+        return False
+    return True
+
+
+def check_user_suffix(suffix: str) -> str:
+    """Validate the suffix (after ``hand/{id}/``) of a user stream: 1 to 8 chunks of
+    ``[A-Za-z0-9_-]`` (no wildcard, no ``@``), at most 128 characters, not a stream of the
+    built-in contract nor a retired one, not ``control`` nor under ``alive/``, and not ending
+    in ``/encoder/between`` (:func:`recorded` files those on another channel)."""
+    if (
+        not isinstance(suffix, str)
+        or len(suffix) > _USER_SUFFIX_MAX
+        or not _USER_SUFFIX.fullmatch(suffix)
+    ):
+        raise ProtoError(
+            "a user stream's key suffix must be 1 to 8 '/'-separated chunks of "
+            f"[A-Za-z0-9_-], at most {_USER_SUFFIX_MAX} characters (got {suffix!r})"
+        )
+    if (
+        any(p.fullmatch(suffix) for p, _ in _PATTERNS)
+        or any(p.fullmatch(suffix) for p, _ in _RETIRED)
+        or suffix == "control"
+        or suffix.startswith("alive/")
+        or suffix.endswith("/encoder/between")
+    ):
+        raise ProtoError(f"{suffix!r} is a key of the built-in contract, not a user stream's")
+    return suffix
+
+
+def user_stream(hand_id: str, suffix: str) -> str:
+    """The key of a user stream (``user_stream("h0", "slip/estimate")`` ->
+    ``hand/h0/slip/estimate``); ProtoError for a suffix :func:`check_user_suffix` refuses."""
+    return f"{hand(hand_id)}/{check_user_suffix(suffix)}"
+
+
+def schema(hand_id: str, suffix: str) -> str:
+    """The key of the queryable serving the JSON Schema of user stream ``suffix``:
+    ``hand/{id}/@schema/{suffix}`` (module docstring)."""
+    return f"{hand(hand_id)}/{SCHEMA}/{check_user_suffix(suffix)}"
+
+
+def schema_all(hand_id: str) -> str:
+    """Every user stream's schema queryable of one hand (a query for all of them)."""
+    return f"{hand(hand_id)}/{SCHEMA}/**"
+
+
+def schema_of(key: str) -> str:
+    """The schema key of user stream ``key`` (``hand/h0/slip/estimate`` ->
+    ``hand/h0/@schema/slip/estimate``); ProtoError for a key that is no user stream's."""
+    hand_id, suffix = split(key)
+    return schema(hand_id, suffix)

@@ -7,18 +7,23 @@ from pathlib import Path
 
 from hand_model.params import MAX_FINGERS
 from qddhand.certs import init_certs
+from qddhand.graph_command import add_file_option, files_of
 from qddhand.hand_options import add_hand_options, hand_ids
 from services.shell.security import acl
 from services.shell.security.credentials import loose_files
+from services.shell.topology import load_graph
 
 
 def _identities(a: argparse.Namespace) -> tuple[str, ...]:
-    """Every service's and the operator's identity (any finger count) and, with --hands /
-    --hand-id, each hand's own (NAME.ID)."""
+    """Every service's and the operator's identity (compose.yaml's graph and the -f
+    overlays', every profile, any finger count) and, with --hands / --hand-id, each hand's
+    own (NAME.ID)."""
+    graph = load_graph(files_of(a) or None, None, MAX_FINGERS)
+    every = acl.identities(graph)
     if a.hands is None and a.hand_id is None:
-        return acl.IDENTITIES
-    scoped = acl.identities(MAX_FINGERS, hand_ids(a))
-    return (*acl.IDENTITIES, *(i for i in scoped if i not in acl.IDENTITIES))
+        return every
+    scoped = acl.identities(graph, hand_ids(a))
+    return (*every, *(i for i in scoped if i not in every))
 
 
 def cmd_init(a: argparse.Namespace) -> int:
@@ -89,6 +94,7 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--force", action="store_true", help="replace the CA and every credential")
     add_hand_options(s, "also make the per-hand identities of")
+    add_file_option(s)
     s.set_defaults(fn=cmd_init)
     s = cs.add_parser(
         "check",
@@ -98,4 +104,5 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("dir", nargs="?", default="certs", help="directory (default certs)")
     add_hand_options(s, "also check the per-hand identities of")
+    add_file_option(s)
     s.set_defaults(fn=cmd_check)

@@ -191,9 +191,13 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 def cmd_plot(a: argparse.Namespace) -> int:
     from recorder.plot import plot
+    from recorder.reader import open_recording
 
     dst, panels = plot(a.file, a.output, a.what)
     _out(f"wrote {dst} ({dst.stat().st_size / 1024:.0f} kB; panels {','.join(panels)})")
+    users = open_recording(a.file).user_channels
+    if users:
+        _out(f"note: user streams not plotted (no panel of theirs): {', '.join(users)}")
     return 0
 
 
@@ -218,7 +222,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "summarise a recording: duration, session, verdict, channels with counts and rates",
         "Print what FILE holds: control-time duration, message and chunk counts, the session "
         "(scenario, seed, clock, hand id, start time, git revision), software versions, the "
-        "verdict, and every channel (key) with its schema, message count and rate.\n\n" + _EXIT_BAD,
+        "verdict, and every channel (key) with its schema, message count and rate; a user "
+        "stream (a key outside the built-in contract, recorded with the JSON Schema its "
+        "publisher served) is listed like any other, marked 'user'.\n\n" + _EXIT_BAD,
     )
     s.add_argument("file", metavar="FILE", help=file_help)
     s.set_defaults(fn=cmd_info)
@@ -228,8 +234,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "digest",
         "print a sha256 of a recording's content (equal for two identical lockstep runs)",
         "Print the sha256 of every message except health, in (key, control time, payload) "
-        "order, with wall-clock fields removed. Two lockstep runs of the same scenario, seed "
-        "and code give the same digest, so it checks determinism.\n\n" + _EXIT_BAD,
+        "order, with wall-clock fields removed (user streams included). Two lockstep runs "
+        "of the same scenario, seed and code give the same digest, so it checks "
+        "determinism.\n\n" + _EXIT_BAD,
     )
     s.add_argument("file", metavar="FILE", help=file_help)
     s.set_defaults(fn=cmd_digest)
@@ -241,7 +248,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "Decode and validate every selected message of FILE and write it out:\n\n"
         "--csv DIR: one CSV per channel into DIR (created if needed), named after the key "
         "(hand/h0/finger/0/encoder -> finger_0_encoder.csv); columns are the flattened "
-        "fields (fingertip_m.0.1) and session_s.\n\n"
+        "fields (fingertip_m.0.1) and session_s. User streams' channels are decoded with "
+        "the JSON Schema recorded for them (validated as the recorder did) and exported like "
+        "any other, in both forms.\n\n"
         "--foxglove -o OUT.mcap: an MCAP file for Foxglove (open it with File > Open local "
         "file): every key as a JSON channel with its JSON Schema at its recorded time "
         "(lockstep: control time from 0; realtime: wall-clock time), the session metadata, "
@@ -291,7 +300,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "same stream of hand NEW with --hand-id) with the recorded payload bytes, keeping "
         "the recorded relative timing scaled by --rate, or as fast as possible with --max. "
         "Health, events and the verdict are replayed as recorded; tick and t_ns are as "
-        "recorded. Connects as a Zenoh client to --connect (a running router). A progress "
+        "recorded. A user stream's schema (recorded with it) is served on its schema key "
+        "while the replay runs, so a recorder or viewer on the other side takes it too. "
+        "Connects as a Zenoh client to --connect (a running router). A progress "
         "line goes to stderr when it is a terminal (or with --progress), a summary line to "
         "stdout. Ctrl-C stops the replay cleanly.\n\nExit 0 when done, 130 on Ctrl-C, 2 for "
         "a bad file or option, a selection that leaves no channel or no message, or no "
@@ -360,7 +371,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "estimate and truth), fingertips (x and y, estimate vs desired vs truth), torques "
         "(motor torque commands), currents (measured i_q), timing (loop period p50/p99 and "
         "loop rate per service) and force (scale and contact forces). Coordinator events "
-        "are marked with vertical lines.\n\nExit 0 when OUT was written; 2 for a bad file, "
+        "are marked with vertical lines. User streams have no panel: they are noted, not "
+        "drawn.\n\nExit 0 when OUT was written; 2 for a bad file, "
         "an unknown panel or one without data, or an OUT that cannot be written.",
     )
     s.add_argument("file", metavar="FILE", help=file_help)

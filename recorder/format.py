@@ -2,7 +2,9 @@
 
 - one channel per Zenoh key, topic = the key, message encoding ``msgpack``;
 - one schema per message type, encoding ``jsonschema``, name ``qddhand.<NAME>``, data the
-  type's ``json_schema()`` as JSON (its ``v`` property is the schema version);
+  type's ``json_schema()`` as JSON (its ``v`` property is the schema version); a user
+  stream's channel (a key outside the built-in contract, recorder.user_streams) has the same
+  form, its schema the one its publisher served (services.shell.schemas);
 - log time = the message's control time ``t_ns``; publish time = wall clock ns (see writer);
 - metadata records map str -> str; every value is JSON text (``"press"``, ``0``, ``{...}``);
 - every per-finger array has one row per finger of the recorded hand (:func:`n_fingers`).

@@ -105,7 +105,8 @@ def check_output(out: str | os.PathLike[str]) -> Path:
 
 def _collect(rec: Recording) -> _Series:
     s = _Series(rec.n_fingers)
-    for key, log_ns, msg in rec.decoded():
+    # the panels are of built-in streams: user streams' channels are not read (cmd_plot notes them)
+    for key, log_ns, msg in rec.decoded([k for k, c in rec.channels.items() if not c.user]):
         t = rec.session_s(log_ns)
         try:
             keys.split(key)

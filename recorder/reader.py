@@ -1,5 +1,9 @@
 """Reading recordings: ``open_recording(path)`` checks the file and returns a :class:`Recording`.
 
+A channel outside the built-in contract (a user stream, services.shell.schemas) is read
+with the generic type its recorded ``qddhand.<name>`` JSON Schema describes
+(``ChannelInfo.user``); one whose schema that type refuses is skipped with a note.
+
 Only complete files are opened (``make_reader``, which raises at once on a truncated file:
 docs/design.md §9); a truncated one raises :class:`RecordingError` pointing to
 ``qddhand recover``, which salvages its complete chunks (recorder.salvage).
@@ -23,18 +27,21 @@ from proto import keys
 from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
+from services.shell.schemas import user_type
 
 MAGIC = b"\x89MCAP0\r\n"
 
 
 @dataclasses.dataclass(frozen=True)
 class ChannelInfo:
-    """One recorded key: its message type, schema name and message count."""
+    """One recorded key: its message type, schema name and message count; ``user``: a user
+    stream's channel (its type built from the recorded schema)."""
 
     key: str
     msg_type: type
     schema_name: str
     count: int
+    user: bool = False
 
 
 def check_file(path: str | os.PathLike[str]) -> Path:
@@ -97,6 +104,13 @@ def check_channel(channel: Channel, schema: Schema | None) -> type:
         why = keys.retired(topic)
         if why:
             raise OlderSchema(f"channel {topic!r}: a retired key ({why}), skipped") from None
+        if schema.name.startswith(fmt.SCHEMA_PREFIX):
+            try:
+                keys.check_user_suffix(keys.split(topic)[1])
+            except ProtoError:
+                pass
+            else:
+                return user_channel(topic, schema)
         raise RecordingError(f"channel {topic!r}: {e}") from None
     if schema.name != fmt.schema_name(cls):
         raise RecordingError(
@@ -118,9 +132,34 @@ def check_channel(channel: Channel, schema: Schema | None) -> type:
     return cls
 
 
-class OlderSchema(RecordingError):
+def user_channel(topic: str, schema: Schema) -> type:
+    """The message type of a user stream's channel from its recorded schema
+    (services.shell.schemas.user_type); :class:`BadUserSchema` when it refuses it."""
+    name = schema.name[len(fmt.SCHEMA_PREFIX) :]
+    try:
+        data = json.loads(schema.data)
+        version = data["properties"]["v"]["const"]
+    except (ValueError, KeyError, TypeError):
+        raise BadUserSchema(
+            f"channel {topic!r}: user schema {schema.name!r} has no version, skipped"
+        ) from None
+    try:
+        return user_type(name, version, data)
+    except ProtoError as e:
+        raise BadUserSchema(f"channel {topic!r}: user schema refused ({e}), skipped") from None
+
+
+class SkippedChannel(RecordingError):
+    """A channel the reader skips (listed in :attr:`Recording.skipped`), reading the rest."""
+
+
+class OlderSchema(SkippedChannel):
     """A channel written with an older schema version of its message type: the reader skips
     it (listed in :attr:`Recording.skipped`) and reads the rest of the file."""
+
+
+class BadUserSchema(SkippedChannel):
+    """A user stream's channel whose recorded schema the generic type refuses: skipped."""
 
 
 class Recording:
@@ -145,11 +184,12 @@ class Recording:
             schema = summary.schemas.get(ch.schema_id)
             try:
                 cls = check_channel(ch, schema)
-            except OlderSchema as e:
+            except SkippedChannel as e:
                 self.skipped.append(str(e))
                 continue
             count = stats.channel_message_counts.get(cid, 0)
-            self.channels[ch.topic] = ChannelInfo(ch.topic, cls, schema.name, count)
+            user = not keys.is_builtin(ch.topic)
+            self.channels[ch.topic] = ChannelInfo(ch.topic, cls, schema.name, count, user)
             self.schemas[schema.name] = json.loads(schema.data)  # checked by check_channel
         if fmt.SESSION not in self.metadata:
             raise RecordingError(f"it has no {fmt.SESSION!r} metadata record")
@@ -181,6 +221,11 @@ class Recording:
     @property
     def counts(self) -> dict[str, int]:
         return {k: c.count for k, c in self.channels.items()}
+
+    @property
+    def user_channels(self) -> list[str]:
+        """The channels of user streams (their types from their recorded schemas)."""
+        return [k for k, c in self.channels.items() if c.user]
 
     @property
     def session(self) -> dict[str, Any]:

@@ -5,7 +5,9 @@ scaled by ``rate`` (1.0 = physical time; ``rate=None`` = as fast as possible), o
 keys or rehomed under another hand id (``keys.rehome``). Payloads are the recorded bytes,
 unchanged, so a subscriber cannot tell a replay from the live session (``tick`` and
 ``t_ns`` stay as recorded). Health, verdict and event messages are replayed as recorded:
-they are data. Liveliness tokens are not recorded, so none is replayed.
+they are data. Liveliness tokens are not recorded, so none is replayed. A user stream's
+schema, recorded with its channel, is served on its schema key (``keys.schema``, under the
+new hand id too) for the whole replay, as its publisher did (services.shell.schemas).
 
 One Zenoh session (client mode, multicast scouting off), closed on every path including
 Ctrl-C: a zenoh-python process that exits with a session open hangs (docs/design.md §9).
@@ -130,6 +132,8 @@ def replay(
 
     import zenoh
 
+    from services.shell.schemas import serve_schema
+
     t0 = time.monotonic()
     try:
         session = zenoh.open(zenoh_config(connect, connect_timeout_s))
@@ -146,6 +150,9 @@ def replay(
             ).put
             for k in wanted
         }
+        for k in wanted:  # user streams: their schemas, as their publishers served them
+            if rec.channels[k].user:
+                serve_schema(session, *keys.split(out_key[k]), rec.channels[k].msg_type)
         offset_ns = 0  # wall offset of the current pass, in recorded-time ns
         t0 = time.monotonic()  # pacing starts now, not before the session was open
         while True:

@@ -10,6 +10,13 @@ session's hand) seen alive is gone, the queue is empty once, and the verdict arr
 follows the session's time base (recorder.timebase: control time in lockstep, wall epoch ns
 in realtime); a stamp outside the session is refused like a malformed message. Publishes
 nothing but its health and token.
+
+User streams (keys outside the built-in contract, recorder.user_streams): the first sample
+of one asks its publisher's schema (services.shell.schemas, a query answered in the loop's
+own polls: the loop never waits for it) and parks the key's samples until the schema
+arrives (then they are recorded under it) or ``SCHEMA_TIMEOUT_S`` passes (then they are
+refused and counted, one log line for the key). At the end, schemas still awaited are
+waited for at most that long before the file is finished.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from proto.errors import ProtoError
 from recorder import format as fmt
 from recorder.errors import RecordingError
 from recorder.timebase import TimeBase
+from recorder.user_streams import UserStreams
 from recorder.writer import SessionWriter
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ServiceError
@@ -35,6 +43,7 @@ from services.shell.config import ServiceConfig
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.log import ServiceLog
 from services.shell.params import hand_params, hand_source
+from services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
 from services.shell.stamps import StampClock
 
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
@@ -147,9 +156,27 @@ def _record(
     recorded = [0]
     verdict: m.Verdict | None = None
 
+    def refused(key: str, n: int, why: str) -> None:
+        bus.rejected += n  # counted like any refusal; one line for the key, not one per sample
+        log.warning("user stream refused", key=key, error=why, rejected=n)
+
+    def registered(key: str, cls: type) -> None:
+        log.info("user stream", key=key, schema=fmt.schema_name(cls), version=cls.VERSION)
+
+    users = UserStreams(w, SchemaClient(bus.session), refused=refused, registered=registered)
+
     def keep(key: str, payload: bytes, pub_ns: int | None) -> None:
+        key = keys.recorded(key)
+        if users.parks(key):
+            why = users.take(key, payload, time.time_ns(), pub_ns)
+            if why:
+                bus.reject(key, RecordingError(why))
+            return
+        write(key, payload, time.time_ns(), pub_ns)
+
+    def write(key: str, payload: bytes, rx_ns: int, pub_ns: int | None) -> None:
         nonlocal verdict
-        why = w.record(key, payload, time.time_ns(), pub_ns)
+        why = w.record(key, payload, rx_ns, pub_ns)
         if why:
             bus.reject(key, RecordingError(why))
             return
@@ -191,6 +218,7 @@ def _record(
         while n < BATCH and (s := try_recv()) is not None:
             handle(s)
             n += 1
+        users.poll(write)
         now = time.monotonic()
         if now >= next_flush:
             w.flush()
@@ -218,6 +246,14 @@ def _record(
     deadline = time.monotonic() + DRAIN_S
     while time.monotonic() < deadline and (s := try_recv()) is not None:
         handle(s)
+    if users.waiting:
+        end = time.monotonic() + SCHEMA_TIMEOUT_S + 0.5
+
+        def wait() -> bool:
+            time.sleep(IDLE_S)
+            return time.monotonic() < end
+
+        users.settle(write, wait)
     health.poll(w.last_tick, w.last_t_ns, state="done", force=True)
     if verdict is None:
         log.warning("no verdict received")

@@ -62,7 +62,8 @@ def info(path: str | os.PathLike[str]) -> str:
     for key, ch in rec.channels.items():
         dur_s = spans[key][0] if spans[key] else rec.duration_ns / 1e9
         rate = f"{ch.count / dur_s:10.1f} Hz" if dur_s > 0 else "         - Hz"
-        lines.append(f"  {key:<{width}}  {ch.schema_name:<20} {ch.count:>9}  {rate}")
+        user = "  user" if ch.user else ""
+        lines.append(f"  {key:<{width}}  {ch.schema_name:<20} {ch.count:>9}  {rate}{user}")
     lines += [f"  {why}" for why in rec.skipped]
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))

@@ -3,7 +3,10 @@
 A read-only bridge. One ring subscription on ``hand/{id}/**`` read in the loop thread (a
 ring, not a FIFO: a viewer that falls behind loses its oldest samples and never holds up the
 network thread, so it cannot slow the stack). Each message is decoded by its declaration
-(malformed ones and keys outside the contract are counted and dropped) and logged through
+(malformed ones and keys outside the contract are counted and dropped; a user stream's,
+services.shell.schemas, by the type of the schema its publisher serves: asked once per key
+without waiting, its samples dropped until it arrives, the key dropped if none does within
+``SCHEMA_TIMEOUT_S``, its samples throttled like the periodic streams) and logged through
 :class:`recorder.foxglove_log.FoxgloveLog`, the translation of ``qddhand export --foxglove``,
 onto a Foxglove WebSocket server (``ws://view_host:view_port``): the same JSON channels and
 3D scene. The periodic streams are forwarded at most ``view_max_hz`` times per wall second
@@ -39,6 +42,7 @@ from services.shell.config import ServiceConfig
 from services.shell.health import process_cpu_s
 from services.shell.log import ServiceLog
 from services.shell.params import hand_params
+from services.shell.schemas import SchemaClient, is_user_type
 
 QUEUE = 16384  # samples (3 s of a realtime stack); when full the oldest are dropped
 BATCH = 4096  # samples handled between two checks of the loop conditions
@@ -47,6 +51,8 @@ HINT_QUERY_S = 1.0  # wall s spent asking the router which hands are alive, for 
 #: The streams of one message per tick (or impedance tick): the ones ``view_max_hz`` limits.
 #: Events, health and the verdict always go through.
 THROTTLED = (m.RotorState, m.EncoderReading, m.TorqueCommand, m.GroundTruth, m.CoordinatorState)
+#: The type of a user stream whose schema is awaited (its samples are skipped meanwhile).
+_ASKED = type("SchemaAsked", (), {})
 
 
 class Throttle:
@@ -111,6 +117,7 @@ def _forward(
     from the first message on)."""
     throttle = Throttle(cfg.view_max_hz)
     types: dict[str, type | None] = {}  # recorded key -> its message type (None: no such key)
+    schemas = SchemaClient(bus.session)
     counts = {"received": 0, "forwarded": 0, "skipped": 0}
     try_recv = sub.try_recv
     deadline = time.monotonic() + cfg.startup_timeout_s
@@ -123,12 +130,22 @@ def _forward(
             try:
                 types[key] = keys.message_type(key)
             except ProtoError as e:
-                types[key] = None
-                bus.reject(key, e)
+                try:
+                    keys.check_user_suffix(keys.split(key)[1])
+                except ProtoError:
+                    types[key] = None
+                    bus.reject(key, e)
+                else:  # a user stream: its type is the schema its publisher serves
+                    types[key] = _ASKED
+                    schemas.ask(key)
         kind = types[key]
         if kind is None:
             return
-        if (kind in THROTTLED and not throttle.admit(key, now_ns)) or not flog.wanted(key):
+        if kind is _ASKED:
+            counts["skipped"] += 1  # its schema is awaited
+            return
+        throttled = kind in THROTTLED or is_user_type(kind)
+        if (throttled and not throttle.admit(key, now_ns)) or not flog.wanted(key):
             counts["skipped"] += 1  # over the rate, or no client subscribed to it
             return
         try:
@@ -148,6 +165,12 @@ def _forward(
             counts["received"] += 1
             handle(s)
             n += 1
+        for a in schemas.poll():
+            types[a.key] = a.msg_type
+            if a.msg_type is None:
+                bus.reject(a.key, ProtoError(f"user stream refused: {a.why}"))
+            else:
+                log.info("user stream", key=a.key, type=a.msg_type.NAME, version=a.msg_type.VERSION)
         if not counts["received"] and time.monotonic() > deadline:
             raise WaitTimeout(_nothing_received(cfg, bus.session))
         if n == 0:

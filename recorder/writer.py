@@ -107,7 +107,8 @@ class ChannelStats:
 
     ``count`` recorded messages, ``rejected`` payloads skipped (not msgpack, no valid
     ``t_ns``, a stamp outside the session's time base, wrong schema version, too large, or a
-    key outside the contract), ``first/last_receive_wall_ns``, ``first/last_log_ns`` (the
+    key outside the contract: a user stream without a valid schema, or one whose parking
+    overflowed, recorder.user_streams), ``first/last_receive_wall_ns``, ``first/last_log_ns`` (the
     stream's span on the recording's timeline), ``max_latency_ns`` = max(receive - publish) over the
     messages whose publish time came from the sender (None when none did).
     """
@@ -157,6 +158,7 @@ class SessionWriter:
         self.path = self.out.path
         self.stats: dict[str, ChannelStats] = {}
         self._types: dict[str, type | None] = {}
+        self._refused: dict[str, str] = {}  # user stream -> why it has no type
         self.last_tick = 0
         self.last_t_ns = 0
         self.finished = False
@@ -178,7 +180,8 @@ class SessionWriter:
         return st
 
     def _type(self, key: str) -> type | None:
-        """The message type of ``key`` (None outside the contract), registering its channel."""
+        """The message type of ``key`` (None outside the contract and no user stream's
+        registered), registering its channel."""
         if key in self._types:
             return self._types[key]
         try:
@@ -190,6 +193,32 @@ class SessionWriter:
             self.out.channel(key, sid)
         self._types[key] = cls
         return cls
+
+    def register(self, key: str, cls: type) -> None:
+        """Record user stream ``key`` (outside the built-in contract) with message type
+        ``cls`` (services.shell.schemas.user_type): its schema ``qddhand.<NAME>`` (encoding
+        jsonschema, data its ``json_schema()``) and channel, as a built-in stream's. A key
+        of the contract, or one registered already, is refused (RecordingError)."""
+        if keys.is_builtin(key):
+            raise RecordingError(f"{key!r} is a stream of the wire contract, not a user stream")
+        if self._types.get(key) is not None:
+            raise RecordingError(f"user stream {key!r} is registered already")
+        sid = self.out.schema(fmt.schema_name(cls), fmt.SCHEMA_ENCODING, fmt.schema_data(cls))
+        self.out.channel(key, sid)
+        self._types[key] = cls
+        self._refused.pop(key, None)
+
+    def registered(self, key: str) -> bool:
+        """Whether ``key`` has a message type: a built-in stream or a registered user one."""
+        return self._type(key) is not None
+
+    def refuse(self, key: str, why: str) -> None:
+        """Note why user stream ``key`` has no type (what :meth:`record` answers for it)."""
+        self._refused[key] = why
+
+    def reject(self, key: str, n: int = 1) -> None:
+        """Count ``n`` payloads of ``key`` skipped before reaching :meth:`record`."""
+        self._stats(key).rejected += n
 
     def write(
         self,
@@ -220,14 +249,20 @@ class SessionWriter:
     def record(self, key: str, payload: bytes, receive_ns: int, publish_ns: int | None) -> str:
         """Record a received payload if it validates against its message declaration, with
         the hand's :attr:`n_fingers` rows (so a recording holds only valid messages, and
-        only those of its hand); returns "" when written, else why it was
+        only those of its hand; a registered user stream's against its schema, by the
+        generic validator of services.shell.schemas); returns "" when written, else why it was
         skipped (and counts it). A stream published on two keys is filed on one channel
         (``keys.recorded``: lockstep's ``encoder/between`` on ``encoder``)."""
         key = keys.recorded(key)
         cls = self._type(key)
         if cls is None:
             self._stats(key).rejected += 1
-            return "key outside the wire contract"
+            why = self._refused.get(key)
+            return (
+                f"key outside the wire contract ({why})"
+                if why
+                else ("key outside the wire contract")
+            )
         try:
             msg = cls.decode(payload, n_fingers=self.n_fingers)
         except ProtoError as e:

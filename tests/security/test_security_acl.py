@@ -16,8 +16,8 @@ from services.errors import ConfigError
 from services.shell.config import resolve
 from services.shell.security import acl
 from services.shell.security.credentials import loose_files
-from services.shell.security.profile import settings, tls_endpoints
-from services.shell.topology import load_topology
+from services.shell.security.profile import every_identity, settings, tls_endpoints
+from services.shell.topology import load_topology, service_graph
 
 
 def rights(ac: dict, ident: str) -> set[tuple[str, str, str]]:
@@ -40,21 +40,35 @@ def puts_allowed(ac: dict, ident: str) -> set[str]:
     }
 
 
+def graph(n: int = MAX_FINGERS):
+    """compose.yaml's graph for an ``n``-finger hand, the viewer's profile included."""
+    return service_graph("", ("view",), n)
+
+
+IDENTITIES = every_identity()
+
+
+def router_graph(n: int):
+    """The graph a router of an ``n``-finger hand admits (every profile: the viewer, the
+    serial boards)."""
+    return service_graph("", None, n)
+
+
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_identities_are_the_topology_plus_the_operator(n):
-    assert set(acl.services(n)) == set(load_topology({}, profiles=("view",), fingers=n))
-    assert acl.identities(n) == (*acl.services(n), "operator")
-    assert (*acl.services(MAX_FINGERS), "operator") == acl.IDENTITIES  # any hand's
+    assert set(acl.services(graph(n))) == set(load_topology({}, profiles=("view",), fingers=n))
+    assert acl.identities(graph(n)) == (*acl.services(graph(n)), "operator")
+    assert set(acl.identities(graph())) <= set(IDENTITIES)  # any hand's (and the boards')
     # per hand: a hand's copy NAME-ID of the topology is the identity NAME.ID
     hands = ("h0", "h1")
     topo = load_topology({}, profiles=("view",), fingers=n, hands=hands)
     per_hand = {".".join(name.split("-", 1)) for name in topo if name != "router"}
-    assert set(acl.identities(n, hands)) == {"router", *per_hand, "viewer", "operator"}
+    assert set(acl.identities(graph(n), hands)) == {"router", *per_hand, "viewer", "operator"}
 
 
 def test_per_hand_identities_write_on_their_own_hand_only():
     hands = ("h0", "h1")
-    ac = acl.access_control(acl.identities(3, hands), "cert_common_names", hands)
+    ac = acl.access_control(acl.identities(graph(3), hands), "cert_common_names", graph(3), hands)
     assert puts_allowed(ac, "coordinator.h0") == {
         "hand/h0/finger/*/command",
         "hand/h0/coordinator/state",
@@ -91,7 +105,7 @@ def test_per_hand_identities_write_on_their_own_hand_only():
 
 
 def test_who_may_publish_what():
-    ac = acl.access_control(acl.IDENTITIES, "cert_common_names")
+    ac = acl.access_control(IDENTITIES, "cert_common_names", graph())
     assert ac["enabled"] and ac["default_permission"] == "deny"
     h = "hand/*"
     assert puts_allowed(ac, "coordinator") == {
@@ -104,6 +118,7 @@ def test_who_may_publish_what():
         f"{h}/rotor",
         f"{h}/truth",
         f"{h}/verdict",
+        f"{h}/event/physics",  # a board's torque expired (docs/design.md §8)
         f"{h}/health/physics",
     }
     for n in (0, 1):
@@ -114,16 +129,21 @@ def test_who_may_publish_what():
             f"{h}/event/{foc}",
             f"{h}/health/{foc}",
         }
-    assert puts_allowed(ac, "recorder") == {f"{h}/health/recorder"}
+    assert puts_allowed(ac, "recorder") == {f"{h}/health/recorder", f"{h}/event/recorder"}
     assert puts_allowed(ac, "operator") == set()
     assert puts_allowed(ac, "viewer") == set()
 
 
 def test_the_viewer_only_reads():
-    """No put, no token, no query, no queryable: only the two read rules every identity has."""
-    ac = acl.access_control(acl.IDENTITIES, "cert_common_names")
+    """No put, no token, no queryable: the two read rules every identity has, and the
+    queries a reader makes for the user types' schemas (keys.schema)."""
+    ac = acl.access_control(IDENTITIES, "cert_common_names", graph())
     (policy,) = [p for p in ac["policies"] if p["subjects"] == ["viewer"]]
-    assert policy["rules"] == ["read_in", "read_out"]
+    assert policy["rules"] == ["read_in", "read_out", "query_viewer", "query_viewer_r"]
+    rules = {r["id"]: r for r in ac["rules"]}
+    assert rules["query_viewer"]["key_exprs"] == ["hand/*/@schema/**"]
+    assert rules["query_viewer"]["messages"] == ["query"]
+    policy["rules"] = policy["rules"][:2]
     rules = {r["id"]: r for r in ac["rules"]}
     ingress = {
         msg
@@ -140,8 +160,8 @@ def test_a_linked_router_may_forward_what_the_clients_may_send_and_receive(hands
     the router, on the same keys, on the served hands only (the viewer's and operator's
     reading of hand/** too), and its own health and token: its own router checks its
     clients, the far router trusts the link."""
-    idents = acl.identities(2, hands)
-    ac = acl.access_control(idents, "cert_common_names", hands)
+    idents = acl.identities(graph(2), hands)
+    ac = acl.access_control(idents, "cert_common_names", graph(2), hands)
     served = [f"hand/{h}" for h in hands] or ["hand/*"]
     clients = set().union(*(rights(ac, i) for i in idents if i != "router"))
     own = {(msg, "ingress", f"{h}/{sub}/router") for h in served for msg, sub in OWN}
@@ -154,12 +174,15 @@ def test_a_linked_router_may_forward_what_the_clients_may_send_and_receive(hands
 
 
 OWN = (("put", "health"), ("liveliness_token", "alive"))  # the router's own, per hand
-SERVES, QUERIES = ("coordinator", "router"), ("operator", "router")
+SERVES = ("coordinator", "router")
+# the operator queries control; the readers of every stream ask the user types' schemas
+QUERIES = ("operator", "router", "recorder", "viewer")
 
 
 def test_only_the_coordinator_serves_and_only_the_operator_queries_control():
-    """Of the clients; the router identity forwards both over a router link."""
-    ac = acl.access_control(acl.IDENTITIES, "usernames")
+    """Of the clients; the router identity forwards both over a router link. The readers
+    (recorder, viewer) query the user types' schemas only (test_the_viewer_only_reads)."""
+    ac = acl.access_control(IDENTITIES, "usernames", graph())
     rules = {r["id"]: r for r in ac["rules"]}
     by_ident = {p["subjects"][0]: p["rules"] for p in ac["policies"]}
     for ident, rids in by_ident.items():
@@ -175,12 +198,12 @@ def test_only_the_coordinator_serves_and_only_the_operator_queries_control():
     assert [p["subjects"] for p in ac["policies"] if "router_dialled" in p["subjects"]] == [
         ["router", "router_dialled"]
     ]
-    mtls = acl.access_control(acl.IDENTITIES, "cert_common_names")["subjects"]
+    mtls = acl.access_control(IDENTITIES, "cert_common_names", graph())["subjects"]
     assert all(s == {"id": s["id"], "cert_common_names": [s["id"]]} for s in mtls)
 
 
 def test_credentials_layout_and_modes(credentials):
-    for ident in (*acl.IDENTITIES, "guest"):
+    for ident in (*IDENTITIES, "guest"):
         for ext, mode in ((".key", 0o600), (".password", 0o600), (".crt", 0o644)):
             assert stat.S_IMODE((credentials / f"{ident}{ext}").stat().st_mode) == mode
     assert stat.S_IMODE(credentials.stat().st_mode) == 0o700
@@ -232,10 +255,12 @@ def test_settings_of_a_client_and_of_the_router(credentials):
 
 def test_the_routers_acl_follows_the_hands_and_their_fingers(credentials):
     r = settings(_cfg(credentials), router=True)["access_control"]
-    assert {s["id"] for s in r["subjects"]} == set(acl.identities(2))  # the paper's hand
+    assert {s["id"] for s in r["subjects"]} == set(
+        acl.identities(router_graph(2))
+    )  # the paper's hand
     env = {"QDD_PARAMS": "three_finger", "QDD_ACL_HANDS": "h0,h1"}
     r = settings(_cfg(credentials, **env), router=True)["access_control"]
-    assert {s["id"] for s in r["subjects"]} == set(acl.identities(3, ("h0", "h1")))
+    assert {s["id"] for s in r["subjects"]} == set(acl.identities(router_graph(3), ("h0", "h1")))
 
 
 def test_a_service_of_a_hand_authenticates_as_its_hands_identity(tmp_path):

@@ -17,6 +17,7 @@ from qddhand.certs import init_certs
 from recorder.reader import open_recording
 from recorder.tools import canonical_payload
 from services.shell.security import acl
+from services.shell.topology import service_graph
 
 pytestmark = pytest.mark.stack
 
@@ -48,7 +49,7 @@ def _command_other_hand(port: int, certs, ident: str, target: str, stop: threadi
 def test_a_hands_coordinator_cannot_command_another_hands_boards(hands, port, tmp_path):
     a, b = hands
     certs = tmp_path / "certs"
-    init_certs(certs, acl.identities(2, hands))
+    init_certs(certs, acl.identities(service_graph("", None, 2), hands))
     logs = tmp_path / "logs"
     run = qddhand(
         "run", "press", "--hand-id", f"{a},{b}", "--port", str(port), "--profile", "secure",

@@ -36,8 +36,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
-from hand_model.params import MAX_FINGERS
 from proto import keys
+from services.shell.graph import BUILTIN_TYPES, Graph
 
 OPERATOR = "operator"
 VIEWER = "viewer"
@@ -47,16 +47,11 @@ ROUTER = "router"
 DIALLED_ROUTER = "router_dialled"
 
 
-def services(n_fingers: int = MAX_FINGERS) -> tuple[str, ...]:
-    """The services of compose.yaml for an ``n_fingers`` hand, its optional ones included (a
-    test keeps the two equal)."""
-    return (ROUTER, "recorder", "physics", *keys.foc_services(n_fingers), "coordinator", VIEWER)
+def services(graph: Graph) -> tuple[str, ...]:
+    """The identities of a stack of ``graph``: the router, every node, the viewer."""
+    return (ROUTER, *graph.nodes, *([VIEWER] * (VIEWER not in graph.nodes)))
 
 
-#: every service name a hand may have (the most fingers); with the operator, every identity
-#: of a one-identity-per-service stack
-SERVICES = services()
-IDENTITIES = (*SERVICES, OPERATOR)
 _ANY_HAND = "*"
 
 
@@ -65,22 +60,17 @@ def scoped(name: str, hand_id: str) -> str:
     return f"{name}.{hand_id}"
 
 
-def identities(n_fingers: int, hands: Sequence[str] = ()) -> tuple[str, ...]:
-    """The ACL's subjects: one identity per service and the operator; with ``hands``, the
-    router, ``NAME.ID`` for every other service of each hand, the viewer and the operator."""
+def identities(graph: Graph, hands: Sequence[str] = ()) -> tuple[str, ...]:
+    """The ACL's subjects: one identity per service of ``graph`` and the operator; with
+    ``hands``, the router, ``NAME.ID`` for every other service of each hand, the viewer and
+    the operator."""
     if not hands:
-        return (*services(n_fingers), OPERATOR)
-    per_hand = [scoped(s, h) for h in hands for s in services(n_fingers) if s != ROUTER]
+        return (*services(graph), OPERATOR)
+    names = [s for s in services(graph) if s != ROUTER]
+    per_hand = [scoped(s, h) for h in hands for s in names]
     return (ROUTER, *per_hand, VIEWER, OPERATOR)
 
 
-# publications beyond the own health, as key suffixes under hand/*/
-_PUBLISHES: dict[str, tuple[str, ...]] = {
-    "coordinator": ("finger/*/command", "coordinator/state", "event/coordinator"),
-    "physics": ("rotor", "truth", "verdict"),
-}
-_SERVES = {"coordinator": ("control",)}  # queryables: declare, receive queries, reply
-_QUERIES = {OPERATOR: ("control",)}  # queries sent, replies received
 _READ_ONLY = (OPERATOR, VIEWER)  # no health, no token, no publication
 # what reading is: subscribing, watching tokens (ingress), receiving what they match (egress)
 _READ_IN = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
@@ -93,17 +83,42 @@ def service_of(identity: str) -> tuple[str, str]:
     return name, hand_id
 
 
-def publishes(identity: str) -> tuple[str, ...]:
-    """Key suffixes (under ``hand/ID/``) that ``identity`` may publish on."""
+def publishes(identity: str, graph: Graph) -> tuple[str, ...]:
+    """Key suffixes (under ``hand/ID/``) that ``identity`` may publish on: a node's
+    outputs, health and events (:meth:`Graph.publishes`), the router's own health; none for
+    a read-only tool."""
     name = service_of(identity)[0]
-    if name in _READ_ONLY:
+    if name in _READ_ONLY or (name in graph.nodes and not graph.nodes[name].health):
         return ()
-    own = (f"health/{name}",)
-    n = keys.foc_finger(name)
-    if n is not None:
-        enc = f"finger/{n}/encoder"
-        return (*own, enc, f"{enc}/between", f"event/{name}")
-    return own + _PUBLISHES.get(name, ())
+    if name not in graph.nodes:
+        return (f"health/{name}",)
+    return graph.publishes(name)
+
+
+def _user_outputs(name: str, graph: Graph) -> tuple[str, ...]:
+    """The schema queryables of node ``name``'s outputs of user types (keys.schema)."""
+    node = graph.nodes.get(name)
+    if node is None:
+        return ()
+    return tuple(f"{keys.SCHEMA}/{o.key}" for o in node.outputs if o.type not in BUILTIN_TYPES)
+
+
+def _serves(name: str, graph: Graph) -> tuple[str, ...]:
+    """Queryables ``name`` declares and answers: a node's ``serves`` and the schemas of
+    its outputs of user types."""
+    node = graph.nodes.get(name)
+    return (*node.serves, *_user_outputs(name, graph)) if node is not None else ()
+
+
+def _queries(name: str, graph: Graph) -> tuple[str, ...]:
+    """What ``name`` may query: the operator, every queryable of the graph; a reader of
+    every stream (a recorder, the viewer), the user types' schemas."""
+    if name == OPERATOR:
+        return tuple(dict.fromkeys(s for n in graph.nodes.values() for s in n.serves))
+    node = graph.nodes.get(name)
+    if name == VIEWER or (node is not None and node.records):
+        return (f"{keys.SCHEMA}/**",)
+    return ()
 
 
 def _keys(suffixes: Iterable[str], hand_ids: Sequence[str]) -> list[str]:
@@ -120,7 +135,9 @@ def _rule(rid: str, messages: list[str], flows: list[str], key_exprs: list[str])
     }
 
 
-def access_control(identities: Iterable[str], by: str, hands: Sequence[str] = ()) -> dict:
+def access_control(
+    identities: Iterable[str], by: str, graph: Graph, hands: Sequence[str] = ()
+) -> dict:
     """Zenoh's ``access_control`` section; ``by``: ``cert_common_names`` or ``usernames``;
     ``hands``: the served hands, each per-hand identity's rights on its own hand only (an
     identity of no hand: on each of them), else every identity's on any hand. The router
@@ -143,21 +160,21 @@ def access_control(identities: Iterable[str], by: str, hands: Sequence[str] = ()
         name, own_hand = service_of(ident)
         where = [own_hand] if own_hand else list(hands) or [_ANY_HAND]
         mine: list[str] = []
-        pub = publishes(ident)
+        pub = publishes(ident, graph)
         if pub:
             rules.append(_rule(f"pub_{ident}", ["put"], ["ingress"], _keys(pub, where)))
             alive = _keys([f"alive/{name}"], where)
             rules.append(_rule(f"alive_{ident}", ["liveliness_token"], ["ingress"], alive))
             mine += [f"pub_{ident}", f"alive_{ident}"]
-        if name in _SERVES:
-            served = _keys(_SERVES[name], where)
+        if _serves(name, graph):
+            served = _keys(_serves(name, graph), where)
             rules.append(
                 _rule(f"serve_{ident}", ["declare_queryable", "reply"], ["ingress"], served)
             )
             rules.append(_rule(f"serve_{ident}_q", ["query"], ["egress"], served))
             mine += [f"serve_{ident}", f"serve_{ident}_q"]
-        if name in _QUERIES:
-            asked = _keys(_QUERIES[name], where)
+        if _queries(name, graph):
+            asked = _keys(_queries(name, graph), where)
             rules.append(_rule(f"query_{ident}", ["query"], ["ingress"], asked))
             rules.append(
                 _rule(f"query_{ident}_r", ["reply", "declare_queryable"], ["egress"], asked)

@@ -15,10 +15,13 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hand_model.params import MAX_FINGERS
 from services.errors import ConfigError
+from services.shell.graph import Graph
 from services.shell.params import hand_params
 from services.shell.security import acl
 from services.shell.security.credentials import USERS, loose_files
+from services.shell.topology import service_graph
 
 if TYPE_CHECKING:
     from services.shell.config import ServiceConfig
@@ -29,13 +32,31 @@ PROFILES = ("open", "secure")
 ROUTER_LOG = "warn,zenoh::net::routing::interceptor::access_control=trace"
 
 
+def every_service(graph_json: str = "") -> tuple[str, ...]:
+    """Every service name of the stack's graph (``QDD_GRAPH``; empty: compose.yaml's, every
+    profile, the most fingers), the router and viewer included."""
+    return acl.services(service_graph(graph_json, None, MAX_FINGERS))
+
+
+def every_identity() -> tuple[str, ...]:
+    """Every identity of compose.yaml's stack (every profile, the most fingers) and the
+    operator's: what ``qddhand certs init`` makes credentials for."""
+    return acl.identities(service_graph("", None, MAX_FINGERS))
+
+
+def _router_graph(cfg: ServiceConfig) -> Graph:
+    """The graph whose identities the router's ACL admits: the run's (``QDD_GRAPH``), else
+    compose.yaml's for the hand's fingers, every profile (the serial boards, the viewer)."""
+    return service_graph(cfg.graph, None, hand_params(cfg).n_fingers)
+
+
 def identity(cfg: ServiceConfig) -> str:
     """The identity a session authenticates as: configured, else the service (``NAME.ID``
     with ``acl_hands``, the router excepted), else operator."""
     name = cfg.name
     if cfg.identity:
         return cfg.identity
-    if name not in acl.SERVICES:
+    if name not in every_service(cfg.graph):
         return acl.OPERATOR
     if not cfg.acl_hands or name == acl.ROUTER:
         return name
@@ -114,8 +135,9 @@ def settings(cfg: ServiceConfig, router: bool) -> dict[str, Any]:
                     Path(_need(d, f"{ident}.password")).read_text().strip()
                 )
         by = "cert_common_names" if auth == "mtls" else "usernames"
-        subjects = acl.identities(hand_params(cfg).n_fingers, cfg.acl_hands)
-        out["access_control"] = acl.access_control(subjects, by, cfg.acl_hands)
+        graph = _router_graph(cfg)
+        subjects = acl.identities(graph, cfg.acl_hands)
+        out["access_control"] = acl.access_control(subjects, by, graph, cfg.acl_hands)
     else:
         if cfg.mode != "client":
             raise ConfigError(
