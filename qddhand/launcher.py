@@ -35,6 +35,7 @@ import zenoh
 from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
+from qddhand.node_command import check_node_command
 from recorder.errors import RecordingError
 from recorder.reader import open_recording
 from recorder.tools import missing_text
@@ -401,6 +402,9 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     for h in opts.hands:  # and each hand's own identities (one of them stands for all)
         zenoh_config(resolve(graph.barrier[0], env={**env, "QDD_HAND_ID": h}), False)
     topo = stack_topology(opts, env, n_fingers)
+    for spec in topo.values():  # a user's node is checked before anything starts
+        if spec.command[:2] == ("qddhand", "node") and (spec.hand or hands[0]) == hands[0]:
+            check_node_command(list(spec.command[1:]), {**env, **spec.environment})
     # each hand's services (one hand: all but the router)
     groups = {
         h: [n for n, s in topo.items() if n not in SHARED and (s.hand or hands[0]) == h]

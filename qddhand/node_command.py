@@ -6,7 +6,8 @@ import argparse
 
 from services.errors import ServiceError
 from services.shell import config as cfgmod
-from services.shell.node_runner import default_name, load_node_class, node_body
+from services.shell.log import service_log
+from services.shell.node_runner import check_node, default_name, load_node_class, node_body
 
 
 def node_params(pairs: list[str] | None) -> dict[str, str]:
@@ -18,6 +19,28 @@ def node_params(pairs: list[str] | None) -> dict[str, str]:
             raise ServiceError(f"--param {p!r}: expected NAME=VALUE")
         out[name.strip()] = value
     return out
+
+
+def parse_node_command(argv: list[str]) -> argparse.Namespace:
+    """A ``qddhand node ...`` command line (from ``node`` on) as its options."""
+    parser = argparse.ArgumentParser(prog="qddhand", exit_on_error=False)
+    add_command(parser.add_subparsers(dest="command"))
+    try:
+        return parser.parse_args(argv)
+    except (argparse.ArgumentError, SystemExit) as e:
+        raise ServiceError(f"bad node command {' '.join(argv)}: {e}") from None
+
+
+def check_node_command(argv: list[str], env: dict[str, str]) -> str:
+    """Check the node a compose service's ``qddhand node ...`` command runs, before any
+    process starts: its class found and a node, built connected to nothing with the
+    service's environment (NodeContext checks every declaration). Its name; ServiceError."""
+    a = parse_node_command(argv)
+    cls = load_node_class(a.spec)
+    name = cfgmod.check_node_name(a.node_name or default_name(cls))
+    cfg = cfgmod.resolve(name, a, env=env)
+    check_node(cls, cfg, service_log(name, "error"), node_params(a.param))
+    return name
 
 
 def cmd_node(a: argparse.Namespace) -> int:

@@ -4,8 +4,8 @@ One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python cal
 message: docs/design.md §9); the liveliness token is declared after it, so physics (which
 waits for the recorder) starts only once the recorder is subscribed. The file is flushed
 every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are drained within
-``DRAIN_S``) or when every watched service (:func:`watched`: one foc per finger of the
-session's hand) seen alive is gone, the queue is empty once, and the verdict arrived (or
+``DRAIN_S``) or when every watched service (:func:`watched`: the graph's lockstep
+participants) seen alive is gone, the queue is empty once, and the verdict arrived (or
 ``GRACE_S`` after that): a backlog is recorded in full however long it takes. Log time
 follows the session's time base (recorder.timebase: control time in lockstep, wall epoch ns
 in realtime); a stamp outside the session is refused like a malformed message. Publishes
@@ -40,9 +40,10 @@ from scenarios.loader import Scenario, load_scenario
 from services.errors import ServiceError
 from services.shell.bus import WAKE, Bus
 from services.shell.config import ServiceConfig
+from services.shell.graph import Graph
 from services.shell.health import HealthReporter, LoopStats
 from services.shell.log import ServiceLog
-from services.shell.params import hand_params, hand_source
+from services.shell.params import hand_params, hand_source, node_graph
 from services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
 from services.shell.stamps import StampClock
 
@@ -68,9 +69,9 @@ def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = No
     return p
 
 
-def watched(n_fingers: int) -> frozenset[str]:
-    """The services of a hand of ``n_fingers`` whose end ends the session."""
-    return frozenset({"physics", *keys.foc_services(n_fingers), "coordinator"})
+def watched(graph: Graph) -> frozenset[str]:
+    """The services whose end ends the session: the graph's lockstep participants."""
+    return frozenset(graph.barrier)
 
 
 def session_records(cfg: ServiceConfig, scenario: Scenario, params: HandParams) -> dict[str, dict]:
@@ -130,7 +131,9 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     log.info("recording", path=str(path))
     try:
         with writer:
-            outcome = _record(cfg, bus, log, sub, writer, services=watched(params.n_fingers))
+            outcome = _record(
+                cfg, bus, log, sub, writer, services=watched(node_graph(cfg, params.n_fingers))
+            )
             writer.finish(outcome)
     except RecordingError as e:
         raise ServiceError(str(e)) from None

@@ -23,7 +23,9 @@ from recorder.errors import RecordingError
 from recorder.reader import Recording, open_recording
 from recorder.salvage import recover
 from recorder.selection import Selection
+from services.errors import ConfigError
 from services.shell import deadlines
+from services.shell.graph import Graph
 
 __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
 
@@ -68,7 +70,7 @@ def info(path: str | os.PathLike[str]) -> str:
     if rec.attachments:
         lines.append("attachments " + ", ".join(sorted(rec.attachments)))
     if not rec.lockstep and "hand_id" in s:  # lockstep loops have no deadlines
-        outcomes = deadlines.tally(_health(rec))
+        outcomes = deadlines.tally(_health(rec), deadlines.loops_of(recorded_graph(rec)))
         if outcomes:
             lines.append("deadlines")
             lines += [f"  {line}" for line in deadlines.describe(outcomes)]
@@ -81,6 +83,19 @@ def info(path: str | os.PathLike[str]) -> str:
             else "streams    every message its sender counted"
         )
     return "\n".join(lines)
+
+
+def recorded_graph(rec: Recording) -> Graph | None:
+    """The graph the session ran in (its services' ``graph`` setting, in the session
+    record); None when it ran in compose.yaml's own (``QDD_GRAPH`` unset)."""
+    config = rec.session.get("config")
+    text = config.get("graph", "") if isinstance(config, dict) else ""
+    if not text:
+        return None
+    try:
+        return Graph.from_json(text)
+    except ConfigError:
+        return None
 
 
 def _health(rec: Recording) -> list[m.Health]:

@@ -1,6 +1,7 @@
 """Scenarios: a world, a wrist motion, a task, gains, a duration and a success criterion.
 
-A scenario is one TOML file in ``scenarios/`` (or any path). Top-level keys::
+A scenario is one TOML file in ``scenarios/``, in an installed plug-in (entry point group
+``qddhand.scenarios``, :mod:`scenarios.plugins`), or at any path. Top-level keys::
 
     name = "press"                  # shown in recordings and verdicts
     description = "one line shown by `qddhand scenarios`"
@@ -26,6 +27,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from scenarios import plugins as plugins_mod
 from scenarios.errors import ScenarioError
 
 _ALLOWED = {
@@ -69,14 +71,26 @@ def scenario_dir() -> Path:
     return Path(str(resources.files("scenarios")))
 
 
+def _builtin() -> dict[str, Path]:
+    return {p.stem: p for p in sorted(scenario_dir().glob("*.toml"))}
+
+
 def list_scenarios() -> list[tuple[str, str]]:
-    """(name, description) of every packaged scenario, sorted by name."""
+    """(name, description) of every packaged scenario and every installed plug-in's
+    (:mod:`scenarios.plugins`, group ``qddhand.scenarios``), sorted by name; a plug-in's
+    description ends with ``[plug-in <distribution>]``."""
+    builtin = _builtin()
+    plugins = plugins_mod.scenario_files(builtin)
     out = []
-    for p in sorted(scenario_dir().glob("*.toml")):
+    files = {**builtin, **{n: p for n, (p, _) in plugins.items()}}
+    for name, p in sorted(files.items()):
         try:
-            out.append((p.stem, str(tomllib.loads(p.read_text()).get("description", ""))))
+            desc = str(tomllib.loads(p.read_text()).get("description", ""))
         except tomllib.TOMLDecodeError as e:
-            out.append((p.stem, f"(invalid TOML: {e})"))
+            desc = f"(invalid TOML: {e})"
+        if name in plugins:
+            desc = f"{desc} [plug-in {plugins[name][1]}]".lstrip()
+        out.append((name, desc))
     return out
 
 
@@ -86,11 +100,18 @@ def _path_for(name_or_path: str) -> Path:
         if not p.is_file():
             raise ScenarioError(f"scenario file {name_or_path} does not exist")
         return p
-    p = scenario_dir() / f"{name_or_path}.toml"
-    if not p.is_file():
+    builtin = _builtin()
+    plugins = plugins_mod.scenario_files(builtin, name_or_path)
+    if name_or_path in plugins:
+        return plugins[name_or_path][0]
+    if name_or_path not in builtin:
         known = ", ".join(n for n, _ in list_scenarios())
-        raise ScenarioError(f"unknown scenario {name_or_path!r} (known: {known})")
-    return p
+        raise ScenarioError(
+            f"unknown scenario {name_or_path!r} (known: {known}); no installed package"
+            f" provides it in entry point group {plugins_mod.SCENARIOS_GROUP!r} (pip install"
+            " the plug-in package that provides it)"
+        )
+    return builtin[name_or_path]
 
 
 def _parse_value(text: str) -> Any:

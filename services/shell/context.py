@@ -20,13 +20,14 @@ import zenoh
 
 from hand_model.params import HandParams
 from proto import keys
+from proto.errors import ProtoError
 from scenarios.loader import Scenario
 from services.errors import ConfigError
 from services.shell.bus import Bus, Publisher
 from services.shell.graph import BUILTIN_TYPES, Graph, GraphNode
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input
-from services.shell.schemas import serve_schema
+from services.shell.schemas import parse_reply, schema_reply, serve_schema
 
 _FINGER_WILDCARD = re.compile(r"(^|/)\*(/|$)")
 
@@ -141,7 +142,13 @@ class NodeContext:
         if owner:
             raise ConfigError(f"node {self.name}: output {key}: {owner[0]} publishes it")
         if msg_type.NAME not in BUILTIN_TYPES:
-            self._serving.append(serve_schema(self.bus.session, self.hand_id, key, msg_type))
+            try:  # what a reader will make of its schema
+                parse_reply(schema_reply(msg_type, key), key)
+            except ProtoError as e:
+                raise ConfigError(f"node {self.name}: output {key}: {e}") from None
+            if self.bus.session is not None:  # (None: a dry build, node_runner.check_node)
+                serving = serve_schema(self.bus.session, self.hand_id, key, msg_type)
+                self._serving.append(serving)
         self.outputs[key] = msg_type
         return self.bus.publisher(f"{keys.hand(self.hand_id)}/{key}")
 

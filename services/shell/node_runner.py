@@ -16,6 +16,7 @@ import re
 import sys
 from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 from scenarios.loader import load_scenario
 from services.errors import ConfigError
@@ -80,6 +81,57 @@ def load_node_class(spec: str) -> type[Node]:
     return cls
 
 
+class _DryPublisher:
+    """A publisher of :func:`check_node`'s dry build: it sends nothing."""
+
+    def __init__(self, key: str) -> None:
+        self.key, self.count, self.busy_s = key, 0, 0.0
+
+    def put(self, msg: object) -> None:
+        raise ConfigError(f"{self.key}: a node publishes from step(), not while it is built")
+
+
+class _DryBus:
+    """What a node's constructor uses of the bus, connected to nothing (:func:`check_node`)."""
+
+    session = None
+
+    def __init__(self, cfg: ServiceConfig, log: ServiceLog) -> None:
+        self.cfg, self.log, self.name = cfg, log, cfg.name
+
+    def publisher(self, key: str, remote_only: bool = False) -> _DryPublisher:
+        return _DryPublisher(key)
+
+    def queryable(self, key: str, capacity: int = 64) -> object:
+        raise ConfigError(f"node {self.name}: a node may not serve queries ({key})")
+
+
+def build_node(cls: type[Node], ctx: NodeContext) -> Node:
+    """``cls(ctx)``, its outputs checked against the graph (ConfigError: one line)."""
+    try:
+        node = cls(ctx)
+    except ConfigError:
+        raise
+    except Exception as e:  # the user's constructor failed
+        raise ConfigError(f"node {ctx.name}: {cls.__name__}(ctx) failed: {e}") from None
+    ctx.check_outputs()
+    return node
+
+
+def check_node(
+    cls: type[Node], cfg: ServiceConfig, log: ServiceLog, node_params: Mapping[str, str]
+) -> None:
+    """Build node ``cls`` as ``cfg`` would run it, connected to nothing: what its
+    constructor declares is checked against the graph before any process starts
+    (``qddhand run``): an undeclared message type, a key the graph does not give it, an
+    output the graph declares that it does not publish. ConfigError: one line."""
+    scenario = load_scenario(cfg.scenario, cfg.overrides())
+    params = hand_params(cfg, scenario)
+    graph = node_graph(cfg, params.n_fingers)
+    bus: Any = _DryBus(cfg, log)
+    build_node(cls, NodeContext(bus, log, graph, scenario, params, node_params=node_params))
+
+
 def node_body(
     cls: type[Node], node_params: Mapping[str, str]
 ) -> Callable[[ServiceConfig, Bus, ServiceLog], None]:
@@ -96,14 +148,9 @@ def node_body(
                 " x-qddhand block with barrier: true in a compose overlay): physics' start"
                 " barrier waits for it. Realtime nodes may join a running stack."
             )
-        ctx = NodeContext(bus, log, graph, scenario, params, node_params=node_params)
-        try:
-            node = cls(ctx)
-        except ConfigError:
-            raise
-        except Exception as e:  # the user's constructor failed
-            raise ConfigError(f"node {cfg.name}: {cls.__name__}(ctx) failed: {e}") from None
-        ctx.check_outputs()
+        node = build_node(
+            cls, NodeContext(bus, log, graph, scenario, params, node_params=node_params)
+        )
         if not node.ends_with:
             node.ends_with = graph.clock  # it ends with the session (none: until stopped)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)

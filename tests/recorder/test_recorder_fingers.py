@@ -20,6 +20,7 @@ from recorder.tools import export_csv, info
 from recorder.writer import SessionWriter
 from scenarios.loader import load_scenario, scenario_dir
 from services.coordinator.controller import Coordinator
+from services.shell.topology import service_graph
 
 
 @pytest.fixture(scope="module")
@@ -109,5 +110,5 @@ def test_resim_of_a_three_finger_session(tmp_path):
 
 
 def test_the_recorder_watches_one_foc_per_finger():
-    assert watched(2) == {"physics", "foc0", "foc1", "coordinator"}
-    assert watched(3) == {"physics", "foc0", "foc1", "foc2", "coordinator"}
+    assert watched(service_graph("", (), 2)) == {"physics", "foc0", "foc1", "coordinator"}
+    assert watched(service_graph("", (), 3)) == {"physics", "foc0", "foc1", "foc2", "coordinator"}

@@ -20,13 +20,14 @@ from recorder.writer import SessionWriter
 from services.shell.bus import Bus
 from services.shell.config import resolve
 from services.shell.log import service_log
+from services.shell.topology import service_graph
 
 
 def _gone_run(hand_id: str, tmp_path, backlog: int = 0):
     """A run whose services come and go, with ``backlog`` rotor states and then its verdict
     queued at the recorder, before the recorder's loop first looks; the loop's outcome and
     the recording."""
-    services = watched(2)
+    services = watched(service_graph("", (), 2))
     verdict = m.Verdict(
         tick=200, t_ns=200_000_000, scenario="press", passed=True, reason="ok", metrics={}
     )

@@ -2,7 +2,9 @@
 
 Tasks share the one impedance core (:mod:`services.coordinator.impedance`); they only decide
 targets, gains and phases (:mod:`.base`). A scenario's ``[task]`` table names its ``kind``,
-one of :data:`TASKS`; every other key is a parameter of that kind (see its module).
+one of :data:`TASKS` or a kind an installed plug-in adds (entry point group
+``qddhand.tasks``, :mod:`scenarios.plugins`); every other key is a parameter of that kind
+(see its module).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import choice
+from scenarios import plugins
 from services.coordinator.tasks.base import Task
 from services.coordinator.tasks.coin_pick import CoinPickTask
 from services.coordinator.tasks.hold import HoldTask
@@ -36,7 +38,21 @@ TASKS: dict[str, type[Task]] = {
 }
 
 
+def _unfit(obj: Any) -> str | None:
+    if isinstance(obj, type) and not issubclass(obj, Task):
+        return f"{obj.__qualname__} is not a Task (services.coordinator.tasks.base.Task)"
+    return None if callable(obj) else f"{obj!r} is not a Task class"
+
+
+def task_class(kind: object) -> Any:
+    """What builds a task of ``kind``: a built-in Task class or a plug-in's (loaded); a
+    TableError names a kind neither provides (and the entry point group to install it in), a
+    PluginError (a ScenarioError and a ValueError) a clash, a failed import or an unfit
+    object."""
+    return plugins.resolve(plugins.TASKS_GROUP, kind, "task.kind", TASKS, _unfit)
+
+
 def make_task(spec: Mapping[str, Any], n_fingers: int) -> Task:
-    """The task of a ``[task]`` table for a hand of ``n_fingers``; a TableError (a
-    ValueError) names the bad key."""
-    return TASKS[choice(spec.get("kind"), "task.kind", TASKS)](dict(spec), n_fingers)
+    """The task of a ``[task]`` table for a hand of ``n_fingers``; a TableError or a
+    PluginError (both ValueErrors) names the bad key."""
+    return task_class(spec.get("kind"))(dict(spec), n_fingers)

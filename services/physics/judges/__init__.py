@@ -2,7 +2,8 @@
 
 A judge observes every GroundTruth of the run and returns a Verdict at the end
 (:mod:`.base`). The scenario's ``[success]`` table names its ``kind``, one of
-:data:`JUDGES`; every other key is a parameter of that kind (see its module).
+:data:`JUDGES` or a kind an installed plug-in adds (entry point group ``qddhand.judges``,
+:mod:`scenarios.plugins`); every other key is a parameter of that kind (see its module).
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from typing import Any
 
 from hand_model.errors import TableError
 from hand_model.params import DEFAULT_PARAMS, HandParams
-from hand_model.tables import choice
+from scenarios import plugins
 from services.errors import ConfigError
 from services.physics.judges.base import Judge
 from services.physics.judges.coin_pick import CoinPickJudge
@@ -37,6 +38,20 @@ JUDGES: dict[str, type[Judge]] = {
 }
 
 
+def _unfit(obj: Any) -> str | None:
+    if isinstance(obj, type) and not issubclass(obj, Judge):
+        return f"{obj.__qualname__} is not a Judge (services.physics.judges.base.Judge)"
+    return None if callable(obj) else f"{obj!r} is not a Judge class"
+
+
+def judge_class(kind: object) -> Any:
+    """What builds a judge of ``kind``: a built-in Judge class or a plug-in's (loaded); a
+    TableError names a kind neither provides (and the entry point group to install it in), a
+    PluginError (a ScenarioError and a ValueError) a clash, a failed import or an unfit
+    object."""
+    return plugins.resolve(plugins.JUDGES_GROUP, kind, "success.kind", JUDGES, _unfit)
+
+
 def make_judge(
     spec: Mapping[str, Any],
     dt_s: float,
@@ -46,10 +61,10 @@ def make_judge(
     """The judge of a ``[success]`` table; ``task`` (the scenario's [task] table: the
     commanded schedule) and ``params`` (hand parameters, the paper's hand by default: the
     finger count sizes per-finger arrays) are given to judges that compare truth with what
-    was commanded. ConfigError names the bad key."""
+    was commanded. ConfigError names the bad key (a kind no installed package provides
+    too); a PluginError (a ScenarioError) a clash or a plug-in that fails to import."""
     try:
-        return JUDGES[choice(spec.get("kind"), "success.kind", JUDGES)](
-            spec, dt_s, task=task, params=params or DEFAULT_PARAMS
-        )
+        cls = judge_class(spec.get("kind"))
+        return cls(spec, dt_s, task=task, params=params or DEFAULT_PARAMS)
     except TableError as e:
         raise ConfigError(str(e)) from None
