@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from hand_model.params import MAX_FINGERS
@@ -38,8 +37,8 @@ def cmd_graph(a: argparse.Namespace) -> int:
     if a.fingers is not None and not 1 <= a.fingers <= MAX_FINGERS:
         raise ServiceError(f"--fingers {a.fingers}: expected 1 to {MAX_FINGERS}")
     graph = load_graph(files_of(a) or None, a.profile or (), a.fingers)
-    if a.json:
-        print(json.dumps(json.loads(graph.to_json()), indent=2))
+    if a.json:  # one line: export QDD_GRAPH="$(qddhand graph -f a -f b --json)"
+        print(graph.to_json())
     else:
         print("\n".join(graph.describe()))
     return 0
@@ -67,5 +66,12 @@ def add_command(sub: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--fingers", type=int, metavar="N", help="fingers of the hand (default: the file's, 2)"
     )
-    s.add_argument("--json", action="store_true", help="print the graph as JSON (QDD_GRAPH)")
+    s.add_argument(
+        "--json",
+        action="store_true",
+        help="print the graph as one line of JSON, what the services read from QDD_GRAPH: "
+        'export QDD_GRAPH="$(qddhand graph -f compose.yaml -f my.yaml --json)" before `docker '
+        "compose -f compose.yaml -f my.yaml up` (lockstep: physics' barrier then knows the "
+        "overlay's nodes)",
+    )
     s.set_defaults(fn=cmd_graph)

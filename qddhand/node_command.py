@@ -59,15 +59,18 @@ def add_command(sub: argparse._SubParsersAction) -> None:
         help="run a node of your own (MODULE:CLASS or path/to/file.py:CLASS) in the graph",
         description="Run one node class (a subclass of qddhand.api.Node) as a service "
         "process, with the same drivers, health, deadlines, liveliness and end of session as "
-        "the built-in services. SPEC is package.module:Class (on the import path) or "
-        "path/to/file.py:Class (its directory goes on the import path). In lockstep the node "
+        "the built-in services. SPEC is package.module:Class (on the import path), "
+        "path/to/file.py:Class (its directory goes on the import path) or the name of a node "
+        "an installed package declares (entry point group qddhand.nodes). In lockstep the node "
         "must be declared in the graph (an x-qddhand block in a compose overlay, `qddhand run "
         "SCENARIO -f compose.yaml -f my.yaml`): physics' start barrier waits for it. In "
         "realtime it may join a running stack. A module that is not found, a class that is "
         "not a node, an undeclared message type or a key the graph does not give it: one "
         "error: line, exit 2.",
     )
-    s.add_argument("spec", metavar="SPEC", help="MODULE:CLASS or path/to/file.py:CLASS")
+    s.add_argument(
+        "spec", metavar="SPEC", help="MODULE:CLASS, path/to/file.py:CLASS or an installed node"
+    )
     s.add_argument(
         "--name",
         dest="node_name",

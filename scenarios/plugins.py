@@ -56,8 +56,14 @@ from scenarios.errors import ScenarioError
 TASKS_GROUP = "qddhand.tasks"
 JUDGES_GROUP = "qddhand.judges"
 SCENARIOS_GROUP = "qddhand.scenarios"
+NODES_GROUP = "qddhand.nodes"
 #: what a name of each group is, in messages
-WHAT = {TASKS_GROUP: "task", JUDGES_GROUP: "judge", SCENARIOS_GROUP: "scenario"}
+WHAT = {
+    TASKS_GROUP: "task",
+    JUDGES_GROUP: "judge",
+    SCENARIOS_GROUP: "scenario",
+    NODES_GROUP: "node",
+}
 
 
 class PluginError(ScenarioError, ValueError):

@@ -18,6 +18,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from scenarios import plugins
 from scenarios.loader import load_scenario
 from services.errors import ConfigError
 from services.shell.bus import Bus
@@ -64,13 +65,31 @@ def _module_of(where: str) -> object:
     return module if module is not None else got
 
 
+def _installed(spec: str) -> object:
+    """The node class an installed package declares as entry point ``spec`` of group
+    ``qddhand.nodes``; ConfigError naming the group when none does."""
+    try:
+        ep = plugins.find(plugins.NODES_GROUP, spec, ())
+        if ep is None:
+            raise ConfigError(
+                f"node {spec!r}: expected MODULE:CLASS, path/to/file.py:CLASS or an installed"
+                f" node's name; {plugins.pip_hint(plugins.NODES_GROUP, spec)}"
+            )
+        return plugins.load(ep)
+    except plugins.PluginError as e:
+        raise ConfigError(str(e)) from None
+
+
 def load_node_class(spec: str) -> type[Node]:
-    """The node class of ``MODULE:CLASS`` or ``FILE.py:CLASS``; ConfigError (one line)."""
+    """The node class of ``MODULE:CLASS``, ``FILE.py:CLASS`` or an installed node's name
+    (entry point group ``qddhand.nodes``); ConfigError (one line)."""
     where, sep, name = spec.rpartition(":")
-    if not sep or not where or not name.isidentifier():
+    if not sep:
+        cls: object = _installed(spec)
+    elif not where or not name.isidentifier():
         raise ConfigError(f"node {spec!r}: expected MODULE:CLASS or path/to/file.py:CLASS")
-    module = _module_of(where)
-    cls = getattr(module, name, None)
+    else:
+        cls = getattr(_module_of(where), name, None)
     if cls is None:
         raise ConfigError(f"node {spec}: {where} has no {name}")
     if not (isinstance(cls, type) and issubclass(cls, Node)):
