@@ -43,6 +43,9 @@ COPY services /src/services
 COPY recorder /src/recorder
 COPY scenarios /src/scenarios
 COPY qddhand /src/qddhand
+# The graph the services run in when QDD_GRAPH is empty (docs/graph.md): the topology the
+# image was built with (QDD_COMPOSE).
+COPY compose.yaml /opt/qddhand/compose.yaml
 RUN set -eu; \
     /opt/qddhand/bin/pip install --no-deps $(cat /deps/pip-args) /src; \
     /opt/qddhand/bin/pip check; \
@@ -79,6 +82,7 @@ ENV PATH=/opt/qddhand/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     LANG=C.UTF-8 \
     MPLCONFIGDIR=/tmp/matplotlib \
+    QDD_COMPOSE=/opt/qddhand/compose.yaml \
     QDD_RECORD_DIR=/recordings
 # numeric, so that runAsNonRoot-style checks can verify it
 USER ${QDD_USER_ID}:${QDD_USER_ID}

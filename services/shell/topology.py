@@ -25,6 +25,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import os
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -68,7 +69,9 @@ class ServiceSpec:
 
 
 def default_compose_path() -> Path:
-    return Path(__file__).resolve().parents[2] / "compose.yaml"
+    """compose.yaml: ``QDD_COMPOSE`` (the image's copy, Dockerfile), else the checkout's."""
+    given = os.environ.get("QDD_COMPOSE")
+    return Path(given) if given else Path(__file__).resolve().parents[2] / "compose.yaml"
 
 
 def interpolate(value: str, env: Mapping[str, str]) -> str:
