@@ -110,9 +110,11 @@ def realtime_run(
     *,
     scenario: str = "press",
     env: dict | None = None,
+    extra_args: tuple[str, ...] = (),
 ):
     """A realtime ``qddhand run SCENARIO`` in the background, killed at the end whatever
-    happens; yields (process, recording path or None)."""
+    happens; yields (process, recording path or None). ``extra_args``: more ``run``
+    arguments (e.g. ``-f compose.yaml -f overlay.yaml``)."""
     rec = log_dir / record if record else None
     out = ["--record-path", str(rec)] if rec else ["--no-record"]
     p = start_run(
@@ -124,6 +126,7 @@ def realtime_run(
         "--set",
         f"duration_s={duration_s}",
         *out,
+        *extra_args,
         scenario=scenario,
         env=env,
     )
@@ -404,6 +407,16 @@ def health_msg(**kw) -> m.Health:
         cpu_pct=28.6,
     )
     return m.Health(**{**base, **kw})
+
+
+def node_context(bus, scenario, params):
+    """A NodeContext on ``bus`` (a RecordingBus) in compose.yaml's graph for ``params``'
+    fingers: what a node's constructor takes."""
+    from services.shell.context import NodeContext
+    from services.shell.topology import service_graph
+
+    graph = service_graph("", (), params.n_fingers)
+    return NodeContext(bus, bus.log, graph, scenario, params)
 
 
 class RecordingBus:

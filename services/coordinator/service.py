@@ -10,17 +10,17 @@ from __future__ import annotations
 
 import math
 
-from proto import keys
 from proto import messages as m
 from proto.errors import ProtoError
-from scenarios.loader import Scenario, load_scenario
+from scenarios.loader import load_scenario
 from services.coordinator.controller import Coordinator, StepOutput
 from services.errors import ConfigError
 from services.shell.bus import Bus, Queryable
 from services.shell.config import ServiceConfig
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import Input, Node, Tick
+from services.shell.node import Node, Tick
 from services.shell.params import hand_params, node_graph
 
 #: A reading stamped this many ``stale_s`` ago is stale however recently it arrived.
@@ -37,33 +37,17 @@ class CoordinatorNode(Node):
     steps = None
     stop_ends_session = True
 
-    def __init__(
-        self, bus: Bus, log: ServiceLog, ctl: Coordinator, scenario: Scenario, stale_s: float
-    ) -> None:
-        h = bus.cfg.hand_id
-        self.log, self.bus, self.ctl, self.stale_s = log, bus, ctl, stale_s
-        self.period_ticks = scenario.impedance_every
-        fingers = ctl.fingers
-        graph = node_graph(bus.cfg, len(fingers))
-        self.ends_with = graph.clock
-        self.focs = tuple(graph.sources("finger/*/encoder", fingers).values())
-        self.inputs = (
-            Input(
-                "encoder",
-                keys.encoder_all(h),
-                m.EncoderReading,
-                tuple(fingers),
-                dict(enumerate(self.focs)),
-                every=scenario.impedance_every,
-                sampled=True,
-                after_barrier=True,
-                capacity=4096,
-            ),
-        )
-        self.control: Queryable = bus.queryable(keys.control(h))
-        self.commands = [bus.publisher(keys.command(h, f)) for f in fingers]
-        self.state = bus.publisher(keys.state(h))
-        self.events = bus.publisher(keys.event(h, bus.name))
+    def __init__(self, ctx: NodeContext, ctl: Coordinator, stale_s: float) -> None:
+        self.log, self.bus, self.ctl, self.stale_s = ctx.log, ctx.bus, ctl, stale_s
+        every = self.period_ticks = ctx.scenario.impedance_every
+        self.ends_with = ctx.graph.clock
+        encoder = ctx.input("encoder", "finger/*/encoder", m.EncoderReading, every=every)
+        self.inputs = (encoder,)
+        self.focs = tuple(encoder.sources.values())
+        self.control: Queryable = ctx.queryable("control")
+        self.commands = [ctx.publisher(f"finger/{f}/command", m.TorqueCommand) for f in ctl.fingers]
+        self.state = ctx.publisher("coordinator/state", m.CoordinatorState)
+        self.events = ctx.publisher(f"event/{ctx.name}", m.Event)
 
     def _answer_queries(self, tick: Tick) -> None:
         """Reply to pending control queries (applied at this step)."""
@@ -130,7 +114,10 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
     # lockstep: every reading is the tick's own, nothing can be stale
     stale_s = cfg.stale_s if cfg.clock == "realtime" else math.inf
-    node = CoordinatorNode(bus, log, ctl, scenario, stale_s)
+    params = hand_params(cfg, scenario)
+    ctx = NodeContext(bus, log, node_graph(cfg, params.n_fingers), scenario, params)
+    node = CoordinatorNode(ctx, ctl, stale_s)
+    ctx.check_outputs()
     driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
     bus.declare_token()
     log.info("running", task=ctl.task.name, clock=cfg.clock, period_s=driver.period_s)

@@ -20,10 +20,11 @@ import zenoh
 
 from hand_model.params import HandParams
 from proto import keys
+from proto import messages as m
 from proto.errors import ProtoError
 from scenarios.loader import Scenario
 from services.errors import ConfigError
-from services.shell.bus import Bus, Publisher
+from services.shell.bus import Bus, Publisher, Queryable
 from services.shell.graph import BUILTIN_TYPES, Graph, GraphNode
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input
@@ -124,8 +125,13 @@ class NodeContext:
 
     def publisher(self, key: str, msg_type: type) -> Publisher:
         """A publisher of ``msg_type`` messages on ``key`` under ``hand/{id}/`` (its
-        ``put(msg)`` sends one). A user type's schema is served from now on."""
+        ``put(msg)`` sends one): one of its graph outputs, or its own ``event/NAME``. A user
+        type's schema is served from now on."""
         self._check_type(key, msg_type, "output")
+        if key == f"event/{self.name}":
+            if msg_type is not m.Event:
+                raise ConfigError(f"node {self.name}: {key} carries events (messages.Event)")
+            return self.bus.publisher(f"{keys.hand(self.hand_id)}/{key}")
         if self.declared is not None:
             mine = [o for o in self.declared.outputs if _covers(o.key, key)]
             if not mine:
@@ -151,6 +157,16 @@ class NodeContext:
                 self._serving.append(serving)
         self.outputs[key] = msg_type
         return self.bus.publisher(f"{keys.hand(self.hand_id)}/{key}")
+
+    def queryable(self, key: str) -> Queryable:
+        """A queryable on ``key`` under ``hand/{id}/``, one the graph says this node serves
+        (its ``serves``); its queries are drained in ``step``."""
+        if self.declared is not None and key not in self.declared.serves:
+            raise ConfigError(
+                f"node {self.name}: serves {key}, which its graph block does not list"
+                f" (serves: {', '.join(self.declared.serves) or 'none'})"
+            )
+        return self.bus.queryable(f"{keys.hand(self.hand_id)}/{key}")
 
     def check_outputs(self) -> None:
         """After the node is built: every output the graph declares for it has a publisher

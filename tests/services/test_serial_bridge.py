@@ -10,7 +10,7 @@ import time
 
 import msgspec
 import pytest
-from helpers import RecordingBus, node_tick, qddhand
+from helpers import RecordingBus, node_context, node_tick, qddhand
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import keys
@@ -151,7 +151,8 @@ def test_a_lost_port_is_a_fault_at_once_and_the_coordinator_stops_on_its_reading
     assert down and all(r.status & m.Status.LINK_DOWN for r in down)
     # the coordinator's next step on such a reading: the task stops, zero torque
     cbus = RecordingBus("coordinator")
-    coord = CoordinatorNode(cbus, cbus.log, Coordinator(P, SCENARIO.task, 0.001), SCENARIO, 0.1)
+    ctl = Coordinator(P, SCENARIO.task, 0.001)
+    coord = CoordinatorNode(node_context(cbus, SCENARIO, P), ctl, 0.1)
     readings = [down[-1], msgspec.structs.replace(down[-1], finger=1, status=0)]
     tick = node_tick(coord, 0, line.t, {"encoder": readings}, {"encoder": readings})
     assert coord.step(tick) == "fault"

@@ -8,7 +8,14 @@ import dataclasses
 import time
 
 import pytest
-from helpers import RecordingBus, board_reading, node_tick, standalone_router, wait_for
+from helpers import (
+    RecordingBus,
+    board_reading,
+    node_context,
+    node_tick,
+    standalone_router,
+    wait_for,
+)
 
 from hand_model.errors import TableError
 from hand_model.params import DEFAULT_PARAMS as P
@@ -71,7 +78,8 @@ def test_a_rotor_state_of_another_finger_count_is_refused():
 
 def _coordinator(task: dict) -> tuple[CoordinatorNode, RecordingBus]:
     bus = RecordingBus("coordinator")
-    node = CoordinatorNode(bus, bus.log, Coordinator(P3, task, SCENARIO.dt_s), SCENARIO, 0.1)
+    ctl = Coordinator(P3, task, SCENARIO.dt_s)
+    node = CoordinatorNode(node_context(bus, SCENARIO, P3), ctl, 0.1)
     return node, bus
 
 

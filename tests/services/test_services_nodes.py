@@ -4,7 +4,7 @@ both drivers run, without Zenoh (a recording stand-in for the bus's publishers).
 from __future__ import annotations
 
 import pytest
-from helpers import RecordingBus, board_reading, node_tick
+from helpers import RecordingBus, board_reading, node_context, node_tick
 
 from hand_model.params import DEFAULT_PARAMS as P
 from proto import keys
@@ -95,7 +95,7 @@ def _encoders(t_s: float) -> list[m.EncoderReading]:
 def _coordinator_node():
     bus = RecordingBus("coordinator")
     ctl = Coordinator(P, SCENARIO.task, SCENARIO.dt_s)
-    node = CoordinatorNode(bus, bus.log, ctl, SCENARIO, stale_s=0.1)
+    node = CoordinatorNode(node_context(bus, SCENARIO, P), ctl, stale_s=0.1)
     return node, bus
 
 
