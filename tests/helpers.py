@@ -427,7 +427,13 @@ class RecordingBus:
 
     def __init__(self, name: str, **cfg_extra) -> None:
         self.name = name
-        base = {"hand_id": "hn", "clock": "realtime", "graph": "", "serial_boards": False}
+        base = {
+            "hand_id": "hn",
+            "clock": "realtime",
+            "graph": "",
+            "serial_boards": False,
+            "finger": None,
+        }
         self.cfg = SimpleNamespace(**{**base, **cfg_extra})
         self.log = SimpleNamespace(warning=lambda *a, **k: None, info=lambda *a, **k: None)
         self.pubs: dict[str, RecordedPublisher] = {}

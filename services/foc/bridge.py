@@ -23,7 +23,6 @@ from collections.abc import Callable
 
 from hand_model.params import HandParams
 from hand_model.thermal import WindingThermalModel
-from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ConfigError, ServiceError
@@ -36,10 +35,10 @@ from services.foc.serial_port import LinkLost, SerialPort
 from services.foc.service import CommandGate, board_params, command_input, command_source
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import EventPort, Node, Tick
-from services.shell.params import node_graph
+from services.shell.node import Node, Tick
 
 START_TIMEOUT_S = 1.0
 REOPEN_S = 0.25  # a lost port is tried again this often (a re-plugged adapter)
@@ -53,30 +52,20 @@ class BridgeNode(Node):
     steps = None
     stop_ends_session = False
 
-    def __init__(
-        self,
-        bus: Bus,
-        log: ServiceLog,
-        port: SerialPort,
-        link: BoardLink,
-        *,
-        params: HandParams,
-        scenario: Scenario,
-    ) -> None:
-        h, f = bus.cfg.hand_id, bus.cfg.finger
+    def __init__(self, ctx: NodeContext, port: SerialPort, link: BoardLink) -> None:
+        bus, f, params = ctx.bus, ctx.finger, ctx.params
         self.bus, self.port, self.link, self.finger = bus, port, link, f
         motor = params.motor
         self.kt, self.torque_limit_nm = motor.kt_nm_per_a, motor.torque_limit_nm
         self.cpr = params.encoder_cpr
-        self.every = scenario.impedance_every
-        graph = node_graph(bus.cfg, params.n_fingers)
-        self.ends_with = graph.clock  # the simulated hand only: a real hand has no clock node
-        self.linger_for = command_source(graph, f)
-        self.inputs = (command_input(h, f, graph, self._refused_command),)
-        self.encoder = bus.publisher(keys.encoder(h, f))
-        self.events = EventPort(bus, log, bus.name)
+        self.every = ctx.scenario.impedance_every
+        self.ends_with = ctx.graph.clock  # the simulated hand only: a real hand has no clock
+        self.linger_for = command_source(ctx.graph, f)
+        self.inputs = (command_input(ctx, self._refused_command),)
+        self.encoder = ctx.publisher(f"finger/{f}/encoder", m.EncoderReading)
+        self.events = ctx.events
         self.gate = CommandGate(
-            bus.name, f, bus.cfg.watchdog_s, self.events, latched=CommandGate.DISARMED
+            ctx.name, f, bus.cfg.watchdog_s, self.events, latched=CommandGate.DISARMED
         )
         self.thermal = (WindingThermalModel(motor), WindingThermalModel(motor))
         self.status = 0  # bits since the last reading
@@ -311,7 +300,7 @@ def connect(cfg: ServiceConfig) -> Callable[[ServiceConfig, Bus, ServiceLog], No
     bring_up(port, link)
 
     def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
-        node = BridgeNode(bus, log, port, link, params=params, scenario=scenario)
+        node = BridgeNode(NodeContext.of(bus, log, scenario, params), port, link)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
         driver.health.extra_counts = node.health_counts
         bus.declare_token()

@@ -21,7 +21,7 @@ import threading
 import tty
 
 from hand_model.encoder import angle_from_counts
-from proto import keys
+from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ConfigError
 from services.foc.board import FocBoard
@@ -30,10 +30,10 @@ from services.foc.firmware import BANNER, Firmware
 from services.foc.service import RotorSide, board_params, rotor_input
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import Node, Tick
-from services.shell.params import node_graph
 from services.shell.runner import run_service
 
 
@@ -98,19 +98,16 @@ class EmulatedBoardNode(Node):
     linger_factor = 2  # its bridge lingers for the coordinator: the board goes after it
     stop_ends_session = False
 
-    def __init__(
-        self, bus: Bus, board: FocBoard, firmware: Firmware, pty: Pty, scenario: Scenario
-    ) -> None:
-        h, f = bus.cfg.hand_id, board.finger
+    def __init__(self, ctx: NodeContext, board: FocBoard, firmware: Firmware, pty: Pty) -> None:
+        f = board.finger
         self.board, self.firmware, self.pty = board, firmware, pty
         self.kt = board.params.motor.kt_nm_per_a
-        graph = node_graph(bus.cfg, board.params.n_fingers)
-        self.ends_with = graph.clock
+        self.ends_with = ctx.graph.clock
         # its bridge (the publisher of its finger's readings): it disables the motors last
-        self.linger_for = graph.publisher(f"finger/{f}/encoder")
-        self.inputs = (rotor_input(h, f, board.params.n_fingers, graph),)
-        report = bus.publisher(keys.board(h, f))
-        self.rotor = RotorSide(board, scenario, report, report)
+        self.linger_for = ctx.graph.publisher(f"finger/{f}/encoder")
+        self.inputs = (rotor_input(ctx),)
+        report = ctx.publisher(f"finger/{f}/board", m.EncoderReading)
+        self.rotor = RotorSide(board, ctx.scenario, report, report)
         self.reset = threading.Event()  # set by SIGUSR1
 
     def _sample(self) -> BoardSample:
@@ -164,7 +161,8 @@ def body(
 ) -> None:
     """The service of ``board`` on an open ``pty``."""
     firmware = Firmware(board.params.motor.current_limit_a)
-    node = EmulatedBoardNode(bus, board, firmware, pty, scenario)
+    ctx = NodeContext.of(bus, log, scenario, board.params)
+    node = EmulatedBoardNode(ctx, board, firmware, pty)
     driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
     driver.health.extra_counts = pty.counts
     old = signal.signal(signal.SIGUSR1, lambda n, f: node.reset.set())

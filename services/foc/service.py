@@ -16,18 +16,18 @@ import math
 from collections.abc import Callable, Iterable
 
 from hand_model.params import HandParams
-from proto import keys
 from proto import messages as m
 from scenarios.loader import Scenario, load_scenario
 from services.errors import ConfigError
 from services.foc.board import FocBoard
 from services.shell.bus import Bus, Publisher
 from services.shell.config import ServiceConfig
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.graph import Graph
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input, Node, Tick
-from services.shell.params import hand_params, hand_source, node_graph
+from services.shell.params import hand_params, hand_source
 
 
 def command_source(graph: Graph, finger: int) -> str:
@@ -36,32 +36,25 @@ def command_source(graph: Graph, finger: int) -> str:
     return graph.publisher(f"finger/{finger}/command")
 
 
-def command_input(hand_id: str, finger: int, graph: Graph, on_refuse, **kw) -> Input:
-    """The command source's torque commands to this finger (``kw``: lockstep timing)."""
-    return Input(
+def command_input(ctx: NodeContext, on_refuse: Callable[[], None], **kw) -> Input:
+    """The command source's torque commands to this board's finger, every one of them
+    (``kw``: lockstep timing)."""
+    return ctx.input(
         "command",
-        keys.command(hand_id, finger),
+        "finger/{finger}/command",
         m.TorqueCommand,
-        (finger,),
-        {finger: command_source(graph, finger)},
+        sampled=False,
+        after_barrier=False,
+        capacity=1024,
         on_refuse=on_refuse,
         **kw,
     )
 
 
-def rotor_input(hand_id: str, finger: int, n_fingers: int, graph: Graph) -> Input:
+def rotor_input(ctx: NodeContext) -> Input:
     """The rotor state the clock publishes (hand-level: this board reads its finger's row;
-    a state of another finger count than its hand's ``n_fingers`` is refused)."""
-    return Input(
-        "rotor",
-        keys.rotor(hand_id),
-        m.RotorState,
-        (finger,),
-        {finger: graph.publisher("rotor")},
-        after_barrier=True,
-        hand_level=True,
-        n_fingers=n_fingers,
-    )
+    a state of another finger count than its hand's is refused)."""
+    return ctx.input("rotor", "rotor", m.RotorState, sampled=False, capacity=1024)
 
 
 class CommandGate:
@@ -164,31 +157,24 @@ class BoardNode(Node):
     steps = None
     stop_ends_session = False
 
-    def __init__(
-        self,
-        bus: Bus,
-        log: ServiceLog,
-        board: FocBoard,
-        scenario: Scenario,
-        watchdog_s: float | None,
-    ) -> None:
-        f, h = board.finger, bus.cfg.hand_id
+    def __init__(self, ctx: NodeContext, board: FocBoard, watchdog_s: float | None) -> None:
+        f, scenario = board.finger, ctx.scenario
         self.board = board
-        graph = node_graph(bus.cfg, board.params.n_fingers)
-        self.ends_with = graph.clock
+        self.ends_with = ctx.graph.clock
         # its last step commands zero torque; then the board goes
-        self.linger_for = command_source(graph, f)
+        self.linger_for = command_source(ctx.graph, f)
         self.inputs = (
-            rotor_input(h, f, board.params.n_fingers, graph),
-            command_input(h, f, graph, board.refuse, lag=1, every=scenario.impedance_every),
+            rotor_input(ctx),
+            command_input(ctx, board.refuse, lag=1, every=scenario.impedance_every),
         )
-        encoder: Publisher = bus.publisher(keys.encoder(h, f))
+        encoder = ctx.publisher(f"finger/{f}/encoder", m.EncoderReading)
         # lockstep: the coordinator reads impedance ticks only; the others go on their own
         # key, which it does not subscribe (docs/design.md §2)
-        lockstep = bus.cfg.clock == "lockstep"
-        between = bus.publisher(keys.encoder_between(h, f)) if lockstep else encoder
+        between = encoder
+        if ctx.clock == "lockstep":
+            between = ctx.publisher(f"finger/{f}/encoder/between", m.EncoderReading)
         self.rotor = RotorSide(board, scenario, encoder, between)
-        self.gate = CommandGate(bus.name, f, watchdog_s, EventPort(bus, log, bus.name))
+        self.gate = CommandGate(ctx.name, f, watchdog_s, ctx.events)
 
     @property
     def tripped(self) -> bool:
@@ -226,7 +212,8 @@ def prepare(cfg: ServiceConfig) -> Callable[[ServiceConfig, Bus, ServiceLog], No
 
     def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         realtime = cfg.clock == "realtime"
-        node = BoardNode(bus, log, board, scenario, cfg.watchdog_s if realtime else None)
+        ctx = NodeContext.of(bus, log, scenario, board.params)
+        node = BoardNode(ctx, board, cfg.watchdog_s if realtime else None)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
         bus.declare_token()
         log.info("running", finger=cfg.finger, ticks=scenario.n_ticks, clock=cfg.clock)

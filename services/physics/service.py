@@ -15,18 +15,18 @@ from __future__ import annotations
 import math
 import time
 
-from proto import keys
 from proto import messages as m
-from scenarios.loader import Scenario, load_scenario
+from scenarios.loader import load_scenario
 from scenarios.world_spec import WorldSpec, WorldSpecError
 from services.errors import ConfigError
 from services.physics.judges import Judge, make_judge
 from services.physics.world import HandWorld, WorldTruth
 from services.shell.bus import Bus
 from services.shell.config import ServiceConfig
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
-from services.shell.node import EventPort, Input, Node, Tick
+from services.shell.node import Node, Tick
 from services.shell.params import hand_params, node_graph
 
 
@@ -53,16 +53,9 @@ def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:
 
 def report_key(cfg: ServiceConfig) -> str:
     """The key (under hand/{id}/) of the boards' reports, which carry the applied torques:
-    the foc services', or (``serial_boards``) the emulated boards' behind their bridges'
-    serial lines."""
-    return "finger/*/board" if cfg.serial_boards else "finger/*/encoder"
-
-
-def boards(cfg: ServiceConfig, n_fingers: int) -> tuple[str, ...]:
-    """Whose reports carry the applied torques, one per finger (the graph's publishers of
-    :func:`report_key`)."""
-    sources = node_graph(cfg, n_fingers).sources(report_key(cfg), range(n_fingers))
-    return tuple(sources.values())
+    the foc services' (every tick's, either key), or (``serial_boards``) the emulated
+    boards' behind their bridges' serial lines."""
+    return "finger/*/board" if cfg.serial_boards else "finger/*/encoder/**"
 
 
 def participants(cfg: ServiceConfig, n_fingers: int) -> list[str]:
@@ -81,25 +74,27 @@ class PhysicsNode(Node):
     ends_with = ""
     stop_ends_session = False
 
-    def __init__(
-        self, bus: Bus, world: HandWorld, judge: Judge, scenario: Scenario, hold_s: float
-    ) -> None:
-        h = bus.cfg.hand_id
-        self.truth_every = bus.cfg.truth_every
+    def __init__(self, ctx: NodeContext, world: HandWorld, judge: Judge, hold_s: float) -> None:
+        cfg, scenario = ctx.bus.cfg, ctx.scenario
+        self.truth_every = cfg.truth_every
         self.world, self.judge, self.scenario = world, judge, scenario
         self.steps = scenario.n_ticks
         self.hold_s = hold_s
         n = world.n_fingers
-        self.focs = boards(bus.cfg, n)
-        fingers = tuple(range(n))
-        key = keys.board_all(h) if bus.cfg.serial_boards else keys.encoder_every_tick_all(h)
-        self.inputs = (
-            Input("encoder", key, m.EncoderReading, fingers, dict(enumerate(self.focs))),
+        reports = ctx.input(
+            "encoder",
+            report_key(cfg),
+            m.EncoderReading,
+            sampled=False,
+            after_barrier=False,
+            capacity=1024,
         )
-        self.rotor = bus.publisher(keys.rotor(h))
-        self.truth = bus.publisher(keys.truth(h))
-        self.verdict_pub = bus.publisher(keys.verdict(h))
-        self.events = EventPort(bus, bus.log, bus.name)
+        self.inputs = (reports,)
+        self.focs = tuple(reports.sources.values())
+        self.rotor = ctx.publisher("rotor", m.RotorState)
+        self.truth = ctx.publisher("truth", m.GroundTruth)
+        self.verdict_pub = ctx.publisher("verdict", m.Verdict)
+        self.events = ctx.events
         self.expired = [True] * n
         self.zeroed = 0  # finger-ticks at zero torque for lack of a fresh one
         self.verdict: m.Verdict | None = None
@@ -166,7 +161,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     # lockstep: a fresh torque every tick, nothing to hold
     hold_s = cfg.watchdog_s if cfg.clock == "realtime" else math.inf
     with HandWorld(params, spec, scenario.dt_s) as world:
-        node = PhysicsNode(bus, world, judge, scenario, hold_s)
+        node = PhysicsNode(NodeContext.of(bus, log, scenario, params), world, judge, hold_s)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)
         bus.declare_token()
         who = participants(cfg, params.n_fingers)

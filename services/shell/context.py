@@ -13,7 +13,7 @@ the recorder (services.shell.schemas) from the moment its publisher is declared.
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import zenoh
@@ -28,6 +28,7 @@ from services.shell.bus import Bus, Publisher, Queryable
 from services.shell.graph import BUILTIN_TYPES, Graph, GraphNode
 from services.shell.log import ServiceLog
 from services.shell.node import EventPort, Input
+from services.shell.params import node_graph
 from services.shell.schemas import parse_reply, schema_reply, serve_schema
 
 _FINGER_WILDCARD = re.compile(r"(^|/)\*(/|$)")
@@ -61,12 +62,19 @@ class NodeContext:
         self.clock: str = bus.cfg.clock
         self.scenario, self.params = scenario, params
         self.fingers: tuple[int, ...] = tuple(range(params.n_fingers))
+        self.finger: int | None = bus.cfg.finger  # a per-finger node's own (foc --finger N)
         self.dt_s: float = scenario.dt_s
         self.events = EventPort(bus, log, self.name)
         self.declared: GraphNode | None = graph.nodes.get(self.name)
         self._given = dict(node_params or {})
         self._serving: list[Any] = []
         self.outputs: dict[str, type] = {}
+
+    @classmethod
+    def of(cls, bus: Bus, log: ServiceLog, scenario: Scenario, params: HandParams) -> NodeContext:
+        """The context of the service on ``bus``: its hand's graph (``QDD_GRAPH``, else
+        compose.yaml's for the hand's fingers)."""
+        return cls(bus, log, node_graph(bus.cfg, params.n_fingers), scenario, params)
 
     # -- parameters -----------------------------------------------------------------------
     def param(self, name: str, default: float | str) -> Any:
@@ -85,13 +93,35 @@ class NodeContext:
             raise ConfigError(f"node {self.name}: {src} = {raw!r}: expected a {kind}") from None
 
     # -- declarations ---------------------------------------------------------------------
-    def input(self, name: str, key: str, msg_type: type, *, every: int = 1, lag: int = 0) -> Input:
-        """An input stream: ``key`` under ``hand/{id}/``, with ``*`` for the finger of a
-        per-finger stream (``finger/*/encoder``: one message per finger and tick, from
-        each finger's publisher); without it, one message per tick for the hand (``rotor``).
-        Lockstep: at tick k the node needs tick k - ``lag``'s message when that tick is a
-        multiple of ``every``."""
+    def input(
+        self,
+        name: str,
+        key: str,
+        msg_type: type,
+        *,
+        every: int = 1,
+        lag: int = 0,
+        sampled: bool | None = None,
+        after_barrier: bool = True,
+        capacity: int = 4096,
+        on_refuse: Callable[[], None] | None = None,
+    ) -> Input:
+        """An input stream, ``key`` under ``hand/{id}/``: with ``*`` for the finger, one
+        message per finger and tick from each finger's publisher (``finger/*/encoder``);
+        with ``{finger}``, this per-finger node's own finger's (``finger/{finger}/command``);
+        with neither, one message per tick for the hand (``rotor``; a message with
+        per-finger rows must have this hand's). Lockstep: at tick k the node needs tick
+        k - ``lag``'s message when that tick is a multiple of ``every``; ``sampled`` (default:
+        ``every`` > 1): it reads only those ticks, the others dropped silently.
+        ``after_barrier``: the first may take as long as physics' start barrier;
+        ``capacity``: the receive queue, messages; ``on_refuse``: called for each realtime
+        message refused (stale, future, another finger's)."""
         self._check_type(key, msg_type, "input")
+        own = "{finger}" in key
+        if own:
+            if self.finger is None:
+                raise ConfigError(f"node {self.name}: input {key}: {{finger}} needs --finger N")
+            key = key.replace("{finger}", str(self.finger))
         if self.declared is not None and not any(_covers(i.key, key) for i in self.declared.inputs):
             raise ConfigError(
                 f"node {self.name}: input {key} is not among its graph inputs"
@@ -99,10 +129,11 @@ class NodeContext:
             )
         per_finger = bool(_FINGER_WILDCARD.search(key))
         if per_finger:
-            sources = self.graph.sources(key, self.fingers)
-            fingers = self.fingers
-        else:
-            sources, fingers = {0: self.graph.publisher(key)}, (0,)
+            fingers: tuple[int, ...] = self.fingers
+            sources = self.graph.sources(key, fingers)
+        else:  # one publisher: of this finger's stream, or of the hand's
+            fingers = (self.finger if self.finger is not None else 0,)
+            sources = {fingers[0]: self.graph.publisher(key)}
         impedance = self.scenario.impedance_every
         if self.clock == "lockstep" and key.endswith("/encoder") and every % impedance:
             raise ConfigError(
@@ -117,10 +148,12 @@ class NodeContext:
             sources,
             lag=lag,
             every=every,
-            sampled=every > 1,
-            after_barrier=True,
-            hand_level=not per_finger,
-            capacity=4096,
+            sampled=every > 1 if sampled is None else sampled,
+            after_barrier=after_barrier,
+            hand_level=not per_finger and not own,
+            capacity=capacity,
+            on_refuse=on_refuse,
+            n_fingers=self.params.n_fingers,
         )
 
     def publisher(self, key: str, msg_type: type) -> Publisher:

@@ -28,6 +28,8 @@ from services.shell.drivers import Driver
 from services.shell.log import ServiceLog
 from services.shell.node import Node
 from services.shell.params import hand_params, node_graph
+from services.shell.security import acl
+from services.shell.security.profile import identity
 
 
 def default_name(cls: type) -> str:
@@ -170,6 +172,14 @@ def node_body(
         node = build_node(
             cls, NodeContext(bus, log, graph, scenario, params, node_params=node_params)
         )
+        if cfg.profile == "secure" and identity(cfg) == acl.OPERATOR:
+            log.warning(
+                "secure profile: this node is in no graph the router admits, so it"
+                " authenticates as operator, which publishes nothing: its outputs reach no one"
+                " (declare it in an overlay, make its credentials with qddhand certs init -f,"
+                " and start the stack with that overlay)",
+                node=cfg.name,
+            )
         if not node.ends_with:
             node.ends_with = graph.clock  # it ends with the session (none: until stopped)
         driver = Driver(bus, log, node, scenario.dt_s, scenario.n_ticks)

@@ -48,9 +48,7 @@ class Line:
         self.link.step(self.port.read(), 0.0)
         assert self.link.state == RUNNING
         self.bus = RecordingBus("foc0", finger=0, watchdog_s=0.05)
-        self.node = BridgeNode(
-            self.bus, self.bus.log, self.port, self.link, params=P, scenario=SCENARIO
-        )
+        self.node = BridgeNode(node_context(self.bus, SCENARIO, P), self.port, self.link)
         self.t, self.k = 1.0, 0
         self.drop_next = False  # the next bytes from the bridge never reach the board
 

@@ -32,6 +32,7 @@ from services.foc.board import FocBoard
 from services.foc.service import BoardNode, prepare, rotor_input
 from services.shell.bus import Bus
 from services.shell.config import resolve
+from services.shell.context import NodeContext
 from services.shell.drivers import Driver
 from services.shell.log import service_log
 from services.shell.topology import service_graph
@@ -51,9 +52,9 @@ def test_the_three_finger_hand_has_three_fingers():
 
 
 def test_a_board_of_the_third_finger_reads_its_row_of_the_rotor_state():
-    bus = RecordingBus("foc2")
+    bus = RecordingBus("foc2", finger=2)
     board = FocBoard(P3, 2)
-    node = BoardNode(bus, bus.log, board, SCENARIO, watchdog_s=None)
+    node = BoardNode(node_context(bus, SCENARIO, P3), board, watchdog_s=None)
     (rotor, command) = node.inputs
     assert rotor.n_fingers == 3 and command.fingers == (2,)
     latest = {"rotor": [_rotor(3)], "command": [None]}
@@ -67,8 +68,8 @@ def test_a_board_of_the_third_finger_reads_its_row_of_the_rotor_state():
 
 
 def test_a_rotor_state_of_another_finger_count_is_refused():
-    graph = service_graph("")
-    two, three = rotor_input("h", 0, 2, graph), rotor_input("h", 0, 3, graph)
+    bus = RecordingBus("foc0", finger=0)
+    two, three = (rotor_input(node_context(bus, SCENARIO, p)) for p in (P, P3))
     for n in (1, 3, 4):
         with pytest.raises(ProtoError, match=rf"RotorState\.angle_rad: .*\(2\) \(got {n}\)"):
             two.decode(_rotor(n).encode())
@@ -149,7 +150,8 @@ def test_a_node_counts_a_rotor_state_of_another_hand_rejected_on_a_real_bus(hand
         cfg = resolve("foc", env=env, finger=0)
         log = service_log(cfg.name, "error")
         with Bus(cfg, log) as bus:
-            node = BoardNode(bus, log, FocBoard(P, 0), SCENARIO, watchdog_s=None)
+            ctx = NodeContext.of(bus, log, SCENARIO, P)
+            node = BoardNode(ctx, FocBoard(P, 0), watchdog_s=None)
             box = Driver(bus, log, node, SCENARIO.dt_s, SCENARIO.n_ticks).boxes["rotor"]
             with bus.session.declare_publisher(keys.rotor(hand_id)) as pub:
                 wait_for(lambda p=pub: p.matching_status.matching, 10, "the board's inbox")

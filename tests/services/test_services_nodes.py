@@ -45,9 +45,9 @@ def test_inputs_say_which_tick_a_lockstep_step_needs():
 
 
 def test_board_watchdog_latches_zero_torque_until_an_armed_command():
-    bus = RecordingBus("foc0")
+    bus = RecordingBus("foc0", finger=0)
     board = FocBoard(P, 0)
-    node = BoardNode(bus, bus.log, board, SCENARIO, watchdog_s=0.05)
+    node = BoardNode(node_context(bus, SCENARIO, P), board, watchdog_s=0.05)
     events = bus.pubs[keys.event("hn", "foc0")].sent
     encoder = bus.pubs[keys.encoder("hn", 0)].sent
 
@@ -71,8 +71,8 @@ def test_board_watchdog_latches_zero_torque_until_an_armed_command():
 
 
 def test_board_without_a_watchdog_never_trips_lockstep():
-    bus = RecordingBus("foc0")
-    node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=None)
+    bus = RecordingBus("foc0", finger=0)
+    node = BoardNode(node_context(bus, SCENARIO, P), FocBoard(P, 0), watchdog_s=None)
     for t_s in (0.0, 10.0):  # a 10 s gap between commands (a slow machine in lockstep)
         latest = {"rotor": [_rotor(0, t_s)], "command": [None]}
         node.step(node_tick(node, 0, t_s, {"command": [_command(t_s)] if t_s == 0 else []}, latest))
@@ -80,8 +80,8 @@ def test_board_without_a_watchdog_never_trips_lockstep():
 
 
 def test_board_waits_for_the_first_rotor_state_and_ends_with_the_session():
-    bus = RecordingBus("foc0")
-    node = BoardNode(bus, bus.log, FocBoard(P, 0), SCENARIO, watchdog_s=0.05)
+    bus = RecordingBus("foc0", finger=0)
+    node = BoardNode(node_context(bus, SCENARIO, P), FocBoard(P, 0), watchdog_s=0.05)
     latest = {"rotor": [None], "command": [None]}
     assert node.step(node_tick(node, 0, 1.0, {"command": []}, latest)) == "running"
     assert node.step(node_tick(node, 1, 1.001, {}, latest, ending="physics ended")) == "done"

@@ -35,6 +35,7 @@ from services.router.delay_proxy import ReleaseSchedule
 from services.shell.bus import zenoh_config
 from services.shell.config import resolve
 from services.shell.security import acl
+from services.shell.topology import service_graph
 
 DEPLOY = sorted((REPO / "docs" / "deploy").glob("*.json5"))
 
@@ -214,7 +215,7 @@ def test_per_hand_rights_are_enforced_by_the_router_of_the_sender(tmp_path):
     and none reaches hand h1's board."""
     hands = ("h0", "h1")
     certs = tmp_path / "certs"
-    init_certs(certs, acl.identities(2, hands))
+    init_certs(certs, acl.identities(service_graph("", None, 2), hands))
     env = {"QDD_PROFILE": "secure", "QDD_CERTS": str(certs), "QDD_ACL_HANDS": ",".join(hands)}
     with (
         linked_secure_routers(tmp_path, env) as (a, b),
