@@ -32,8 +32,10 @@ compose overlay (docs/tutorials/write-a-node.md).
 What is public and stable (semantic versioning from 1.0; until then a change is in
 CHANGELOG.md): every name in ``__all__`` and its documented attributes; the ``x-qddhand``
 block of compose files (:mod:`services.shell.graph`); the wire contract's keys and message
-types (:mod:`proto.messages`, schema versions on every message). Everything else (module
-layout under ``services``, ``recorder``, ``proto``) is internal and may move.
+types (:mod:`proto.messages`, schema versions on every message); the pure hand model
+:mod:`hand_model` (kinematics, differential, encoder, gravity, impedance laws: what a
+controller computes with). Everything else (module layout under ``services``,
+``recorder``, ``proto``) is internal and may move.
 """
 
 from __future__ import annotations

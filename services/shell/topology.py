@@ -42,8 +42,6 @@ from services.shell.security.acl import scoped
 _VAR = re.compile(
     r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)"
 )
-#: the per-finger service families of compose.yaml (``foc0``, ``board1``, ...)
-FINGER_SERVICES = ("foc", "board")
 #: the service every hand shares
 SHARED = ("router",)
 #: variables a hand's copy reads under its own name (``QDD_RECORD_PATH`` -> ``_ID``)
@@ -151,9 +149,10 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _read_one(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+def _read_one(path: Path, project_dir: Path, seen: tuple[Path, ...] = ()) -> dict:
     """One compose file, each service's ``extends: {file, service}`` resolved as Compose
-    does (the file relative to this one's directory; the local keys merged over the base's)."""
+    does: the file relative to the project directory (the first ``-f`` file's; an extended
+    file's own ``extends`` relative to its directory), the local keys merged over the base's."""
     try:
         doc = yaml.load(path.read_text(), Loader=_Loader)  # a SafeLoader
     except (OSError, yaml.YAMLError) as e:
@@ -170,10 +169,13 @@ def _read_one(path: Path, seen: tuple[Path, ...] = ()) -> dict:
             ext = {"service": ext}
         if not isinstance(ext, dict) or not isinstance(ext.get("service"), str):
             raise ConfigError(f"{where}: expected {{file: FILE, service: NAME}}")
-        base_path = (path.parent / ext["file"]).resolve() if ext.get("file") else path.resolve()
+        base_path = (project_dir / ext["file"]).resolve() if ext.get("file") else path.resolve()
         if base_path in seen:
             raise ConfigError(f"{where}: extends itself through {base_path}")
-        other = _read_one(base_path, (*seen, path.resolve())) if ext.get("file") else doc
+        if ext.get("file"):
+            other = _read_one(base_path, base_path.parent, (*seen, path.resolve()))
+        else:
+            other = doc
         base = (other.get("services") or {}).get(ext["service"])
         if not isinstance(base, dict) or (base.get("extends") and not ext.get("file")):
             raise ConfigError(f"{where}: no service {ext['service']} in {base_path}")
@@ -184,11 +186,15 @@ def _read_one(path: Path, seen: tuple[Path, ...] = ()) -> dict:
 
 def read_compose(path: Path | Sequence[Path] | None = None) -> dict:
     """The YAML document of a compose file, or of several merged in order as ``docker
-    compose -f a -f b`` merges them (:func:`merge`); merge keys resolved, as Compose does."""
+    compose -f a -f b`` merges them (:func:`merge`); merge keys resolved, as Compose does.
+    As in Compose, a relative path in any of them (``extends: {file}``) is relative to the
+    project directory, the first file's."""
     paths = [path] if isinstance(path, (str, Path)) else list(path or [default_compose_path()])
     doc: dict = {}
+    project_dir = Path(paths[0]).parent  # relative paths of every file resolve here
     for p in map(Path, paths):
-        doc = merge(doc, _read_one(p)) if doc else _plain(_read_one(p))
+        one = _read_one(p, project_dir)
+        doc = merge(doc, one) if doc else _plain(one)
     services = doc.get("services")
     if not isinstance(services, dict) or not services:
         raise ConfigError(f"{', '.join(map(str, paths))}: no services")
@@ -271,11 +277,27 @@ def expand(
     if fingers is not None:
         if fingers < 1:
             raise ConfigError(f"a hand needs at least one finger (got {fingers})")
-        for family in FINGER_SERVICES:
-            out = _fingers(out, family, fingers, path or default_compose_path())
+        families = finger_families(services)
+        for family in families:
+            out = _fingers(out, family, families, fingers, path or default_compose_path())
     if hands:
         out = _hands(out, hands)
     return out
+
+
+def finger_families(services: Mapping[str, Any]) -> tuple[str, ...]:
+    """The per-finger service families (``foc`` of ``foc0``, ``foc1``): the services whose
+    ``x-qddhand`` block names a finger, in file order. An overlay that declares no block
+    (compose.secure.yaml) has the packaged compose.yaml's families."""
+    families: list[str] = []
+    for name, s in services.items():
+        block = s.get(BLOCK) if isinstance(s, dict) else None
+        family = re.sub(r"\d+$", "", name)
+        if isinstance(block, dict) and "finger" in block and family not in families:
+            families.append(family)
+    if families or any(isinstance(s, dict) and BLOCK in s for s in services.values()):
+        return tuple(families)
+    return finger_families(read_compose(default_compose_path())["services"])
 
 
 def hand_var(name: str, hand_id: str) -> str:
@@ -314,8 +336,11 @@ def _with_deps(s: Mapping[str, Any], rename: Callable[[str], list[str]]) -> dict
     return {**s, "depends_on": new}
 
 
-def _fingers(services: dict[str, Any], family: str, n: int, path: Path) -> dict[str, Any]:
-    """``family``'s services for fingers 0..n-1, the missing ones copied from the last."""
+def _fingers(
+    services: dict[str, Any], family: str, families: Sequence[str], n: int, path: Path
+) -> dict[str, Any]:
+    """``family``'s services for fingers 0..n-1, the missing ones copied from the last (its
+    references to any per-finger service of ``families`` renamed to the copy's finger)."""
     member = re.compile(rf"{family}(\d)")
     present = sorted(int(m.group(1)) for m in map(member.fullmatch, services) if m)
     if not present:
@@ -328,7 +353,7 @@ def _fingers(services: dict[str, Any], family: str, n: int, path: Path) -> dict[
 
     def copy_for(k: int) -> dict[str, Any]:
         subs = [
-            (re.compile(rf"\b({'|'.join(FINGER_SERVICES)}){last}\b"), rf"\g<1>{k}"),
+            (re.compile(rf"\b({'|'.join(families)}){last}\b"), rf"\g<1>{k}"),
             (re.compile(rf"\bQDD_SERIAL{last}\b"), f"QDD_SERIAL{k}"),
         ]
         s = _rewrite(template, subs)

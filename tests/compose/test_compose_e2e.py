@@ -65,6 +65,7 @@ def test_docker_compose_end_to_end(tmp_path: Path) -> None:
     assert "the stopped run's recording is complete" in text
     assert "secured run (mutual TLS, default-deny ACL) passed" in text
     assert "the viewer (profile view) served the run's scene" in text
+    assert "a user's node added by an overlay (examples/slip_detector) recorded" in text
     assert '"passed": true' in text
 
 

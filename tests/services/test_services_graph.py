@@ -11,7 +11,13 @@ from helpers import REPO
 
 from services.errors import ConfigError
 from services.shell.graph import Graph, parse_node
-from services.shell.topology import load_graph, load_topology, read_compose, service_graph
+from services.shell.topology import (
+    finger_families,
+    load_graph,
+    load_topology,
+    read_compose,
+    service_graph,
+)
 
 BASE = REPO / "compose.yaml"
 
@@ -133,8 +139,8 @@ services:
   coordinator: { profiles: [off] }        # dropped
   physics:                                # merged: its command replaced, its block kept
     command: [qddhand, service, physics, --log-level, debug]
-  ctl:                                    # added, from the file beside it
-    extends: { file: ../base.yaml, service: coordinator }
+  ctl:                                    # added; as in Compose the path is the
+    extends: { file: base.yaml, service: coordinator }  # project's: the first file's dir
     profiles: !reset []
     x-qddhand: !override
       barrier: true
@@ -211,3 +217,14 @@ def test_no_built_in_service_name_is_written_where_the_graph_answers():
             if isinstance(n, ast.Constant) and id(n) not in docs and n.value in names
         }
         assert not found, (path, found)
+
+
+def test_the_per_finger_families_are_the_blocks_that_name_a_finger():
+    """compose.yaml's per-finger services are foc and board because their blocks name a
+    finger, not by a list in the code; an overlay without blocks (compose.secure.yaml) has
+    compose.yaml's."""
+    assert finger_families(read_compose(BASE)["services"]) == ("foc", "board")
+    secure = read_compose(REPO / "compose.secure.yaml")["services"]
+    assert finger_families(secure) == ("foc", "board")
+    mine = {"tip0": {"x-qddhand": {"finger": 0}}, "planner": {"x-qddhand": {}}}
+    assert finger_families(mine) == ("tip",)

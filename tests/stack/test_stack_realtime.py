@@ -100,9 +100,11 @@ def nominal_hz(session: dict, key: str) -> float | None:
 def sender_hz(r, hand_id: str) -> dict[str, float]:
     """Each periodic stream's rate as its sender counted it: messages published (health's
     ``sent``, ``encoder/between`` filed on ``encoder`` as the recorder does) per wall
-    second of the sender's own clock, between its first and last running health. On a
-    slow hour of this 2-core VM physics runs the wall clock's scenario at RTF 0.87, and its
-    streams with it: what the recording must show then is that rate, not the nominal one."""
+    second of the sender's own clock, between its first and last running health; health
+    itself by its own wall stamps. On a slow hour of this 2-core VM physics runs the wall
+    clock's scenario at RTF 0.87, and its streams with it, and the niced recorder's health
+    timer fell to 2.6 Hz: what the recording must show then is the rate sent, not the
+    nominal one."""
     out: dict[str, float] = {}
     for service in ("physics", "foc0", "foc1", "coordinator"):
         health = [h for _, _, h in r.decoded([keys.health(hand_id, service)])]
@@ -114,6 +116,13 @@ def sender_hz(r, hand_id: str) -> dict[str, float]:
             key = keys.recorded(f"{keys.hand(hand_id)}/{stream}")
             n = b.sent[stream] - a.sent.get(stream, 0)
             out[key] = out.get(key, 0.0) + n / span_s
+    # health goes out on each sender's wall timer, which a loaded hour slows (the recorder
+    # runs nice): its rate as sent is its own stamps', (n - 1) over first .. last wall_ns
+    for key in r.channels:
+        if keys.split(key)[1].startswith("health/"):
+            stamps = [h.wall_ns for _, _, h in r.decoded([key])]
+            if len(stamps) > 1 and stamps[-1] > stamps[0]:
+                out[key] = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1e9)
     return out
 
 
@@ -168,8 +177,9 @@ def test_realtime_recording_has_one_time_base(hand_id, port, tmp_path):
         nominal = nominal_hz(r.session, key)
         if nominal is None:
             continue
-        # the loops' streams at the rate their senders sent them; health on its wall timer
-        want = sent_hz.get(key, nominal)
+        # every stream at the rate its sender sent it (log time and the sender's stamps: one
+        # time base); health on its wall timer
+        want = sent_hz[key]
         assert hz == pytest.approx(want, rel=0.10), (key, hz, want)
         assert hz < 1.10 * nominal, (key, hz, nominal)  # no loop outpaces its period
         checked += 1
