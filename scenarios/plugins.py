@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import functools
 import importlib.metadata
-from collections.abc import Callable, Collection, Iterable, Mapping
+from collections.abc import Collection, Iterable, Mapping
 from importlib import resources
 from pathlib import Path
 from types import ModuleType
@@ -136,11 +136,11 @@ def resolve(
     kind: object,
     path: str,
     builtin: Mapping[str, Any],
-    check: Callable[[Any], str | None] | None = None,
+    base: type | None = None,
 ) -> Any:
     """What builds kind ``kind`` (the value at dotted ``path``, e.g. ``task.kind``): the
-    built-in of that name or the plug-in's entry point loaded. ``check(obj)`` returns why a
-    loaded object is unfit (None: fit). A TableError (a bad value at ``path``) when neither
+    built-in of that name or the plug-in's entry point loaded, which must be a callable and,
+    if a class, a subclass of ``base``. A TableError (a bad value at ``path``) when neither
     provides it; PluginError when it clashes, fails to load or is unfit."""
     name = string(kind, path)
     ep = find(group, name, builtin)
@@ -150,10 +150,17 @@ def resolve(
         known = ", ".join([*builtin, *(n for n in names(group) if n not in builtin)])
         raise TableError(f"{path} must be one of {known} (got {name!r}); {pip_hint(group, name)}")
     obj = load(ep)
-    why = check(obj) if check else None
+    why = _unfit(obj, base) if base else None
     if why:
         raise PluginError(f"{describe(ep)}: {why}")
     return obj
+
+
+def _unfit(obj: Any, base: type) -> str | None:
+    """Why ``obj`` cannot build a ``base`` (None: it can)."""
+    if isinstance(obj, type) and not issubclass(obj, base):
+        return f"{obj.__qualname__} is not a {base.__name__} ({base.__module__}.{base.__name__})"
+    return None if callable(obj) else f"{obj!r} is not a {base.__name__} class"
 
 
 def _scenario_files(ep: importlib.metadata.EntryPoint) -> list[Path]:

@@ -73,6 +73,22 @@ def qddhand(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
     )
 
 
+def qddhand_done(
+    *args: str, cwd: Path = REPO, env: dict | None = None, timeout_s: float = 180
+) -> subprocess.CompletedProcess:
+    """``qddhand ARGS`` (the venv's interpreter) run to its end, stdout and stderr apart;
+    ``env``: the whole environment (default: this process's)."""
+    return subprocess.run(
+        [sys.executable, "-m", "qddhand", *args],
+        cwd=cwd,
+        env=os.environ if env is None else env,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
 def start_run(
     hand_id: str,
     port: int,

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from helpers import REPO, processes_with_env
+from helpers import REPO, processes_with_env, qddhand_done
 
 from hand_model.errors import TableError
 from hand_model.params import DEFAULT_PARAMS
@@ -294,15 +294,7 @@ def _qddhand(*args: str, pythonpath: str = "") -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     if pythonpath:
         env["PYTHONPATH"] = pythonpath
-    return subprocess.run(
-        [sys.executable, "-m", "qddhand", *args],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        check=False,
-        timeout=240,
-    )
+    return qddhand_done(*args, env=env, timeout_s=240)
 
 
 @pytest.mark.stack

@@ -8,7 +8,6 @@ import io
 import json
 import math
 import subprocess
-import sys
 import threading
 import time
 
@@ -16,7 +15,7 @@ import jsonschema
 import msgpack
 import pytest
 import zenoh
-from helpers import REPO, client, qddhand, standalone_router, wait_for
+from helpers import client, qddhand, qddhand_done, standalone_router, wait_for
 from mcap.reader import make_reader
 
 from proto import keys
@@ -525,14 +524,7 @@ def test_a_recorder_records_a_served_user_stream_and_refuses_an_undeclared_key(t
     assert rec.outcome == verdict.to_dict()
 
     def cli(*args: str) -> str:
-        r = subprocess.run(
-            [sys.executable, "-m", "qddhand", *args],
-            cwd=REPO,
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=False,
-        )
+        r = qddhand_done(*args, timeout_s=120)
         assert r.returncode == 0, r.stdout + r.stderr
         return r.stdout
 

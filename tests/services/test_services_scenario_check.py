@@ -5,11 +5,10 @@ packaged scenario passes; a bad task, judge or world key is one error line namin
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import qddhand_done
 
 from hand_model.params import DEFAULT_PARAMS, load_params
 from qddhand.scenario_check import check_scenario
@@ -107,15 +106,8 @@ def assert_refused(tmp_path: Path, scenario: str, key: str, value: str) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("QDD_")}
     argv = ["run", scenario, "--set", f"{key}={value}"]
     argv += ["--record-path", str(tmp_path / "r.mcap"), "--log-dir", str(tmp_path / "logs")]
-    r = subprocess.run(
-        [sys.executable, "-m", "qddhand", *argv],
-        cwd=tmp_path,  # the default recordings/ and logs/ would appear here
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=30,
-        check=False,
-    )
+    # cwd: the default recordings/ and logs/ would appear there
+    r = qddhand_done(*argv, cwd=tmp_path, env=env, timeout_s=30)
     assert r.returncode == 2, r.stdout + r.stderr
     lines = r.stderr.splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), r.stderr

@@ -22,14 +22,15 @@ import pytest
 from helpers import (
     REPO,
     client_when_up,
-    holds_ball,
     processes_with_env,
     qddhand,
+    qddhand_done,
     realtime_run,
     secure_client,
     service_pid,
     wait_for,
 )
+from live import Live, first_event, hold_the_ball, stop_run
 from mcap.reader import make_reader
 
 from proto import keys
@@ -45,19 +46,6 @@ SLIP_KEY = "slip/estimate"
 FOCS = keys.foc_services(2)
 SAFE_NS = 100_000_000  # the issue's bound: the boards in the safe state within 100 ms
 CURRENT_SETTLE_NS = 5_000_000  # the current loop takes a few ticks to reach zero torque
-RETRY_S = 4.0  # an operator retries a grasp not held after this long
-
-
-def run_cmd(*args: str, timeout_s: float = 180) -> subprocess.CompletedProcess:
-    """``qddhand ARGS`` to its end (stdout and stderr apart)."""
-    return subprocess.run(
-        [sys.executable, "-m", "qddhand", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
-    )
 
 
 def run_args(scenario: str, hand_id: str, d: Path, tag: str, *files: str) -> list[str]:
@@ -167,13 +155,13 @@ def test_slip_detector_is_recorded_with_its_schema_and_changes_nothing_else(hand
     )
     assert set(json.loads(schema.data)["required"]) == fields
     # info lists it as a user stream
-    r = run_cmd("info", str(a1))
+    r = qddhand_done("info", str(a1))
     assert r.returncode == 0, r.stderr
     (line,) = [ln for ln in r.stdout.splitlines() if ln.split()[:1] == [key]]
     assert line.split()[1:3] == ["qddhand.slip_estimate", "600"] and line.endswith("user")
     # the Foxglove export carries it as JSON with its JSON Schema
     fox = tmp_path / "fox.mcap"
-    r = run_cmd("export", "--foxglove", str(a1), "-o", str(fox))
+    r = qddhand_done("export", "--foxglove", str(a1), "-o", str(fox))
     assert r.returncode == 0, r.stdout + r.stderr
     with open(fox, "rb") as f:
         msgs = [(s, c_, json.loads(x.data)) for s, c_, x in make_reader(f).iter_messages([key])]
@@ -220,12 +208,12 @@ def test_the_coordinator_renamed_still_runs_press(hand_id, tmp_path, press_recor
       serves: [control]
 """
     )
-    g = run_cmd("graph", "-f", str(COMPOSE), "-f", str(overlay), timeout_s=60)
+    g = qddhand_done("graph", "-f", str(COMPOSE), "-f", str(overlay), timeout_s=60)
     assert g.returncode == 0, g.stderr
     lines = g.stdout.splitlines()
     assert "  finger/*/command  ctl -> foc0, foc1" in lines, g.stdout
     assert not [ln for ln in lines if ln.startswith("coordinator ")], g.stdout
-    r = run_cmd(*run_args("press", hand_id, tmp_path, "ctl", str(overlay)))
+    r = qddhand_done(*run_args("press", hand_id, tmp_path, "ctl", str(overlay)))
     assert r.returncode == 0 and "verdict: PASS" in r.stdout, r.stdout + r.stderr
     renamed = suffixes(open_recording(tmp_path / "ctl.mcap"), hand_id)
     normal = suffixes(open_recording(press_recording), "h0")
@@ -243,7 +231,7 @@ def test_my_controller_replaces_the_coordinator(hand_id, tmp_path):
     misses the Cartesian 1 N by ~7%: a FAIL is expected), the boards took pd's commands
     (one per 5 ticks per finger) and the scale felt them (0.85 .. 1.1 N)."""
     overlay = str(REPO / PD / "compose.yaml")
-    r = run_cmd(*run_args("press", hand_id, tmp_path, "pd", overlay))
+    r = qddhand_done(*run_args("press", hand_id, tmp_path, "pd", overlay))
     assert r.returncode in (0, 1) and "verdict: " in r.stdout, r.stdout + r.stderr
     rec = open_recording(tmp_path / "pd.mcap")
     got = suffixes(rec, hand_id)
@@ -287,104 +275,6 @@ def lines_until(p: subprocess.Popen, needle: str, timeout_s: float) -> str:
     return "".join(got)
 
 
-class Live:
-    """What a test sees of a running stack through its own session: the newest ground
-    truth and finger 0's newest reading (raw, decoded on demand: 1 kHz), every event and
-    the newest health of each service, with the wall time it first came."""
-
-    def __init__(self, session, hand_id: str) -> None:
-        self.truth: bytes | None = None
-        self.reading: bytes | None = None
-        self.events: list[m.Event] = []
-        self.health: dict[str, m.Health] = {}
-        self.first_health_wall_ns: dict[str, int] = {}
-        session.declare_subscriber(keys.truth(hand_id), self._truth)
-        session.declare_subscriber(keys.encoder(hand_id, 0), self._reading)
-        session.declare_subscriber(f"{keys.hand(hand_id)}/event/*", self._event)
-        session.declare_subscriber(keys.health_all(hand_id), self._health)
-
-    def _truth(self, s) -> None:
-        self.truth = s.payload.to_bytes()
-
-    def _reading(self, s) -> None:
-        self.reading = s.payload.to_bytes()
-
-    def _event(self, s) -> None:
-        self.events.append(m.Event.decode(s.payload.to_bytes()))
-
-    def _health(self, s) -> None:
-        h = m.Health.decode(s.payload.to_bytes())
-        self.health[h.service] = h
-        self.first_health_wall_ns.setdefault(h.service, time.time_ns())
-
-    def grasped(self) -> bool:
-        return self.truth is not None and holds_ball(m.GroundTruth.decode(self.truth))
-
-    def truth_t_ns(self) -> int:
-        return m.GroundTruth.decode(self.truth).t_ns if self.truth is not None else 0
-
-    def applied_nm(self) -> float:
-        """The largest torque finger 0's board applies now."""
-        if self.reading is None:
-            return 0.0
-        return max(map(abs, m.EncoderReading.decode(self.reading).applied_torque_nm))
-
-    def wait_truth_s(self, dt_s: float, what: str) -> None:
-        """Until physics has run ``dt_s`` further (its own clock: stalls don't count)."""
-        later = self.truth_t_ns() + round(dt_s * 1e9)
-        wait_for(lambda: self.truth_t_ns() > later, 10 + 2 * dt_s, what)
-
-    def trips(self, after_ns: int) -> list[m.Event]:
-        trip = (m.EventKind.FAULT, m.EventKind.WATCHDOG)
-        return [e for e in self.events if e.kind in trip and e.t_ns > after_ns]
-
-
-def first_event(events, source: str, kind: m.EventKind, after_ns: int = 0):
-    return next(
-        (e for e in events if e.source == source and e.kind == kind and e.t_ns > after_ns), None
-    )
-
-
-def set_task(session, hand_id: str) -> None:
-    """The operator restarts the scenario's own task (re-arming the boards' watchdogs)."""
-    req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="", finger=-1, params={})
-    reply = [
-        m.ControlReply.decode(r.ok.payload.to_bytes())
-        for r in session.get(keys.control(hand_id), payload=req.encode(), timeout=5)
-    ]
-    assert reply and reply[0].accepted, reply
-
-
-def hold_the_ball(live: Live, session, hand_id: str, timeout_s: float = 30) -> None:
-    """Until the hand has held the ball for 0.3 s of physics time; a trip (this loaded VM
-    stalls a loop now and then) or no grasp within RETRY_S is answered with set_task, as an
-    operator would (test_stack_realtime.hold_the_ball)."""
-    deadline = time.monotonic() + timeout_s
-    answered, held_from, retry_at = 0, None, time.monotonic() + RETRY_S
-    while True:
-        if live.grasped():
-            t = live.truth_t_ns()
-            held_from = t if held_from is None else held_from
-            if t - held_from >= 0.3e9:
-                return
-        else:
-            held_from = None
-        trips = live.trips(0)
-        if len(trips) > answered or time.monotonic() > retry_at:
-            answered, held_from = len(trips), None
-            retry_at = time.monotonic() + RETRY_S
-            set_task(session, hand_id)
-        assert time.monotonic() < deadline, f"the ball not held in {timeout_s} s: {trips}"
-        time.sleep(0.05)
-
-
-def stop_run(p) -> str:
-    """SIGINT the launcher: it stops every service (the recorder finishes its file)."""
-    p.send_signal(signal.SIGINT)
-    out, _ = p.communicate(timeout=20)
-    return out
-
-
 @pytest.mark.stack
 @pytest.mark.serial  # realtime timing: nothing beside it
 @pytest.mark.usefixtures("watchdog_with_margin")
@@ -405,9 +295,7 @@ def test_sigkill_of_my_controller_brings_the_boards_to_zero_torque_within_100ms(
             kill_ns = time.monotonic_ns()
             os.kill(pid, signal.SIGKILL)
             wait_for(
-                lambda: all(
-                    first_event(live.events, n, m.EventKind.WATCHDOG, kill_ns) for n in FOCS
-                ),
+                lambda: all(live.event(n, m.EventKind.WATCHDOG, after_ns=kill_ns) for n in FOCS),
                 10,
                 "both boards' watchdogs",
             )
@@ -422,7 +310,7 @@ def test_sigkill_of_my_controller_brings_the_boards_to_zero_torque_within_100ms(
         # pd drove the board: finger 0 presses, finger 1 holds its pose against gravity
         driven = max(abs(x) for a in before[-200:] for x in a.applied_torque_nm)
         assert driven > (1e-3 if f == 0 else 1e-4), (n, driven)
-        trip = first_event(events, n, m.EventKind.WATCHDOG, kill_ns)
+        trip = first_event(events, n, m.EventKind.WATCHDOG, after_ns=kill_ns)
         assert trip is not None, events
         delays[n] = trip.t_ns - kill_ns
         late = [
@@ -462,7 +350,7 @@ def test_a_realtime_node_joins_a_running_stack_and_leaves_without_harm(hand_id, 
             )
             try:
                 wait_for(lambda: "slip_detector" in live.health, 30, "the node's health")
-                status = run_cmd("status", "--once", *connect, timeout_s=30)
+                status = qddhand_done("status", "--once", *connect, timeout_s=30)
                 assert status.returncode == 0, status.stdout + status.stderr
                 rows = {ln.split()[0]: ln.split() for ln in status.stdout.splitlines()[1:]}
                 assert "slip_detector" in rows, status.stdout
@@ -645,7 +533,7 @@ def test_a_bad_overlay_is_one_error_line_and_starts_nothing(hand_id, tmp_path, c
     overlay = tmp_path / "bad.yaml"
     overlay.write_text(text.replace("NODES:", f"{nodes}:"))
     logs = tmp_path / "logs"
-    r = run_cmd(
+    r = qddhand_done(
         "run", "press", "-f", str(COMPOSE), "-f", str(overlay), "--hand-id", hand_id,
         "--log-dir", str(logs), "--no-record", timeout_s=60,
     )  # fmt: skip

@@ -22,6 +22,7 @@ from helpers import (
     start_run,
     wait_for,
 )
+from live import Live, first_event, hold_the_ball, set_task, stop_run
 
 from proto import keys
 from proto import messages as m
@@ -266,121 +267,9 @@ def test_status_without_a_stack_says_so(port):
 # ------------------------------------------------------------- SIGKILL during a ball grasp
 
 BALL = "hold_ball"
-RETRY_S = 4.0  # an operator retries a grasp not held after this long
 SAFE_NS = 100_000_000  # the issue's bound: the others in the safe state within 100 ms
 FOCS = keys.foc_services(2)
 CURRENT_SETTLE_NS = 5_000_000  # the current loop takes a few ticks to reach zero torque
-
-
-class Live:
-    """What a test sees of a running stack through its own session: the newest ground
-    truth (decoded on demand: it comes at 1 kHz), every event and the newest health."""
-
-    def __init__(self, session, hand_id: str) -> None:
-        self.truth: bytes | None = None
-        self.events: list[m.Event] = []
-        self.health: dict[str, m.Health] = {}
-        session.declare_subscriber(keys.truth(hand_id), self._truth)
-        for n in ("physics", "coordinator", *FOCS):
-            session.declare_subscriber(keys.event(hand_id, n), self._event)
-        session.declare_subscriber(keys.health_all(hand_id), self._health)
-
-    def _truth(self, s) -> None:
-        self.truth = s.payload.to_bytes()
-
-    def _event(self, s) -> None:
-        self.events.append(m.Event.decode(s.payload.to_bytes()))
-
-    def _health(self, s) -> None:
-        h = m.Health.decode(s.payload.to_bytes())
-        self.health[h.service] = h
-
-    def grasped(self) -> bool:
-        return self.truth is not None and holds_ball(m.GroundTruth.decode(self.truth))
-
-    def truth_t_ns(self) -> int:
-        return m.GroundTruth.decode(self.truth).t_ns if self.truth is not None else 0
-
-    def wait_truth_s(self, dt_s: float, what: str) -> None:
-        """Until physics has run ``dt_s`` further (its own clock: stalls don't count)."""
-        later = self.truth_t_ns() + round(dt_s * 1e9)
-        wait_for(lambda: self.truth_t_ns() > later, 10 + 2 * dt_s, what)
-
-    def event(self, source: str, kind: m.EventKind, finger: int | None = None, after_ns: int = 0):
-        """The first such event stamped after ``after_ns`` (None yet)."""
-        return first_event(self.events, source, kind, finger, after_ns)
-
-
-def set_task(session, hand_id: str) -> None:
-    """The operator restarts the scenario's own task (re-arming the boards' watchdogs)."""
-    req = m.ControlRequest(tick=0, t_ns=0, op="set_task", task="", finger=-1, params={})
-    reply = [
-        m.ControlReply.decode(r.ok.payload.to_bytes())
-        for r in session.get(keys.control(hand_id), payload=req.encode(), timeout=5)
-    ]
-    assert reply and reply[0].accepted, reply
-
-
-def hold_the_ball(
-    live: Live,
-    session,
-    hand_id: str,
-    *,
-    since_ns: int = 0,
-    timeout_s: float = 30,
-    steady_s: float = 0.3,
-) -> int:
-    """Until the hand has held the ball for ``steady_s`` of physics time (every sample seen,
-    one per 50 ms, grasped: the grasp has settled). A trip after ``since_ns`` and before
-    that (this loaded 2-core VM stalls a loop past the bounds now and then), or no grasp
-    within RETRY_S, is answered as an operator would: set_task again. Returns how many trips
-    it answered."""
-    deadline = time.monotonic() + timeout_s
-    answered, held_from, retry_at = 0, None, time.monotonic() + RETRY_S
-    while True:
-        if live.grasped():
-            t = live.truth_t_ns()
-            held_from = t if held_from is None else held_from
-            if t - held_from >= steady_s * 1e9:
-                return answered
-        else:
-            held_from = None
-        trips = [
-            e
-            for e in live.events
-            if e.kind in (m.EventKind.FAULT, m.EventKind.WATCHDOG) and e.t_ns > since_ns
-        ]
-        if len(trips) > answered or time.monotonic() > retry_at:
-            # a trip, or a grasp that failed (a stalled loop closed one finger late and the
-            # ball was knocked onto the tips): the operator starts the task again
-            answered, held_from = len(trips), None
-            retry_at = time.monotonic() + RETRY_S
-            set_task(session, hand_id)
-        assert time.monotonic() < deadline, f"the ball not held in {timeout_s} s: {trips}"
-        time.sleep(0.05)
-
-
-def first_event(
-    events, source: str, kind: m.EventKind, finger: int | None = None, after_ns: int = 0
-):
-    return next(
-        (
-            e
-            for e in events
-            if e.source == source
-            and e.kind == kind
-            and finger in (None, e.finger)
-            and e.t_ns > after_ns
-        ),
-        None,
-    )
-
-
-def stop_run(p) -> str:
-    """SIGINT the launcher: it stops every service (the recorder finishes its file)."""
-    p.send_signal(signal.SIGINT)
-    out, _ = p.communicate(timeout=20)
-    return out
 
 
 def wait_exited(hand_id: str, services, timeout_s: float = 10) -> None:

@@ -38,18 +38,12 @@ TASKS: dict[str, type[Task]] = {
 }
 
 
-def _unfit(obj: Any) -> str | None:
-    if isinstance(obj, type) and not issubclass(obj, Task):
-        return f"{obj.__qualname__} is not a Task (services.coordinator.tasks.base.Task)"
-    return None if callable(obj) else f"{obj!r} is not a Task class"
-
-
 def task_class(kind: object) -> Any:
     """What builds a task of ``kind``: a built-in Task class or a plug-in's (loaded); a
     TableError names a kind neither provides (and the entry point group to install it in), a
     PluginError (a ScenarioError and a ValueError) a clash, a failed import or an unfit
     object."""
-    return plugins.resolve(plugins.TASKS_GROUP, kind, "task.kind", TASKS, _unfit)
+    return plugins.resolve(plugins.TASKS_GROUP, kind, "task.kind", TASKS, Task)
 
 
 def make_task(spec: Mapping[str, Any], n_fingers: int) -> Task:

@@ -38,18 +38,12 @@ JUDGES: dict[str, type[Judge]] = {
 }
 
 
-def _unfit(obj: Any) -> str | None:
-    if isinstance(obj, type) and not issubclass(obj, Judge):
-        return f"{obj.__qualname__} is not a Judge (services.physics.judges.base.Judge)"
-    return None if callable(obj) else f"{obj!r} is not a Judge class"
-
-
 def judge_class(kind: object) -> Any:
     """What builds a judge of ``kind``: a built-in Judge class or a plug-in's (loaded); a
     TableError names a kind neither provides (and the entry point group to install it in), a
     PluginError (a ScenarioError and a ValueError) a clash, a failed import or an unfit
     object."""
-    return plugins.resolve(plugins.JUDGES_GROUP, kind, "success.kind", JUDGES, _unfit)
+    return plugins.resolve(plugins.JUDGES_GROUP, kind, "success.kind", JUDGES, Judge)
 
 
 def make_judge(
