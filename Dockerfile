@@ -20,8 +20,9 @@ FROM ${BASE_IMAGE} AS build
 ARG WHEELHOUSE=.wheelhouse
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_NO_CACHE_DIR=1 PIP_ROOT_USER_ACTION=ignore
 RUN python3 -m venv /opt/qddhand
-# Layer 1: the pinned dependencies, rebuilt only when pyproject.toml or the wheels change.
-COPY pyproject.toml ${WHEELHOUSE}* /deps/
+# Layer 1: the dependencies at the lock's versions (constraints.txt), rebuilt only when
+# pyproject.toml, the lock or the wheels change.
+COPY pyproject.toml constraints.txt ${WHEELHOUSE}* /deps/
 RUN set -eu; cd /deps; \
     python3 -c 'import tomllib; \
 print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]))' \
@@ -30,7 +31,7 @@ print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["dependenc
         echo "offline install from the wheelhouse ($(ls ./*.whl | wc -l) wheels)"; \
         echo "--no-index --find-links /deps" > pip-args; \
     else : > pip-args; fi; \
-    /opt/qddhand/bin/pip install $(cat pip-args) -r requirements.txt
+    /opt/qddhand/bin/pip install $(cat pip-args) -r requirements.txt -c constraints.txt
 # Layer 2: the project itself, non-editable. Only the package sources (no tests,
 # recordings, logs, keys or certificates: see also .dockerignore).
 COPY pyproject.toml README.md /src/
@@ -43,6 +44,7 @@ COPY services /src/services
 COPY recorder /src/recorder
 COPY scenarios /src/scenarios
 COPY qddhand /src/qddhand
+COPY compose.yaml /src/compose.yaml
 # The graph the services run in when QDD_GRAPH is empty (docs/graph.md): the topology the
 # image was built with (QDD_COMPOSE).
 COPY compose.yaml /opt/qddhand/compose.yaml
@@ -56,10 +58,10 @@ RUN set -eu; \
                "$sp"/pybullet_utils/examples "$sp"/eglRenderer*.so; \
     fi; \
     cd /; /opt/qddhand/bin/python -c 'from importlib import resources as r; \
-assert r.files("services.zenoh").joinpath("router.json5").is_file(); \
-assert r.files("services.zenoh").joinpath("client.json5").is_file(); \
-assert r.files("scenarios").joinpath("press.toml").is_file(); \
-import qddhand.cli, recorder.service, services.physics.service'; \
+assert r.files("qddhand.services.zenoh").joinpath("router.json5").is_file(); \
+assert r.files("qddhand.services.zenoh").joinpath("client.json5").is_file(); \
+assert r.files("qddhand.scenarios").joinpath("press.toml").is_file(); \
+import qddhand.cli, qddhand.recorder.service, qddhand.services.physics.service'; \
     /opt/qddhand/bin/qddhand scenarios
 
 FROM ${BASE_IMAGE}

@@ -18,7 +18,7 @@
 # one copy NAME-ID of every service but the router per hand) and run that instead:
 #   qddhand compose --fingers 3 --hands 2 -o compose.hands.yaml
 #   QDD_SCENARIO=press3 docker compose -f compose.hands.yaml up
-# (`qddhand run --hands 2` starts the same services locally; README "Several hands".)
+# (`qddhand run --hands 2` starts the same services locally; docs/how-to/several-hands-and-fingers.md.)
 name: qddhand
 
 x-env: &env
@@ -181,7 +181,7 @@ services:
   # foc the bridge to it over that line (QDD_SERIALn, QDD_SERIAL_BOARDS=true, realtime). The
   # launcher starts a service with x-ready-file first and waits for the file. Local
   # processes only: a container's pseudo-terminals are its own (on the real hand, map the
-  # board's device into foc's container instead: README "Running the real hand").
+  # board's device into foc's container instead: docs/how-to/the-real-hand.md).
   board0:
     <<: *service
     x-qddhand:

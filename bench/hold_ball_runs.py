@@ -25,14 +25,14 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
-from proto import keys  # noqa: E402
-from proto import messages as m  # noqa: E402
-from proto.malformed import MALFORMED  # noqa: E402
 from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
-from recorder.reader import open_recording  # noqa: E402
-from services.errors import ServiceError  # noqa: E402
-from services.shell.bus import open_session  # noqa: E402
-from services.shell.config import resolve  # noqa: E402
+from qddhand.proto import keys  # noqa: E402
+from qddhand.proto import messages as m  # noqa: E402
+from qddhand.proto.malformed import MALFORMED  # noqa: E402
+from qddhand.recorder.reader import open_recording  # noqa: E402
+from qddhand.services.errors import ServiceError  # noqa: E402
+from qddhand.services.shell.bus import open_session  # noqa: E402
+from qddhand.services.shell.config import resolve  # noqa: E402
 
 
 def flood(port: int, hand_id: str, rate_hz: float, stop: threading.Event) -> int:

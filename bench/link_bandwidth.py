@@ -27,8 +27,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from proto import keys
-from recorder.reader import open_recording
+from qddhand.proto import keys
+from qddhand.recorder.reader import open_recording
 
 REPO = Path(__file__).resolve().parent.parent
 

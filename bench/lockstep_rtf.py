@@ -37,16 +37,16 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from qddhand.launcher import free_port  # noqa: E402
-from services.shell.config import fifo_priority_arg  # noqa: E402
+from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 
 
 def pingpong_role(port: int, role: str, n: int) -> None:
     """One end of the ping-pong; the session settings (mode, profile) come from QDD_* env."""
     import zenoh
 
-    from proto import keys
-    from services.shell.bus import zenoh_config
-    from services.shell.config import resolve
+    from qddhand.proto import keys
+    from qddhand.services.shell.bus import zenoh_config
+    from qddhand.services.shell.config import resolve
 
     cfg = resolve("bench", env={**os.environ, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
     with zenoh.open(zenoh_config(cfg)) as s:
@@ -121,8 +121,8 @@ def pingpong(n: int, env: dict[str, str]) -> list[float]:
 def cpu_per_sim_s(path: Path, rtf: float) -> dict[str, float]:
     """Core-seconds of CPU per simulated second of each service while physics ran: the
     slope of its recorded ``cpu_s`` over wall time within physics' loop, divided by RTF."""
-    from proto import messages as m
-    from recorder.reader import open_recording
+    from qddhand.proto import messages as m
+    from qddhand.recorder.reader import open_recording
 
     rec = open_recording(path)
     keys = [k for k, ch in rec.channels.items() if ch.msg_type is m.Health]

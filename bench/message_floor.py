@@ -56,9 +56,9 @@ def role(name: str, port: int, ticks: int) -> None:
     over the measured ticks."""
     import zenoh
 
-    from proto import keys
-    from services.shell.bus import zenoh_config
-    from services.shell.config import resolve
+    from qddhand.proto import keys
+    from qddhand.services.shell.bus import zenoh_config
+    from qddhand.services.shell.config import resolve
 
     env = {**os.environ, "QDD_CONNECT": f"tcp/127.0.0.1:{port}", "QDD_MODE": "peer"}
     with zenoh.open(zenoh_config(resolve("bench", env=env))) as s:

@@ -33,13 +33,13 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from proto import keys  # noqa: E402
 from qddhand.launcher import RunOptions, run  # noqa: E402
-from recorder.reader import open_recording  # noqa: E402
-from services.shell.config import fifo_priority_arg  # noqa: E402
-from services.shell.health import LoopStats  # noqa: E402
-from services.shell.log import service_log  # noqa: E402
-from services.shell.pacer import Pacer, apply_realtime_policy, spin_s  # noqa: E402
+from qddhand.proto import keys  # noqa: E402
+from qddhand.recorder.reader import open_recording  # noqa: E402
+from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
+from qddhand.services.shell.health import LoopStats  # noqa: E402
+from qddhand.services.shell.log import service_log  # noqa: E402
+from qddhand.services.shell.pacer import Pacer, apply_realtime_policy, spin_s  # noqa: E402
 
 
 def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:

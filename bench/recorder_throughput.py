@@ -32,10 +32,10 @@ sys.path.insert(0, str(REPO))
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType, Writer  # noqa: E402
 
-from proto import keys  # noqa: E402
-from proto import messages as m  # noqa: E402
 from qddhand.launcher import free_port  # noqa: E402
-from recorder.reader import open_recording  # noqa: E402
+from qddhand.proto import keys  # noqa: E402
+from qddhand.proto import messages as m  # noqa: E402
+from qddhand.recorder.reader import open_recording  # noqa: E402
 
 HAND = "bench"
 
@@ -59,8 +59,8 @@ def payload(finger: int, i: int) -> bytes:
 def publisher(port: int, finger: int, n: int) -> None:
     import zenoh
 
-    from services.shell.bus import zenoh_config
-    from services.shell.config import resolve
+    from qddhand.services.shell.bus import zenoh_config
+    from qddhand.services.shell.config import resolve
 
     cfg = resolve("bench", env={"QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
     msgs = [payload(finger, i) for i in range(n)]

@@ -36,7 +36,7 @@ sys.path.insert(0, str(REPO / "bench"))
 from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
 
-from services.shell.config import fifo_priority_arg  # noqa: E402
+from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 
 # name: (scenario, hands)
 CONFIGS = {

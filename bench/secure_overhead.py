@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from lockstep_rtf import pingpong, stack_run
 
 from qddhand.certs import init_certs
-from services.shell.security.profile import every_identity
+from qddhand.services.shell.security.profile import every_identity
 
 PROFILES = ("open", "secure")
 

@@ -35,13 +35,13 @@ sys.path.insert(0, str(REPO))
 
 import zenoh  # noqa: E402
 
-from hand_model.params import DEFAULT_PARAMS as P  # noqa: E402
-from proto import keys  # noqa: E402
-from proto import messages as m  # noqa: E402
+from qddhand.hand_model.params import DEFAULT_PARAMS as P  # noqa: E402
 from qddhand.launcher import free_port  # noqa: E402
-from services.foc.link_budget import budget, capacity_bps  # noqa: E402
-from services.shell.bus import zenoh_config  # noqa: E402
-from services.shell.config import resolve  # noqa: E402
+from qddhand.proto import keys  # noqa: E402
+from qddhand.proto import messages as m  # noqa: E402
+from qddhand.services.foc.link_budget import budget, capacity_bps  # noqa: E402
+from qddhand.services.shell.bus import zenoh_config  # noqa: E402
+from qddhand.services.shell.config import resolve  # noqa: E402
 
 HAND = "serialbench"
 STEP_S = 0.1

@@ -11,9 +11,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.foc import supply_current_a
-from hand_model.impedance import motor_torque_per_fingertip_force
-from hand_model.params import HandParams
+from qddhand.hand_model.foc import supply_current_a
+from qddhand.hand_model.impedance import motor_torque_per_fingertip_force
+from qddhand.hand_model.params import HandParams
 
 
 def _copper_loss_w_per_n2(

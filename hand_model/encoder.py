@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from hand_model.errors import HandModelError
+from qddhand.hand_model.errors import HandModelError
 
 
 def angle_from_counts(counts: int, cpr: int) -> float:

@@ -12,8 +12,8 @@ import cmath
 import math
 from collections.abc import Iterable
 
-from hand_model.errors import HandModelError
-from hand_model.params import HandParams, MotorParams
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.params import HandParams, MotorParams
 
 _SQRT3 = math.sqrt(3.0)
 _HALF_SQRT3 = 0.5 * _SQRT3

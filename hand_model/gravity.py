@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from hand_model.params import FingerParams
+from qddhand.hand_model.params import FingerParams
 
 G_M_S2 = 9.81
 

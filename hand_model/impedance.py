@@ -7,10 +7,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.errors import HandModelError
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import HandParams
-from hand_model.transmission import Differential
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.transmission import Differential
 
 
 def cartesian_impedance(  # noqa: PLR0917 (paper order; positional API)

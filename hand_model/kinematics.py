@@ -7,8 +7,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.errors import HandModelError, UnreachableError
-from hand_model.params import FingerParams
+from qddhand.hand_model.errors import HandModelError, UnreachableError
+from qddhand.hand_model.params import FingerParams
 
 # Relative slack on the annulus bounds, so targets produced by fk() at full stretch or
 # full fold are accepted despite rounding.

@@ -27,14 +27,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from hand_model.errors import ParamError
-from hand_model.maths import Vec3
-from hand_model.tables import integer, number, raising, vector
+from qddhand.hand_model.errors import ParamError
+from qddhand.hand_model.maths import Vec3
+from qddhand.hand_model.tables import integer, number, raising, vector
 
 
 def _field(obj: object, name: str, check: Callable[..., Any] = number, **kw: Any) -> Any:
-    """Check dataclass field ``name`` with a :mod:`hand_model.tables` function (default
-    :func:`~hand_model.tables.number`) and store the checked value (floats, tuples)."""
+    """Check dataclass field ``name`` with a :mod:`qddhand.hand_model.tables` function (default
+    :func:`~qddhand.hand_model.tables.number`) and store the checked value (floats, tuples)."""
     with raising(ParamError):
         value = check(getattr(obj, name), name, **kw)
     object.__setattr__(obj, name, value)
@@ -316,7 +316,7 @@ def _build(data: dict[str, Any]) -> HandParams:
 
 def hands_dir() -> Path:
     """The packaged hands, ``NAME.toml`` each."""
-    return Path(str(resources.files("hand_model.hands")))
+    return Path(str(resources.files("qddhand.hand_model.hands")))
 
 
 def packaged_hands() -> list[str]:

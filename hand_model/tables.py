@@ -12,7 +12,7 @@ import math
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from typing import Any
 
-from hand_model.errors import TableError
+from qddhand.hand_model.errors import TableError
 
 
 def _within(

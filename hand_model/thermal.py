@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from hand_model.params import MotorParams
+from qddhand.hand_model.params import MotorParams
 
 
 class WindingThermalModel:

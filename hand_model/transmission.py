@@ -6,8 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.errors import HandModelError
-from hand_model.params import HandParams
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.params import HandParams
 
 
 def _vector2(values: Sequence[float]) -> np.ndarray:

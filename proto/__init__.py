@@ -1,5 +1,6 @@
-"""The wire contract: key expressions (:mod:`proto.keys`) and messages (:mod:`proto.messages`)."""
+"""The wire contract: key expressions (:mod:`qddhand.proto.keys`) and messages
+(:mod:`qddhand.proto.messages`)."""
 
-from proto.errors import ProtoError
+from qddhand.proto.errors import ProtoError
 
 __all__ = ["ProtoError"]

@@ -3,7 +3,7 @@ as JSON Schema and as the msgspec type that validates it in C.
 
 A field kind is a small object with ``check(value, where) -> value`` (raises ``ProtoError``
 naming ``where``), ``schema() -> dict`` and ``annotation()`` (the ``msgspec`` type with the
-same constraints: :mod:`proto.message` decodes with it and falls back to ``check`` only to
+same constraints: :mod:`qddhand.proto.message` decodes with it and falls back to ``check`` only to
 word a refusal). Validation converts to the canonical Python type (tuples for arrays) so
 decoded messages are immutable.
 """
@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 
 from msgspec import Meta
 
-from proto.errors import ProtoError
+from qddhand.proto.errors import ProtoError
 
 _isfinite = math.isfinite
 
@@ -208,7 +208,7 @@ class StrMap:
 
 @dataclass(frozen=True)
 class Nested:
-    """A nested record declared with :func:`proto.message.record`."""
+    """A nested record declared with :func:`qddhand.proto.message.record`."""
 
     cls: Any
 

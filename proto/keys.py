@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import re
 
-from proto import messages as m
-from proto.errors import ProtoError
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
 
 ROOT = "hand"
 _ID = re.compile(r"[A-Za-z0-9_-]{1,32}")
@@ -171,6 +171,12 @@ _PATTERNS = (
     (re.compile(r"^health/[a-z][a-z0-9_]*$"), m.Health),
     (re.compile(r"^verdict$"), m.Verdict),
 )
+
+
+def patterns() -> tuple[tuple[str, type], ...]:
+    """(regular expression on a key's suffix after ``hand/{id}/``, its message type) of every
+    published key of the contract (the control queryable aside)."""
+    return tuple((p.pattern, cls) for p, cls in _PATTERNS)
 
 
 # Keys of earlier contracts that no message is published on any more, and where their

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import msgpack
 
-from proto.messages import MAX_FINGERS
+from qddhand.proto.messages import MAX_FINGERS
 
 
 def _rotor(angle_rows: int, velocity_rows: int) -> bytes:

@@ -14,7 +14,7 @@ The decorator turns the class into a frozen ``msgspec.Struct`` and adds ``encode
 message is a msgpack map of its fields plus ``v`` (the schema version), last; a decoder
 refuses another version, a missing or unknown field, a wrong type, NaN/inf where a finite
 number is required, a wrong array length, a payload over ``max_bytes`` and bytes that are
-not msgpack — always with :class:`~proto.errors.ProtoError`, never anything else.
+not msgpack — always with :class:`~qddhand.proto.errors.ProtoError`, never anything else.
 
 A message with per-finger arrays names them (``rows=``, kept as ``ROWS``): each holds one row
 per finger, and a decoder refuses a message whose arrays disagree on the number of rows, or
@@ -22,7 +22,7 @@ per finger, and a decoder refuses a message whose arrays disagree on the number 
 
 Two validators come from the one declaration: msgspec decodes and validates a payload in C
 (the hot path, docs/design.md §2); only a payload it refuses goes through the field
-kinds' own ``check`` (:mod:`proto.fields`), which words the refusal, naming the field.
+kinds' own ``check`` (:mod:`qddhand.proto.fields`), which words the refusal, naming the field.
 They agree on every payload but one kind: a map with a repeated key, which msgspec refuses
 if any copy is invalid while the kinds read the last copy (it is refused, in msgspec's
 words). Only fields may be declared in a message class.
@@ -36,8 +36,8 @@ from typing import Any, Literal
 import msgpack
 import msgspec
 
-from proto.errors import ProtoError
-from proto.fields import Int
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.fields import Int
 
 #: Schema-version key present in every top-level message.
 VERSION_KEY = "v"
@@ -73,7 +73,7 @@ def _map_header(n: int) -> bytes:
 
 
 def field(kind: Any, doc: str = "") -> Any:
-    """Declare a message field of the given kind (see :mod:`proto.fields`) with a doc line."""
+    """Declare a message field of the given kind (:mod:`qddhand.proto.fields`) with a doc line."""
     return dataclasses.field(metadata={"kind": kind, "doc": doc})
 
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import enum
 from typing import Any
 
-from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, vec
-from proto.message import T_NS, TICK, field, message, record
+from qddhand.proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, vec
+from qddhand.proto.message import T_NS, TICK, field, message, record
 
 #: The most fingers a hand may have (hand_model.params.MAX_FINGERS, which proto may not import;
 #: a test checks that the two agree).

@@ -31,8 +31,8 @@ compose overlay (docs/tutorials/write-a-node.md).
 
 What is public and stable (semantic versioning from 1.0; until then a change is in
 CHANGELOG.md): every name in ``__all__`` and its documented attributes; the ``x-qddhand``
-block of compose files (:mod:`services.shell.graph`); the wire contract's keys and message
-types (:mod:`proto.messages`, schema versions on every message); the pure hand model
+block of compose files (:mod:`qddhand.services.shell.graph`); the wire contract's keys and message
+types (:mod:`qddhand.proto.messages`, schema versions on every message); the pure hand model
 :mod:`hand_model` (kinematics, differential, encoder, gravity, impedance laws: what a
 controller computes with). Everything else (module layout under ``services``,
 ``recorder``, ``proto``) is internal and may move.
@@ -40,15 +40,15 @@ controller computes with). Everything else (module layout under ``services``,
 
 from __future__ import annotations
 
-from proto import messages
-from proto.errors import ProtoError
-from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, vec
-from proto.message import T_NS, TICK, field, message, record
-from proto.messages import FINGER, FINGER_OR_NONE, MAX_FINGERS, EventKind, Status
-from services.errors import ConfigError, ServiceError
-from services.shell.context import NodeContext
-from services.shell.node import Input, Node, Tick
-from services.shell.node_runner import load_node_class
+from qddhand.proto import messages
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap, vec
+from qddhand.proto.message import T_NS, TICK, field, message, record
+from qddhand.proto.messages import FINGER, FINGER_OR_NONE, MAX_FINGERS, EventKind, Status
+from qddhand.services.errors import ConfigError, ServiceError
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.node import Input, Node, Tick
+from qddhand.services.shell.node_runner import load_node_class
 
 __all__ = [
     "FINGER",

@@ -33,9 +33,9 @@ from qddhand.batch_plan import Study, parse_grid, progress_figures, sample_overr
 from qddhand.batch_report import add_command as add_report_command
 from qddhand.batch_report import cell_table, duration_text, summary_table
 from qddhand.batch_results import ResultsFile
-from recorder import progress as prog
-from scenarios.errors import ScenarioError
-from services.errors import ConfigError, ServiceError
+from qddhand.recorder import progress as prog
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.services.errors import ConfigError, ServiceError
 
 #: without a terminal, a progress line at most this often
 LINE_PERIOD_S = 30.0
@@ -49,9 +49,9 @@ def plan_study(
     """The study and its scenario file's text, once every grid cell's scenario builds:
     ConfigError / ScenarioError otherwise, before anything starts."""
     from qddhand.scenario_check import check_scenario
-    from scenarios.loader import load_scenario
-    from services.shell.config import resolve
-    from services.shell.params import hand_params
+    from qddhand.scenarios.loader import load_scenario
+    from qddhand.services.shell.config import resolve
+    from qddhand.services.shell.params import hand_params
 
     bad = [s for s in sets if "=" not in s]
     if bad:

@@ -26,7 +26,7 @@ from concurrent.futures import CancelledError, ThreadPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
-from services.errors import ServiceError
+from qddhand.services.errors import ServiceError
 
 #: the loggers to which distributed gives handlers of its own (on stderr): to a file instead
 DASK_LOGGERS = ("distributed", "distributed.client")

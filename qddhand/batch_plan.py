@@ -20,7 +20,7 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from services.errors import ConfigError
+from qddhand.services.errors import ConfigError
 
 STATUSES = ("pass", "fail", "error")
 

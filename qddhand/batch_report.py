@@ -157,7 +157,7 @@ def plot_cells(
 
 
 def cmd_batch_report(a: argparse.Namespace) -> int:
-    from services.errors import ConfigError
+    from qddhand.services.errors import ConfigError
 
     head, rows = read_results(a.results)
     study = Study.from_definition(head["study"])

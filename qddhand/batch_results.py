@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from qddhand.batch_plan import differences
-from services.errors import ConfigError
+from qddhand.services.errors import ConfigError
 
 FORMAT = 1
 #: bytes of the header line kept free for the progress figures (it grows if they need more)

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import argparse
 
-from services.errors import ConfigError
-from services.shell import config as cfgmod
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell import config as cfgmod
 
 
 def cmd_board_emulator(a: argparse.Namespace) -> int:
-    from services.foc.emulator import run_board
+    from qddhand.services.foc.emulator import run_board
 
     if not a.pty:
         raise ConfigError("board-emulator needs --pty (a pseudo-terminal is its one line)")

@@ -21,8 +21,8 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from services.errors import ConfigError
-from services.shell.security.credentials import USERS
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.security.credentials import USERS
 
 CA_DAYS, LEAF_DAYS = 3650, 825
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hand_model.params import MAX_FINGERS
 from qddhand.certs import init_certs
 from qddhand.graph_command import add_file_option, files_of
+from qddhand.hand_model.params import MAX_FINGERS
 from qddhand.hand_options import add_hand_options, hand_ids
-from services.shell.security import acl
-from services.shell.security.credentials import loose_files
-from services.shell.topology import load_graph
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.security.credentials import loose_files
+from qddhand.services.shell.topology import load_graph
 
 
 def _identities(a: argparse.Namespace) -> tuple[str, ...]:

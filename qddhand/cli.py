@@ -13,13 +13,13 @@ import sys
 from collections.abc import Callable, Sequence
 
 from qddhand.hand_options import add_hand_options
-from recorder.errors import RecordingError
-from scenarios.errors import ScenarioError
-from services.errors import ServiceError
-from services.shell import config as cfgmod
-from services.shell import deadlines
-from services.shell.security.profile import AUTHS, PROFILES
-from services.shell.stamps import STAMP_CLOCKS
+from qddhand.recorder.errors import RecordingError
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell import config as cfgmod
+from qddhand.services.shell import deadlines
+from qddhand.services.shell.security.profile import AUTHS, PROFILES
+from qddhand.services.shell.stamps import STAMP_CLOCKS
 
 SERVICES = ("router", "physics", "foc", "board", "coordinator", "recorder", "viewer")
 # the service options a client tool takes (which stack, and how to authenticate to it)
@@ -38,20 +38,20 @@ VIEW_FLAGS = {
 
 def _service_body(name: str) -> Callable:
     if name == "router":
-        from services.router.service import body
+        from qddhand.services.router.service import body
     elif name == "physics":
-        from services.physics.service import body
+        from qddhand.services.physics.service import body
     elif name == "coordinator":
-        from services.coordinator.service import body
+        from qddhand.services.coordinator.service import body
     elif name == "viewer":
-        from recorder.viewer import body
+        from qddhand.recorder.viewer import body
     else:
-        from recorder.service import body
+        from qddhand.recorder.service import body
     return body
 
 
 def cmd_service(a: argparse.Namespace) -> int:
-    from services.shell.runner import run_service
+    from qddhand.services.shell.runner import run_service
 
     serial = a.name == "board" or (a.name == "foc" and getattr(a, "serial", None))
     env = cfgmod.realtime_default() if serial else None
@@ -61,12 +61,12 @@ def cmd_service(a: argparse.Namespace) -> int:
         cfgmod.check_node_name(a.node_name)
     cfg = cfgmod.resolve(a.node_name or a.name, a, env=env, finger=a.finger)
     if a.name == "board":  # `qddhand board-emulator`, its link at --serial
-        from services.foc.emulator import run_board
+        from qddhand.services.foc.emulator import run_board
 
         return run_board(cfg, cfg.serial)
     if a.name == "foc":  # before the bus: its hand loaded, --finger checked (and the
-        from services.foc.bridge import connect  # bridge's board configured)
-        from services.foc.service import prepare
+        from qddhand.services.foc.bridge import connect  # bridge's board configured)
+        from qddhand.services.foc.service import prepare
 
         body = (connect if cfg.serial else prepare)(cfg)
     else:
@@ -79,8 +79,8 @@ def cmd_run(a: argparse.Namespace) -> int:
     from qddhand.graph_command import files_of
     from qddhand.hand_options import hand_ids
     from qddhand.scenario_check import check_scenario
-    from scenarios.loader import load_scenario
-    from services.shell.params import hand_params
+    from qddhand.scenarios.loader import load_scenario
+    from qddhand.services.shell.params import hand_params
 
     if a.view and not 0 < a.view_port < 65536:
         raise ServiceError(f"--view-port {a.view_port}: expected a TCP port, 1 to 65535")
@@ -146,15 +146,15 @@ def cmd_run(a: argparse.Namespace) -> int:
 
 
 def cmd_view(a: argparse.Namespace) -> int:
-    from recorder.viewer import bridge, scene_inputs
-    from services.shell.bus import Bus
-    from services.shell.log import service_log
+    from qddhand.recorder.viewer import bridge, scene_inputs
+    from qddhand.services.shell.bus import Bus
+    from qddhand.services.shell.log import service_log
 
     env = {f"{cfgmod.ENV_PREFIX}STARTUP_TIMEOUT_S": str(VIEW_WAIT_S), **os.environ}
     cfg = cfgmod.resolve("viewer", a, env=env, flags=VIEW_FLAGS)
     if a.scene_from:  # a replay: the recording's own hand and scenario
-        from recorder.foxglove_export import scene_of
-        from recorder.reader import open_recording
+        from qddhand.recorder.foxglove_export import scene_of
+        from qddhand.recorder.reader import open_recording
 
         notes: list[str] = []
         inputs = scene_of(open_recording(a.scene_from), notes)
@@ -169,7 +169,7 @@ def cmd_view(a: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(a: argparse.Namespace) -> int:
-    from scenarios.loader import list_scenarios
+    from qddhand.scenarios.loader import list_scenarios
 
     rows = list_scenarios()
     width = max((len(n) for n, _ in rows), default=4)
@@ -179,8 +179,8 @@ def cmd_scenarios(a: argparse.Namespace) -> int:
 
 
 def cmd_params(a: argparse.Namespace) -> int:
-    from hand_model.errors import HandModelError
-    from hand_model.params import load_params
+    from qddhand.hand_model.errors import HandModelError
+    from qddhand.hand_model.params import load_params
 
     try:
         p = load_params(a.file)
@@ -206,8 +206,8 @@ def cmd_health(a: argparse.Namespace) -> int:
 
 
 def cmd_status(a: argparse.Namespace) -> int:
+    from qddhand.services.shell.params import hand_params, node_graph
     from qddhand.status import hand_services, status
-    from services.shell.params import hand_params, node_graph
 
     cfg = cfgmod.resolve("probe", a)
     graph = node_graph(cfg, hand_params(cfg).n_fingers)  # the scenario's (or --params) hand
@@ -310,9 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one service in the foreground. Options come from flags, QDD_* "
         "environment variables or a --config TOML file, in that order of precedence. "
         "`foc --finger N --serial PORT [--baud B]` is the bridge to finger N's SimpleFOC "
-        "board on a serial port (realtime only; docs/serial_protocol.md, README 'Running "
-        "the real hand'): a missing or busy port, or a board silent for 1 s, is one error "
-        "line at start. `board --finger N --serial LINK` is `qddhand board-emulator --finger "
+        "board on a serial port (realtime only; docs/serial_protocol.md, "
+        "docs/how-to/the-real-hand.md): a missing or busy port, or a board silent for 1 s, "
+        "is one error line at start. `board --finger N --serial LINK` is "
+        "`qddhand board-emulator --finger "
         "N --pty --link LINK`.",
     )
     s.add_argument("name", choices=SERVICES, help="which service")
@@ -433,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
     from qddhand.force_plot import add_command as add_force_plot
     from qddhand.graph_command import add_command as add_graph
     from qddhand.node_command import add_command as add_node
-    from recorder.cli import add_commands
+    from qddhand.recorder.cli import add_commands
 
     add_control(sub, TOOL_OPTIONS)
     add_certs(sub)

@@ -1,5 +1,5 @@
 """``qddhand compose``: compose.yaml (or its secure overlay) expanded for N fingers and
-several hands, as a file for Docker Compose (:func:`services.shell.topology.expand`)."""
+several hands, as a file for Docker Compose (:func:`qddhand.services.shell.topology.expand`)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 
 import yaml
 
-from hand_model.params import MAX_FINGERS
+from qddhand.hand_model.params import MAX_FINGERS
 from qddhand.hand_options import add_hand_options, hand_ids
-from services.errors import ServiceError
-from services.shell.topology import default_compose_path, expand, read_compose
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell.topology import default_compose_path, expand, read_compose
 
 
 class _Dumper(yaml.SafeDumper):
@@ -40,7 +40,8 @@ def render(path: Path, fingers: int | None, hands: tuple[str, ...], argv: str) -
     header = (
         f"# Made from {path.name} by: qddhand compose {argv}\n"
         "# Make it again rather than edit it. The services are explained in compose.yaml;\n"
-        '# the per-hand variables (QDD_RECORD_PATH_ID, ...) in README "Several hands".\n'
+        "# the per-hand variables (QDD_RECORD_PATH_ID, ...) in\n"
+        "# docs/how-to/several-hands-and-fingers.md.\n"
     )
     return header + yaml.dump(out, Dumper=_Dumper, sort_keys=False, width=1000)
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import argparse
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from services.errors import ConfigError, ServiceError
-from services.shell import config as cfgmod
-from services.shell.bus import open_session
-from services.shell.config import ServiceConfig
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.services.errors import ConfigError, ServiceError
+from qddhand.services.shell import config as cfgmod
+from qddhand.services.shell.bus import open_session
+from qddhand.services.shell.config import ServiceConfig
 
 
 def _params(items: list[str] | None) -> dict[str, float]:

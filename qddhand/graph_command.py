@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from hand_model.params import MAX_FINGERS
-from services.errors import ServiceError
-from services.shell.topology import load_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell.topology import load_graph
 
 
 def add_file_option(s: argparse.ArgumentParser) -> None:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from proto.errors import ProtoError
-from proto.keys import check_hand_id
-from services.errors import ServiceError
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.keys import check_hand_id
+from qddhand.services.errors import ServiceError
 
 
 def add_hand_options(s: argparse.ArgumentParser, what: str) -> None:

@@ -9,10 +9,11 @@ Whatever happens (a service crash, Ctrl-C, SIGTERM) no process is left behind: c
 in their own process groups, receive SIGTERM then SIGKILL, and stop by themselves when the
 launcher dies (``QDD_PARENT_PID``, watched by each service's alarm thread).
 
-The topology is compose.yaml's expanded (:func:`services.shell.topology.expand`) for the finger
-count of the hand parameters the scenario runs with and, with ``hands``, one copy of every
-service but the router per hand: each hand has its own physics, boards, coordinator and
-recording, is judged on its own and, in lockstep, stops alone when one of its services fails.
+The topology is compose.yaml's expanded
+(:func:`qddhand.services.shell.topology.expand`) for the finger count of the hand
+parameters the scenario runs with and, with ``hands``, one copy of every service but
+the router per hand: each hand has its own physics, boards, coordinator and recording,
+is judged on its own and, in lockstep, stops alone when one of its services fails.
 """
 
 from __future__ import annotations
@@ -32,20 +33,20 @@ from pathlib import Path
 
 import zenoh
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
 from qddhand.node_command import check_node_command
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.tools import missing_text
-from services.errors import ServiceError
-from services.shell.bus import open_session, zenoh_config
-from services.shell.config import ServiceConfig, resolve
-from services.shell.deadlines import DeadlineTally, LoopOutcome, loops_of
-from services.shell.graph import Graph
-from services.shell.params import hand_params
-from services.shell.topology import (
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import missing_text
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell.bus import open_session, zenoh_config
+from qddhand.services.shell.config import ServiceConfig, resolve
+from qddhand.services.shell.deadlines import DeadlineTally, LoopOutcome, loops_of
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.params import hand_params
+from qddhand.services.shell.topology import (
     SHARED,
     ServiceSpec,
     base_name,

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 
-from services.errors import ServiceError
-from services.shell import config as cfgmod
-from services.shell.log import service_log
-from services.shell.node_runner import check_node, default_name, load_node_class, node_body
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell import config as cfgmod
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.node_runner import check_node, default_name, load_node_class, node_body
 
 
 def node_params(pairs: list[str] | None) -> dict[str, str]:
@@ -44,7 +44,7 @@ def check_node_command(argv: list[str], env: dict[str, str]) -> str:
 
 
 def cmd_node(a: argparse.Namespace) -> int:
-    from services.shell.runner import run_service
+    from qddhand.services.shell.runner import run_service
 
     cls = load_node_class(a.spec)
     name = cfgmod.check_node_name(a.node_name or default_name(cls))

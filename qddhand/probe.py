@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import threading
 
-from proto import keys
-from services.shell.bus import open_session
-from services.shell.config import ServiceConfig
+from qddhand.proto import keys
+from qddhand.services.shell.bus import open_session
+from qddhand.services.shell.config import ServiceConfig
 
 
 def check_health(cfg: ServiceConfig, name: str, timeout_s: float) -> tuple[bool, str]:

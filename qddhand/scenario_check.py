@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from hand_model.params import HandParams
-from scenarios.errors import ScenarioError
-from scenarios.loader import Scenario, load_scenario
-from scenarios.world_spec import WorldSpec
-from services.coordinator.tasks import make_task
-from services.errors import ConfigError
-from services.physics.judges import make_judge
+from qddhand.hand_model.params import HandParams
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.scenarios.world_spec import WorldSpec
+from qddhand.services.coordinator.tasks import make_task
+from qddhand.services.errors import ConfigError
+from qddhand.services.physics.judges import make_judge
 
 
 def check_scenario(name_or_path: str, overrides: Mapping[str, str], params: HandParams) -> Scenario:

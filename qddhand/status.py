@@ -17,13 +17,13 @@ from typing import TextIO
 
 import zenoh
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from services.errors import ServiceError
-from services.shell.bus import open_session
-from services.shell.config import ServiceConfig
-from services.shell.graph import Graph
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell.bus import open_session
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.graph import Graph
 
 FAULT_KINDS = (m.EventKind.WATCHDOG, m.EventKind.FAULT, m.EventKind.REARMED)
 COLUMNS = (

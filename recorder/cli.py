@@ -3,7 +3,7 @@
 ``add_commands(sub)`` adds them to the subparsers of the main parser; each sets
 ``fn=<handler>`` (the convention of services/cli.py). A handler takes the parsed
 namespace and returns the exit code; a user mistake or a bad file raises
-:class:`~recorder.errors.RecordingError`, which the caller prints as one ``error:`` line
+:class:`~qddhand.recorder.errors.RecordingError`, which the caller prints as one ``error:`` line
 and turns into exit code 2. Ctrl-C during replay returns 130.
 """
 
@@ -15,7 +15,7 @@ import os
 import sys
 from pathlib import Path
 
-from recorder.errors import RecordingError
+from qddhand.recorder.errors import RecordingError
 
 _EXIT_BAD = (
     "Exit 2 with one 'error:' line for a bad file (missing, a directory, empty, not MCAP, "
@@ -86,8 +86,9 @@ def add_selection_options(p: argparse.ArgumentParser) -> None:
 
 
 def selection_from_args(a: argparse.Namespace):
-    """The :class:`~recorder.selection.Selection` of :func:`add_selection_options`' options."""
-    from recorder.selection import Selection, split_globs
+    """The :class:`~qddhand.recorder.selection.Selection` of
+    :func:`add_selection_options`' options."""
+    from qddhand.recorder.selection import Selection, split_globs
 
     keys, exclude = split_globs(a.keys), split_globs(a.exclude, "--exclude")
     return Selection(keys, exclude, a.start, a.end)
@@ -110,14 +111,14 @@ def _new_output(path: str, what: str, overwrite_ok: bool = True) -> Path:
 
 # -- handlers -----------------------------------------------------------------------------
 def cmd_info(a: argparse.Namespace) -> int:
-    from recorder.tools import info
+    from qddhand.recorder.tools import info
 
     _out(info(a.file))
     return 0
 
 
 def cmd_digest(a: argparse.Namespace) -> int:
-    from recorder.tools import digest
+    from qddhand.recorder.tools import digest
 
     _out(f"{digest(a.file)}  {a.file}")
     return 0
@@ -125,7 +126,7 @@ def cmd_digest(a: argparse.Namespace) -> int:
 
 def cmd_export(a: argparse.Namespace) -> int:
     if a.foxglove:
-        from recorder.foxglove_export import export_foxglove
+        from qddhand.recorder.foxglove_export import export_foxglove
 
         if not a.output:
             raise RecordingError("--foxglove writes one file: give it with -o OUT.mcap")
@@ -133,7 +134,7 @@ def cmd_export(a: argparse.Namespace) -> int:
         progress = True if a.progress else None
         _out(export_foxglove(a.file, dst, selection_from_args(a), progress=progress).summary())
         return 0
-    from recorder.tools import export_csv
+    from qddhand.recorder.tools import export_csv
 
     if a.output:
         raise RecordingError("-o is the file of --foxglove; --csv writes into its DIR")
@@ -148,8 +149,8 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_recover(a: argparse.Namespace) -> int:
-    from recorder.reader import check_file, is_complete
-    from recorder.tools import recover
+    from qddhand.recorder.reader import check_file, is_complete
+    from qddhand.recorder.tools import recover
 
     src = check_file(a.file)
     dst = _new_output(a.output, "-o")
@@ -165,7 +166,7 @@ def cmd_recover(a: argparse.Namespace) -> int:
 
 
 def cmd_replay(a: argparse.Namespace) -> int:
-    from recorder.replay import replay
+    from qddhand.recorder.replay import replay
 
     rate = None if a.max else a.rate
     res = replay(
@@ -182,7 +183,7 @@ def cmd_replay(a: argparse.Namespace) -> int:
 
 
 def cmd_resim(a: argparse.Namespace) -> int:
-    from recorder.resim import resim
+    from qddhand.recorder.resim import resim
 
     res = resim(a.file, a.set or (), a.tolerance)
     _out(res.summary())
@@ -190,8 +191,8 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
-    from recorder.plot import plot
-    from recorder.reader import open_recording
+    from qddhand.recorder.plot import plot
+    from qddhand.recorder.reader import open_recording
 
     dst, panels = plot(a.file, a.output, a.what)
     _out(f"wrote {dst} ({dst.stat().st_size / 1024:.0f} kB; panels {','.join(panels)})")

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from hand_model.params import DEFAULT_PARAMS
+from qddhand.hand_model.params import DEFAULT_PARAMS
 
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "msgpack"

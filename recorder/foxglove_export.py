@@ -1,7 +1,7 @@
 """``qddhand export REC --foxglove -o OUT.mcap``: a recording as an MCAP file that Foxglove
 decodes, every channel JSON with its JSON Schema (docs/design.md §6).
 
-Every selected message goes through :class:`~recorder.foxglove_log.FoxgloveLog` at its
+Every selected message goes through :class:`~qddhand.recorder.foxglove_log.FoxgloveLog` at its
 recorded log time (control time in lockstep, wall-clock epoch ns in realtime), so the
 export's timeline is the recording's; the 3D scene comes from the session's hand parameters
 and scenario (rebuilt as resim does) and the selected ground truth and coordinator state.
@@ -22,17 +22,17 @@ import foxglove
 from foxglove.mcap import MCAPWriter
 from mcap.reader import make_reader
 
-from hand_model.params import HandParams
-from proto import keys
-from recorder import format as fmt
-from recorder import progress as prog
-from recorder.errors import RecordingError
-from recorder.foxglove_log import FoxgloveLog
-from recorder.reader import Recording, open_recording
-from recorder.resim import hand_params_of, scenario_of, session_overrides
-from recorder.selection import Selection, span_ns
-from scenarios.errors import ScenarioError
-from scenarios.loader import Scenario
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import keys
+from qddhand.recorder import format as fmt
+from qddhand.recorder import progress as prog
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.foxglove_log import FoxgloveLog
+from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.resim import hand_params_of, scenario_of, session_overrides
+from qddhand.recorder.selection import Selection, span_ns
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.loader import Scenario
 
 #: Metadata record the export adds: source file and selection.
 EXPORTED = "exported"

@@ -28,14 +28,14 @@ from typing import Any
 
 import foxglove
 
-from hand_model.params import HandParams
-from proto import keys
-from proto import messages as m
-from recorder import format as fmt
-from recorder import foxglove_schemas as fs
-from recorder import scene
-from scenarios.loader import Scenario
-from scenarios.world_spec import WorldSpec
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import format as fmt
+from qddhand.recorder import foxglove_schemas as fs
+from qddhand.recorder import scene
+from qddhand.scenarios.loader import Scenario
+from qddhand.scenarios.world_spec import WorldSpec
 
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"

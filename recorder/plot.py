@@ -23,11 +23,11 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from recorder.errors import RecordingError
-from recorder.reader import Recording, open_recording
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import Recording, open_recording
 
 PANELS = ("joints", "fingertips", "torques", "currents", "timing", "force")
 FORMATS = (".png", ".svg", ".pdf")

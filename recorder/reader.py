@@ -23,11 +23,11 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 
-from proto import keys
-from proto.errors import ProtoError
-from recorder import format as fmt
-from recorder.errors import RecordingError
-from services.shell.schemas import user_type
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder import format as fmt
+from qddhand.recorder.errors import RecordingError
+from qddhand.services.shell.schemas import user_type
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -238,7 +238,7 @@ class Recording:
 
     @property
     def n_fingers(self) -> int:
-        """The recorded hand's finger count (:func:`recorder.format.n_fingers`): every
+        """The recorded hand's finger count (:func:`qddhand.recorder.format.n_fingers`): every
         per-finger array has this many rows."""
         return fmt.n_fingers(self.hand_params)
 

@@ -24,12 +24,12 @@ import time
 from importlib import resources
 from typing import TextIO
 
-from proto import keys
-from proto.errors import ProtoError
-from recorder import progress as prog
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.selection import Selection, span_ns
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder import progress as prog
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.selection import Selection, span_ns
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 #: Gap between the last message of one pass and the first of the next when looping.
@@ -65,7 +65,7 @@ def zenoh_config(connect: str, timeout_s: float = 5.0):
     """The client session config of the services (services/zenoh/client.json5)."""
     import zenoh
 
-    text = resources.files("services.zenoh").joinpath("client.json5").read_text()
+    text = resources.files("qddhand.services.zenoh").joinpath("client.json5").read_text()
     conf = zenoh.Config.from_json5(text)
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", json.dumps([connect]))
@@ -132,7 +132,7 @@ def replay(
 
     import zenoh
 
-    from services.shell.schemas import serve_schema
+    from qddhand.services.shell.schemas import serve_schema
 
     t0 = time.monotonic()
     try:

@@ -33,11 +33,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from recorder.errors import RecordingError
-from recorder.reader import Recording, open_recording
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import Recording, open_recording
 
 _FINGER_KEY = re.compile(r"^finger/(\d)/(encoder|command)$")
 
@@ -176,8 +176,8 @@ def _scenario_attachment(rec: Recording, name: str) -> tuple[str, bytes] | None:
 
 def hand_params_of(rec: Recording, notes: list[str] | None = None):
     """The recording's hand parameters (defaults overlaid with the ``hand_params`` record)."""
-    from hand_model.errors import HandModelError
-    from hand_model.params import load_params, params_from_table
+    from qddhand.hand_model.errors import HandModelError
+    from qddhand.hand_model.params import load_params, params_from_table
 
     recorded = rec.metadata.get("hand_params")
     if not isinstance(recorded, dict) or not recorded:
@@ -193,8 +193,8 @@ def hand_params_of(rec: Recording, notes: list[str] | None = None):
 def scenario_of(rec: Recording, overrides: Mapping[str, str], notes: list[str]):
     """(scenario, where it came from) of the recording's session with ``overrides``: the
     attached TOML, else the packaged scenario of that name (noted in ``notes``)."""
-    from scenarios.errors import ScenarioError
-    from scenarios.loader import load_scenario
+    from qddhand.scenarios.errors import ScenarioError
+    from qddhand.scenarios.loader import load_scenario
 
     name = str(rec.session.get("scenario") or "")
     if not name:
@@ -258,7 +258,7 @@ def resim(
     tolerance_nm: float = 0.0,
 ) -> ResimResult:
     """Re-run the coordinator on ``path``'s encoder readings; see the module docstring."""
-    from services.coordinator.controller import Coordinator
+    from qddhand.services.coordinator.controller import Coordinator
 
     if not (isinstance(tolerance_nm, int | float) and math.isfinite(tolerance_nm)) or (
         tolerance_nm < 0

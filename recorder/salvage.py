@@ -20,10 +20,10 @@ from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from recorder import format as fmt
-from recorder.errors import RecordingError
-from recorder.reader import MAGIC, check_file
-from recorder.writer import McapOut
+from qddhand.recorder import format as fmt
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import MAGIC, check_file
+from qddhand.recorder.writer import McapOut
 
 _HEADER = struct.Struct("<BQ")  # opcode, record length
 

@@ -19,11 +19,11 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
-from hand_model.maths import Quat, Vec3, yaw_quaternion
-from hand_model.params import HandParams
-from hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
-from proto import messages as m
-from scenarios.world_spec import ObjectSpec, WorldSpec
+from qddhand.hand_model.maths import Quat, Vec3, yaw_quaternion
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
+from qddhand.proto import messages as m
+from qddhand.scenarios.world_spec import ObjectSpec, WorldSpec
 
 IDENTITY: Quat = (0.0, 0.0, 0.0, 1.0)
 WORLD = "world"

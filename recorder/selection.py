@@ -2,7 +2,7 @@
 
 Globs are ``fnmatch`` patterns on the whole key (``*`` also matches ``/``), e.g.
 ``hand/*/finger/*/encoder`` or ``*/health/*``; times are seconds of session time
-(:meth:`~recorder.reader.Recording.session_s`: control time in lockstep, seconds since the
+(:meth:`~qddhand.recorder.reader.Recording.session_s`: control time in lockstep, seconds since the
 session's start in realtime), the window is ``[start_s, end_s)``.
 """
 
@@ -13,8 +13,8 @@ import fnmatch
 import math
 from collections.abc import Iterable, Sequence
 
-from recorder.errors import RecordingError
-from recorder.reader import Recording
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import Recording
 
 
 def split_globs(specs: str | Sequence[str] | None, option: str = "--keys") -> tuple[str, ...]:

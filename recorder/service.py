@@ -27,25 +27,25 @@ from pathlib import Path
 
 import zenoh
 
-from hand_model.params import HandParams, hand_path
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from recorder import format as fmt
-from recorder.errors import RecordingError
-from recorder.timebase import TimeBase
-from recorder.user_streams import UserStreams
-from recorder.writer import SessionWriter
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ServiceError
-from services.shell.bus import WAKE, Bus
-from services.shell.config import ServiceConfig
-from services.shell.graph import Graph
-from services.shell.health import HealthReporter, LoopStats
-from services.shell.log import ServiceLog
-from services.shell.params import hand_params, hand_source, node_graph
-from services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
-from services.shell.stamps import StampClock
+from qddhand.hand_model.params import HandParams, hand_path
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder import format as fmt
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.timebase import TimeBase
+from qddhand.recorder.user_streams import UserStreams
+from qddhand.recorder.writer import SessionWriter
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ServiceError
+from qddhand.services.shell.bus import WAKE, Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.health import HealthReporter, LoopStats
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.params import hand_params, hand_source, node_graph
+from qddhand.services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
+from qddhand.services.shell.stamps import StampClock
 
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses

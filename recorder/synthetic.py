@@ -13,9 +13,9 @@ import os
 import time
 from collections.abc import Iterator
 
-from proto import keys
-from proto import messages as m
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.writer import SessionWriter
 
 DT_NS = 1_000_000
 FINGERS = 2  # the paper's hand

@@ -21,8 +21,8 @@ import dataclasses
 import time
 from typing import Any
 
-from services.shell.health import FUTURE_S
-from services.shell.stamps import StampClock, off_clock
+from qddhand.services.shell.health import FUTURE_S
+from qddhand.services.shell.stamps import StampClock, off_clock
 
 #: Realtime: how long before the recorder's start a received message may be stamped (a
 #: sender's queue at start-up); anything older is not of this session.

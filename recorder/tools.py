@@ -15,17 +15,17 @@ from typing import Any
 
 import msgpack
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from recorder import format as fmt
-from recorder.errors import RecordingError
-from recorder.reader import Recording, open_recording
-from recorder.salvage import recover
-from recorder.selection import Selection
-from services.errors import ConfigError
-from services.shell import deadlines
-from services.shell.graph import Graph
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder import format as fmt
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.salvage import recover
+from qddhand.recorder.selection import Selection
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell import deadlines
+from qddhand.services.shell.graph import Graph
 
 __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
 

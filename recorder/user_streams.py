@@ -16,11 +16,11 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Protocol
 
-from proto import keys
-from proto.errors import ProtoError
-from recorder.errors import RecordingError
-from recorder.writer import SessionWriter
-from services.shell.schemas import SchemaAnswer
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.writer import SessionWriter
+from qddhand.services.shell.schemas import SchemaAnswer
 
 #: Samples parked per user stream while its schema is awaited; more are refused.
 PARK = 4096

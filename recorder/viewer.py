@@ -7,7 +7,8 @@ network thread, so it cannot slow the stack). Each message is decoded by its dec
 services.shell.schemas, by the type of the schema its publisher serves: asked once per key
 without waiting, its samples dropped until it arrives, the key dropped if none does within
 ``SCHEMA_TIMEOUT_S``, its samples throttled like the periodic streams) and logged through
-:class:`recorder.foxglove_log.FoxgloveLog`, the translation of ``qddhand export --foxglove``,
+:class:`qddhand.recorder.foxglove_log.FoxgloveLog`, the translation of
+``qddhand export --foxglove``,
 onto a Foxglove WebSocket server (``ws://view_host:view_port``): the same JSON channels and
 3D scene. The periodic streams are forwarded at most ``view_max_hz`` times per wall second
 each; a sample skipped so, or one no client is subscribed to, is not decoded.
@@ -30,19 +31,19 @@ import time
 import foxglove
 import zenoh
 
-from hand_model.params import HandParams
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from recorder.foxglove_log import FoxgloveLog
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ConfigError, WaitTimeout
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.health import process_cpu_s
-from services.shell.log import ServiceLog
-from services.shell.params import hand_params
-from services.shell.schemas import SchemaClient, is_user_type
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder.foxglove_log import FoxgloveLog
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ConfigError, WaitTimeout
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.health import process_cpu_s
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.params import hand_params
+from qddhand.services.shell.schemas import SchemaClient, is_user_type
 
 QUEUE = 16384  # samples (3 s of a realtime stack); when full the oldest are dropped
 BATCH = 4096  # samples handled between two checks of the loop conditions

@@ -20,11 +20,11 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from proto import keys
-from proto.errors import ProtoError
-from recorder import format as fmt
-from recorder.errors import RecordingError
-from recorder.timebase import TimeBase
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.recorder import format as fmt
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.timebase import TimeBase
 
 CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
 PACKAGES = ("qddhand", "eclipse-zenoh", "mcap", "pybullet", "numpy", "msgpack")

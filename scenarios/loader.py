@@ -1,7 +1,7 @@
 """Scenarios: a world, a wrist motion, a task, gains, a duration and a success criterion.
 
 A scenario is one TOML file in ``scenarios/``, in an installed plug-in (entry point group
-``qddhand.scenarios``, :mod:`scenarios.plugins`), or at any path. Top-level keys::
+``qddhand.scenarios``, :mod:`qddhand.scenarios.plugins`), or at any path. Top-level keys::
 
     name = "press"                  # shown in recordings and verdicts
     description = "one line shown by `qddhand scenarios`"
@@ -27,8 +27,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from scenarios import plugins as plugins_mod
-from scenarios.errors import ScenarioError
+from qddhand.scenarios import plugins as plugins_mod
+from qddhand.scenarios.errors import ScenarioError
 
 _ALLOWED = {
     "name",
@@ -68,7 +68,7 @@ class Scenario:
 
 
 def scenario_dir() -> Path:
-    return Path(str(resources.files("scenarios")))
+    return Path(str(resources.files("qddhand.scenarios")))
 
 
 def _builtin() -> dict[str, Path]:
@@ -77,7 +77,7 @@ def _builtin() -> dict[str, Path]:
 
 def list_scenarios() -> list[tuple[str, str]]:
     """(name, description) of every packaged scenario and every installed plug-in's
-    (:mod:`scenarios.plugins`, group ``qddhand.scenarios``), sorted by name; a plug-in's
+    (:mod:`qddhand.scenarios.plugins`, group ``qddhand.scenarios``), sorted by name; a plug-in's
     description ends with ``[plug-in <distribution>]``."""
     builtin = _builtin()
     plugins = plugins_mod.scenario_files(builtin)

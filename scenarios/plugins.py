@@ -13,11 +13,11 @@ The three groups and what each entry point's value must be:
 
 ``qddhand.tasks``
     name = a ``[task] kind``; value = a subclass of
-    :class:`services.coordinator.tasks.base.Task` (or any callable ``(spec, n_fingers) ->
+    :class:`qddhand.services.coordinator.tasks.base.Task` (or any callable ``(spec, n_fingers) ->
     Task``), built exactly like a built-in task.
 ``qddhand.judges``
     name = a ``[success] kind``; value = a subclass of
-    :class:`services.physics.judges.base.Judge` (or any callable ``(spec, dt_s, *, task,
+    :class:`qddhand.services.physics.judges.base.Judge` (or any callable ``(spec, dt_s, *, task,
     params) -> Judge``), built exactly like a built-in judge.
 ``qddhand.scenarios``
     name = a label of the collection (shown in messages); value = a *package* (a module
@@ -49,9 +49,9 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.tables import string
-from scenarios.errors import ScenarioError
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import string
+from qddhand.scenarios.errors import ScenarioError
 
 TASKS_GROUP = "qddhand.tasks"
 JUDGES_GROUP = "qddhand.judges"

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import array, entry, integer, number, require
+from qddhand.hand_model.tables import array, entry, integer, number, require
 
 
 def ramp_s(task: Mapping[str, Any]) -> float:

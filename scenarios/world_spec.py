@@ -46,10 +46,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.maths import Vec3
-from hand_model.params import HandParams
-from hand_model.tables import (
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.maths import Vec3
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.tables import (
     array,
     boolean,
     choice,
@@ -61,8 +61,8 @@ from hand_model.tables import (
     table,
     vector,
 )
-from scenarios.errors import ScenarioError
-from scenarios.wrist_motion import ShakeSpec
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.wrist_motion import ShakeSpec
 
 SHAPES = ("box", "sphere", "cylinder")
 _NAME_RE = re.compile(r"[a-z0-9_]+")
@@ -70,7 +70,7 @@ _NAME_RE = re.compile(r"[a-z0-9_]+")
 
 class WorldSpecError(ScenarioError, TableError):
     """An invalid world description; the message names the field (a scenario error, and a
-    table error for :func:`~hand_model.tables.raising`)."""
+    table error for :func:`~qddhand.hand_model.tables.raising`)."""
 
 
 @dataclass(frozen=True)
@@ -201,7 +201,7 @@ class WristSpec:
     """Palm-centre trajectory in the world frame: piecewise linear between keyframes
     (t_s, x, y, z) with strictly increasing times, held constant before the first and after
     the last keyframe; plus an optional shake (``[world.wrist.shake]``, see
-    :mod:`scenarios.wrist_motion`) added on top."""
+    :mod:`qddhand.scenarios.wrist_motion`) added on top."""
 
     keyframes: tuple[tuple[float, float, float, float], ...] = ((0.0, *DEFAULT_WRIST_M),)
     shake: ShakeSpec | None = None

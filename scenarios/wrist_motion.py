@@ -21,8 +21,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from hand_model.maths import Vec3, smoothstep
-from hand_model.tables import entry, integer, reject_unknown, require, table, vector
+from qddhand.hand_model.maths import Vec3, smoothstep
+from qddhand.hand_model.tables import entry, integer, reject_unknown, require, table, vector
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ def credentials(tmp_path_factory):
     """Secured-profile credentials of every identity, plus ``guest``: signed by the project
     CA but in no ACL subject."""
     from qddhand.certs import init_certs
-    from services.shell.security.profile import every_identity
+    from qddhand.services.shell.security.profile import every_identity
 
     d = tmp_path_factory.mktemp("certs")
     init_certs(d, (*every_identity(), "guest"))
@@ -50,7 +50,7 @@ def credentials(tmp_path_factory):
 def foreign(tmp_path_factory):
     """Credentials with the same identity names, signed by another CA."""
     from qddhand.certs import init_certs
-    from services.shell.security.profile import every_identity
+    from qddhand.services.shell.security.profile import every_identity
 
     d = tmp_path_factory.mktemp("foreign")
     init_certs(d, every_identity())

@@ -18,12 +18,12 @@ from types import SimpleNamespace
 
 import zenoh
 
-from proto import keys
-from proto import messages as m
 from qddhand.launcher import RunOptions, free_port, run
-from services.shell.bus import open_session
-from services.shell.config import resolve
-from services.shell.node import Tick
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.shell.bus import open_session
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.node import Tick
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -255,7 +255,7 @@ def run_cli(argv):
     """Run one of the recording subcommands (recorder.cli) in-process; its exit code."""
     import argparse
 
-    from recorder.cli import add_commands
+    from qddhand.recorder.cli import add_commands
 
     p = argparse.ArgumentParser(prog="qddhand")
     add_commands(p.add_subparsers(dest="command", required=True))
@@ -428,8 +428,8 @@ def health_msg(**kw) -> m.Health:
 def node_context(bus, scenario, params):
     """A NodeContext on ``bus`` (a RecordingBus) in compose.yaml's graph for ``params``'
     fingers: what a node's constructor takes."""
-    from services.shell.context import NodeContext
-    from services.shell.topology import service_graph
+    from qddhand.services.shell.context import NodeContext
+    from qddhand.services.shell.topology import service_graph
 
     graph = service_graph("", (), params.n_fingers)
     return NodeContext(bus, bus.log, graph, scenario, params)

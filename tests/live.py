@@ -8,8 +8,8 @@ import time
 
 from helpers import holds_ball, wait_for
 
-from proto import keys
-from proto import messages as m
+from qddhand.proto import keys
+from qddhand.proto import messages as m
 
 RETRY_S = 4.0  # an operator retries a grasp not held after this long
 TRIPS = (m.EventKind.FAULT, m.EventKind.WATCHDOG)

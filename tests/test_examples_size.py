@@ -15,7 +15,7 @@ BOUNDS = {
     "examples/slip_detector/compose.yaml": 10,
     "examples/my_controller/pd.py": 60,
 }
-PUBLIC = ("qddhand.api", "hand_model", "numpy")
+PUBLIC = ("qddhand.api", "qddhand.hand_model", "numpy")
 
 
 @pytest.mark.parametrize("path", BOUNDS)

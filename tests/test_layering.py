@@ -14,8 +14,11 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 TESTS = REPO / "tests"
-_FIND = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
-PACKAGES = tuple(p.rstrip("*") for p in _FIND["find"]["include"])
+_DIRS = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+#: the repository's top-level package directories (each installed as _DIRS' key)
+PACKAGES = tuple(_DIRS.values())
+#: installed name prefix -> the directory it is (``qddhand.proto.`` -> ``proto.``)
+_INSTALLED = {f"{k}.": f"{v}." for k, v in _DIRS.items() if k != v}
 PROCESSES = ("services.physics", "services.foc", "services.coordinator", "services.router")
 _BASE = ("scenarios", "proto", "hand_model")
 _SHELL = ("services.shell", "services.errors", *_BASE)  # what a process package may use
@@ -77,11 +80,47 @@ def imports(module: str) -> tuple[tuple[int, str], ...]:
             ]
         else:
             continue
-        for name in names:
+        for name in map(_short, names):
             top = name.split(".")[0]
             if top in PACKAGES or top in importable_test_names():
                 out.add((node.lineno, _resolve(name) if top in PACKAGES else name))
     return tuple(sorted(out))
+
+
+def _short(name: str) -> str:
+    """An imported name by its directory (``qddhand.proto.keys`` -> ``proto.keys``)."""
+    for installed, short in _INSTALLED.items():
+        if name.startswith(installed) or name == installed[:-1]:
+            return short[:-1] + name[len(installed) - 1 :]
+    return name
+
+
+def unqualified(path: Path) -> list[str]:
+    """The imports in ``path`` of a top-level directory by its bare name (``from proto
+    import keys``): found in a checkout, absent once installed (qddhand.proto)."""
+    bare = {v[:-1] for v in _INSTALLED.values()}
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and not node.level:
+            names = [node.module or ""]
+        else:
+            continue
+        out += [
+            f"{path.relative_to(REPO)}:{node.lineno} {n}" for n in names if n.split(".")[0] in bare
+        ]
+    return out
+
+
+def test_every_import_names_the_installed_package() -> None:
+    """The project installs proto, services, ... as qddhand.proto, qddhand.services, ...
+    (pyproject's package-dir): code, tests, benches and examples import those names."""
+    files = [
+        p for top in (*PACKAGES, "tests", "bench", "examples") for p in (REPO / top).rglob("*.py")
+    ]
+    bad = [u for p in files for u in unqualified(p)]
+    assert not bad, "bare imports (write qddhand.NAME):\n" + "\n".join(bad)
 
 
 def layer(module: str) -> str | None:

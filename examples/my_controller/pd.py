@@ -6,11 +6,11 @@ coordinator it sees the hand only through encoder counts and currents."""
 
 import numpy as np
 
-from hand_model.encoder import angle_from_counts
-from hand_model.gravity import gravity_torque_nm
-from hand_model.kinematics import FingerKinematics
-from hand_model.transmission import Differential
 from qddhand.api import Node, messages
+from qddhand.hand_model.encoder import angle_from_counts
+from qddhand.hand_model.gravity import gravity_torque_nm
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.transmission import Differential
 
 Command = messages.TorqueCommand
 

@@ -11,10 +11,10 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.params import HandParams
-from proto import messages as m
-from services.coordinator.impedance import ImpedanceCore, loop_delay_s
-from services.coordinator.tasks import Task, make_task
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import messages as m
+from qddhand.services.coordinator.impedance import ImpedanceCore, loop_delay_s
+from qddhand.services.coordinator.tasks import Task, make_task
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,7 +60,7 @@ class Coordinator:
         ``t_ns`` stamps the outputs (default: the tick's control time; realtime passes the
         sender's stamp clock, services.shell.stamps). The control law runs on ``tick``; the
         readings' ages at ``t_ns`` set how far ahead each finger's state is predicted
-        (:func:`~services.coordinator.impedance.loop_delay_s`: 0 in lockstep)."""
+        (:func:`~qddhand.services.coordinator.impedance.loop_delay_s`: 0 in lockstep)."""
         t_s = tick * self.dt_s
         t_ns = round(t_s * 1e9) if t_ns is None else t_ns
         est = [

@@ -16,12 +16,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hand_model.gravity import DOWN_HAND, gravity_torque_nm
-from hand_model.impedance import cartesian_impedance, joint_impedance
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import HandParams
-from hand_model.transmission import Differential
-from proto.messages import EncoderReading
+from qddhand.hand_model.gravity import DOWN_HAND, gravity_torque_nm
+from qddhand.hand_model.impedance import cartesian_impedance, joint_impedance
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.transmission import Differential
+from qddhand.proto.messages import EncoderReading
 
 SPACES = ("cartesian", "joint")
 

@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import math
 
-from proto import messages as m
-from proto.errors import ProtoError
-from scenarios.loader import load_scenario
-from services.coordinator.controller import Coordinator, StepOutput
-from services.errors import ConfigError
-from services.shell.bus import Bus, Queryable
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import ServiceLog
-from services.shell.node import Node, Tick
-from services.shell.params import hand_params, node_graph
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.coordinator.controller import Coordinator, StepOutput
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.bus import Bus, Queryable
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Node, Tick
+from qddhand.services.shell.params import hand_params, node_graph
 
 #: A reading stamped this many ``stale_s`` ago is stale however recently it arrived.
 BACKLOG_STALE = 5
@@ -73,7 +73,7 @@ class CoordinatorNode(Node):
     def _faults(self, tick: Tick) -> list[str]:
         """Why the task must stop: a finger's foc vanished, no new reading of it came in for
         ``stale_s`` of this loop's own running time (a stall of the machine is not a silent
-        board: :class:`~services.shell.pacer.ScheduledClock`), its newest reading is
+        board: :class:`~qddhand.services.shell.pacer.ScheduledClock`), its newest reading is
         stamped more than ``BACKLOG_STALE`` x ``stale_s`` ago (a backlogged link), or it
         says its bridge has no board (``LINK_DOWN``: the serial line lost or re-configuring)."""
         why = []

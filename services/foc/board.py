@@ -12,11 +12,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from hand_model.encoder import TurnCounter, angle_from_counts, counts_from_angle, single_turn
-from hand_model.foc import LowPassFilter, MotorDrive
-from hand_model.params import HandParams
-from hand_model.thermal import WindingThermalModel
-from proto import messages as m
+from qddhand.hand_model.encoder import (
+    TurnCounter,
+    angle_from_counts,
+    counts_from_angle,
+    single_turn,
+)
+from qddhand.hand_model.foc import LowPassFilter, MotorDrive
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.thermal import WindingThermalModel
+from qddhand.proto import messages as m
 
 #: Velocity-estimate low-pass time constant, s (SimpleFOC's LPF_velocity.Tf idea).
 VELOCITY_TF_S = 0.001

@@ -13,8 +13,8 @@ from __future__ import annotations
 
 import dataclasses
 
-from services.foc import commander, frames
-from services.foc.commander import BoardSample, ConfigStep, Pairing, Refused, Tokens
+from qddhand.services.foc import commander, frames
+from qddhand.services.foc.commander import BoardSample, ConfigStep, Pairing, Refused, Tokens
 
 CONFIGURING, RUNNING = "configuring", "running"
 RESEND_S = 0.25

@@ -21,24 +21,24 @@ import math
 import time
 from collections.abc import Callable
 
-from hand_model.params import HandParams
-from hand_model.thermal import WindingThermalModel
-from proto import messages as m
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ConfigError, ServiceError
-from services.foc import commander
-from services.foc.board import limited
-from services.foc.board_link import RUNNING, BoardLink
-from services.foc.commander import BoardSample, Refused
-from services.foc.link_budget import budget, capacity_bps
-from services.foc.serial_port import LinkLost, SerialPort
-from services.foc.service import CommandGate, board_params, command_input, command_source
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import ServiceLog
-from services.shell.node import Node, Tick
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.thermal import WindingThermalModel
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ConfigError, ServiceError
+from qddhand.services.foc import commander
+from qddhand.services.foc.board import limited
+from qddhand.services.foc.board_link import RUNNING, BoardLink
+from qddhand.services.foc.commander import BoardSample, Refused
+from qddhand.services.foc.link_budget import budget, capacity_bps
+from qddhand.services.foc.serial_port import LinkLost, SerialPort
+from qddhand.services.foc.service import CommandGate, board_params, command_input, command_source
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Node, Tick
 
 START_TIMEOUT_S = 1.0
 REOPEN_S = 0.25  # a lost port is tried again this often (a re-plugged adapter)

@@ -1,10 +1,10 @@
 """``qddhand board-emulator --finger N --pty``: one finger's board behind a pseudo-terminal
 (in compose.yaml: ``qddhand service board --finger N --serial LINK``, the same process).
 
-The firmware stand-in for the bridge (:mod:`services.foc.bridge`): the sketch of
-:mod:`services.foc.firmware` answers the serial protocol on the pseudo-terminal's master
-end, and drives the board model (:class:`~services.foc.board.FocBoard`) on the foc
-service's own physics-facing half (:class:`~services.foc.service.RotorSide`): the rotor
+The firmware stand-in for the bridge (:mod:`qddhand.services.foc.bridge`): the sketch of
+:mod:`qddhand.services.foc.firmware` answers the serial protocol on the pseudo-terminal's master
+end, and drives the board model (:class:`~qddhand.services.foc.board.FocBoard`) on the foc
+service's own physics-facing half (:class:`~qddhand.services.foc.service.RotorSide`): the rotor
 state from physics in, the board's report with the torque it applies out, on
 ``finger/N/board`` (physics reads it with ``serial_boards``). Its loop is the sketch's
 ``loop()``, one per tick: read the line, step the board, print the monitor. SIGUSR1 is the
@@ -20,21 +20,21 @@ import signal
 import threading
 import tty
 
-from hand_model.encoder import angle_from_counts
-from proto import messages as m
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ConfigError
-from services.foc.board import FocBoard
-from services.foc.commander import BoardSample, MotorSample
-from services.foc.firmware import BANNER, Firmware
-from services.foc.service import RotorSide, board_params, rotor_input
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import ServiceLog
-from services.shell.node import Node, Tick
-from services.shell.runner import run_service
+from qddhand.hand_model.encoder import angle_from_counts
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ConfigError
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.foc.commander import BoardSample, MotorSample
+from qddhand.services.foc.firmware import BANNER, Firmware
+from qddhand.services.foc.service import RotorSide, board_params, rotor_input
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Node, Tick
+from qddhand.services.shell.runner import run_service
 
 
 class Pty:

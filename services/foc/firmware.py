@@ -1,6 +1,6 @@
 """The board's firmware as the bridge meets it: a stock SimpleFOC sketch (pure).
 
-Two motors on one Commander (IDs :data:`~services.foc.commander.MOTOR_IDS`), monitoring on
+Two motors on one Commander (IDs :data:`~qddhand.services.foc.commander.MOTOR_IDS`), monitoring on
 the same port with each motor's start and end character, a float ``T`` on
 ``command.scalar`` choosing binary telemetry frames (docs/serial_protocol.md). Modelled on
 SimpleFOC 2.4's ``Commander.cpp`` and ``FOCMotor::monitor``, for the subset the bridge uses:
@@ -19,8 +19,8 @@ import dataclasses
 import math
 import re
 
-from services.foc import commander, frames
-from services.foc.commander import MOTOR_IDS, BoardSample, MotorSample
+from qddhand.services.foc import commander, frames
+from qddhand.services.foc.commander import MOTOR_IDS, BoardSample, MotorSample
 
 BOOT_S = 0.05
 #: What a stock ESP32 sketch prints at power-up: the ROM boot loader, then SimpleFOC's

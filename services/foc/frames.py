@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import struct
 
-from services.foc.commander import BoardSample, MotorSample, Refused
+from qddhand.services.foc.commander import BoardSample, MotorSample, Refused
 
 KIND = 0x54  # 'T': a telemetry record
 _HEAD = struct.Struct("<BB")

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from services.foc import commander, frames
+from qddhand.services.foc import commander, frames
 
 BAUDS = (115200, 921600, 2000000)
 MODES = ("ascii", "binary")

@@ -20,7 +20,7 @@ import termios
 
 import serial
 
-from services.errors import ServiceError
+from qddhand.services.errors import ServiceError
 
 #: A backlog this long means the board reads nothing: the link is treated as lost.
 MAX_BACKLOG = 4096

@@ -6,8 +6,8 @@ impedance tick), sample the encoders at k from rotor(k), run the electrical sub-
 message for physics and (lockstep: at impedance ticks; the others on ``encoder/between``)
 the coordinator (docs/design.md §2, §3). Realtime adds the command watchdog (§8).
 With ``--serial PORT`` the service is instead the bridge to a board on a serial line
-(:mod:`services.foc.bridge`); the parts here are shared with it and with the emulated board
-(:mod:`services.foc.emulator`).
+(:mod:`qddhand.services.foc.bridge`); the parts here are shared with it and with the emulated board
+(:mod:`qddhand.services.foc.emulator`).
 """
 
 from __future__ import annotations
@@ -15,19 +15,19 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable
 
-from hand_model.params import HandParams
-from proto import messages as m
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ConfigError
-from services.foc.board import FocBoard
-from services.shell.bus import Bus, Publisher
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.graph import Graph
-from services.shell.log import ServiceLog
-from services.shell.node import EventPort, Input, Node, Tick
-from services.shell.params import hand_params, hand_source
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ConfigError
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.shell.bus import Bus, Publisher
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import EventPort, Input, Node, Tick
+from qddhand.services.shell.params import hand_params, hand_source
 
 
 def command_source(graph: Graph, finger: int) -> str:

@@ -31,10 +31,10 @@ from dataclasses import dataclass
 
 import pybullet as p
 
-from hand_model.maths import yaw_quaternion
-from hand_model.params import FingerParams, HandParams
-from hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
-from scenarios.world_spec import ObjectSpec
+from qddhand.hand_model.maths import yaw_quaternion
+from qddhand.hand_model.params import FingerParams, HandParams
+from qddhand.hand_model.solids import LINK_THICKNESS_M, LINK_WIDTH_M, PALM_THICKNESS_M, TIP_RADIUS_M
+from qddhand.scenarios.world_spec import ObjectSpec
 
 PALM_MASS_KG = 1.25  # the paper's hand weight; the palm is kinematic anyway
 # palm, links and fingertips (silicone-covered tips): PyBullet's default lateral friction,

@@ -15,19 +15,19 @@ from __future__ import annotations
 import math
 import time
 
-from proto import messages as m
-from scenarios.loader import load_scenario
-from scenarios.world_spec import WorldSpec, WorldSpecError
-from services.errors import ConfigError
-from services.physics.judges import Judge, make_judge
-from services.physics.world import HandWorld, WorldTruth
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import ServiceLog
-from services.shell.node import Node, Tick
-from services.shell.params import hand_params, node_graph
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.world_spec import WorldSpec, WorldSpecError
+from qddhand.services.errors import ConfigError
+from qddhand.services.physics.judges import Judge, make_judge
+from qddhand.services.physics.world import HandWorld, WorldTruth
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Node, Tick
+from qddhand.services.shell.params import hand_params, node_graph
 
 
 def truth_message(tick: int, t_ns: int, w: WorldTruth) -> m.GroundTruth:

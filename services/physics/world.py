@@ -41,11 +41,11 @@ from dataclasses import dataclass
 
 import pybullet as p
 
-from hand_model.maths import Vec3
-from hand_model.params import HandParams
-from hand_model.transmission import Differential
-from scenarios.world_spec import WorldSpec
-from services.physics import bodies
+from qddhand.hand_model.maths import Vec3
+from qddhand.hand_model.params import HandParams
+from qddhand.hand_model.transmission import Differential
+from qddhand.scenarios.world_spec import WorldSpec
+from qddhand.services.physics import bodies
 
 JOINT_VISCOUS_NMS_PER_RAD = 2e-4
 JOINT_COULOMB_NM = 2e-3

@@ -25,9 +25,9 @@ import statistics
 import sys
 from collections.abc import Sequence
 
-from services.shell.config import fifo_priority_arg
-from services.shell.log import service_log
-from services.shell.pacer import apply_realtime_policy
+from qddhand.services.shell.config import fifo_priority_arg
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.pacer import apply_realtime_policy
 
 CHUNK_BYTES = 65536
 #: Above the services' loops when they run FIFO (``rt_priority``, 50 in the docs and benches):

@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import time
 
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.health import HealthReporter, LoopStats
-from services.shell.log import ServiceLog
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.health import HealthReporter, LoopStats
+from qddhand.services.shell.log import ServiceLog
 
 PERIOD_S = 0.25
 

@@ -23,13 +23,19 @@ from typing import Any
 
 import zenoh
 
-from proto import keys
-from proto.errors import ProtoError
-from services.errors import ConfigError, ParticipantLost, ServiceError, Stopping, WaitTimeout
-from services.shell.config import ServiceConfig
-from services.shell.log import ServiceLog
-from services.shell.security import profile
-from services.shell.stamps import StampClock, is_off_clock
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.services.errors import (
+    ConfigError,
+    ParticipantLost,
+    ServiceError,
+    Stopping,
+    WaitTimeout,
+)
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.security import profile
+from qddhand.services.shell.stamps import StampClock, is_off_clock
 
 WAKE = b"qdd-wake"
 _ALARM_PERIOD_S = 0.02
@@ -52,7 +58,9 @@ def zenoh_config(cfg: ServiceConfig, router: bool = False) -> zenoh.Config:
             raise ConfigError(f"zenoh config {cfg.zenoh_config}: {e}") from None
     else:
         name = "router.json5" if router else "client.json5"
-        conf = zenoh.Config.from_json5(resources.files("services.zenoh").joinpath(name).read_text())
+        conf = zenoh.Config.from_json5(
+            resources.files("qddhand.services.zenoh").joinpath(name).read_text()
+        )
     if not router:
         conf.insert_json5("connect/timeout_ms", str(round(cfg.connect_timeout_s * 1000)))
     if cfg.profile == "secure":

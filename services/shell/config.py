@@ -17,13 +17,13 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from hand_model.params import MAX_FINGERS
-from proto import keys
-from proto.errors import ProtoError
-from proto.keys import check_hand_id
-from services.errors import ConfigError
-from services.shell.stamps import STAMP_CLOCKS
-from services.shell.topology import service_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.proto import keys
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.keys import check_hand_id
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.stamps import STAMP_CLOCKS
+from qddhand.services.shell.topology import service_graph
 
 ENV_PREFIX = "QDD_"
 CLOCKS = ("lockstep", "realtime")

@@ -18,18 +18,18 @@ from typing import Any
 
 import zenoh
 
-from hand_model.params import HandParams
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from scenarios.loader import Scenario
-from services.errors import ConfigError
-from services.shell.bus import Bus, Publisher, Queryable
-from services.shell.graph import BUILTIN_TYPES, Graph, GraphNode
-from services.shell.log import ServiceLog
-from services.shell.node import EventPort, Input
-from services.shell.params import node_graph
-from services.shell.schemas import parse_reply, schema_reply, serve_schema
+from qddhand.hand_model.params import HandParams
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.scenarios.loader import Scenario
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.bus import Bus, Publisher, Queryable
+from qddhand.services.shell.graph import BUILTIN_TYPES, Graph, GraphNode
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import EventPort, Input
+from qddhand.services.shell.params import node_graph
+from qddhand.services.shell.schemas import parse_reply, schema_reply, serve_schema
 
 _FINGER_WILDCARD = re.compile(r"(^|/)\*(/|$)")
 

@@ -1,7 +1,7 @@
 """How a run's realtime loops kept their deadlines, from their health messages (pure).
 
 A loop with a deadline (physics, each board, the coordinator) counts a period over 1.5
-nominal as a miss (:class:`~services.shell.health.LoopStats`) and reports the total in each
+nominal as a miss (:class:`~qddhand.services.shell.health.LoopStats`) and reports the total in each
 health message, with its period statistics over a window. :class:`DeadlineTally` folds the
 messages of a run, in any order, into one :class:`LoopOutcome` per loop; ``qddhand run``
 prints them after a realtime run and ``qddhand info`` for a realtime recording.
@@ -12,10 +12,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Iterable
 
-from hand_model.params import MAX_FINGERS
-from proto import messages as m
-from services.shell.graph import Graph
-from services.shell.topology import service_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.proto import messages as m
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.topology import service_graph
 
 #: Above this share of missed deadlines the run's report suggests the realtime policy
 #: (issue #13's target for the 1 kHz loops).
@@ -102,5 +102,5 @@ def hint(outcomes: Iterable[LoopOutcome]) -> str:
     return (
         f"{', '.join(late)} missed more than {100 * MISSED_HINT:g} % of their deadlines: on a "
         "machine with fewer cores than loops, QDD_RT_PRIORITY=50 runs them under SCHED_FIFO "
-        "(README, realtime; docs/design.md §9)"
+        "(docs/how-to/run-realtime.md; docs/design.md §9)"
     )

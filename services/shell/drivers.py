@@ -1,17 +1,17 @@
-"""The two drivers that run any :class:`~services.shell.node.Node` (docs/design.md §3.4).
+"""The two drivers that run any :class:`~qddhand.services.shell.node.Node` (docs/design.md §3.4).
 
 :class:`Driver` declares the node's input subscriptions and its health publisher; ``run()``
 drives the node under the service's clock and returns the loop's timing summary:
 
 - lockstep: for each of the node's ticks, collect exactly the messages the tick needs
-  (:class:`~services.shell.lockstep.TickCollector`: every wait has a timeout, a vanished
+  (:class:`~qddhand.services.shell.lockstep.TickCollector`: every wait has a timeout, a vanished
   sender is named), step, mark. The timing splits a tick's wall time into waiting,
   stepping and publishing, and gives the loop thread's own CPU per step (logged by every
   node as ``loop done``).
-- realtime: paced by the monotonic clock (:class:`~services.shell.pacer.Pacer`), stamped
+- realtime: paced by the monotonic clock (:class:`~qddhand.services.shell.pacer.Pacer`), stamped
   on the stamp clock (``bus.stamps``: services.shell.stamps); each period drains every
   input, refuses stale, future, other-clock and foreign-finger messages
-  (:func:`~services.shell.health.admit_input`), keeps the newest message per finger, and
+  (:func:`~qddhand.services.shell.health.admit_input`), keeps the newest message per finger, and
   steps. The session ends after ``node.steps`` steps, when ``node.ends_with`` has gone, or
   on a stop signal (through one last step where the node asks for it).
 """
@@ -21,13 +21,13 @@ from __future__ import annotations
 import math
 import time
 
-from services.shell.bus import Bus, Inbox
-from services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
-from services.shell.lockstep import TickCollector
-from services.shell.log import ServiceLog
-from services.shell.node import Input, Node, Tick
-from services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy, spin_s
-from services.shell.topology import service_graph
+from qddhand.services.shell.bus import Bus, Inbox
+from qddhand.services.shell.health import HealthReporter, InputStats, LoopStats, admit_input
+from qddhand.services.shell.lockstep import TickCollector
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Input, Node, Tick
+from qddhand.services.shell.pacer import Pacer, ScheduledClock, apply_realtime_policy, spin_s
+from qddhand.services.shell.topology import service_graph
 
 #: Realtime: a gap between two iterations longer than this many periods (and 5 ms) is time
 #: the loop was not scheduled, not time its peers were silent (:class:`ScheduledClock`).

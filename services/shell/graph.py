@@ -23,7 +23,7 @@ block; a service without one (the router) is only a process. The block::
 
 A message name is a built-in one (``encoder``, ``command``, ...: proto.messages) or a user
 type's (``@message("slip_estimate", ...)``), whose schema its publisher serves at run time
-(:func:`proto.keys.schema`). Every node also publishes ``health/NAME`` and ``event/NAME``.
+(:func:`qddhand.proto.keys.schema`). Every node also publishes ``health/NAME`` and ``event/NAME``.
 
 :meth:`Graph.check` refuses an inconsistent graph with one line naming node and key: an input
 nobody publishes (unless ``optional``), two publishers of one key, a type that differs between
@@ -41,9 +41,9 @@ from typing import Any
 
 import zenoh
 
-from proto import keys
-from proto import messages as m
-from services.errors import ConfigError
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.errors import ConfigError
 
 BLOCK = "x-qddhand"
 SCHEDS = ("loop", "background")

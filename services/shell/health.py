@@ -7,9 +7,9 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 
-from proto import keys
-from proto import messages as m
-from services.shell.stamps import off_clock
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.shell.stamps import off_clock
 
 #: Realtime senders stamp t_ns on the stamp clock, the receiver's too (services.shell.stamps;
 #: the coordinator's staleness check relies on it too); this much slack, no more, for a
@@ -62,7 +62,7 @@ class InputStats:
     """A realtime loop's inputs (time is an input, ns on the stamp clock named ``clock``).
 
     ``admit`` is the freshness rule per stream: a message must be on the receiver's stamp
-    clock (:func:`~services.shell.stamps.off_clock`), newer than the newest one
+    clock (:func:`~qddhand.services.shell.stamps.off_clock`), newer than the newest one
     accepted on its stream (older: stale or replayed; equal: a duplicate) and at most
     ``future_s`` ahead of now; refusals are counted in ``refused``. ``used`` records the age
     of an input when the loop uses it (sliding window, like :class:`LoopStats`' periods).

@@ -12,7 +12,7 @@ from collections.abc import Callable, Mapping, Sequence
 from operator import attrgetter
 from typing import Any
 
-from services.shell.bus import Inbox
+from qddhand.services.shell.bus import Inbox
 
 
 class TickCollector:
@@ -31,7 +31,7 @@ class TickCollector:
         fails only when the sender of a still-missing message vanishes.
         ``first_timeout_s``: a longer timeout for the very first message (a reader whose
         first input comes after physics' start barrier). ``finger_of``: the finger a
-        message is for (:meth:`~services.shell.node.Input.finger_of`)."""
+        message is for (:meth:`~qddhand.services.shell.node.Input.finger_of`)."""
         self.inbox = inbox
         self.source_of = source_of
         self.index = {f: i for i, f in enumerate(fingers)}

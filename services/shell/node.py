@@ -2,7 +2,7 @@
 
 A node is the logic of one service: it declares its :class:`Input` streams, holds its
 output publishers, and ``step(tick)`` turns one :class:`Tick` (time and inputs) into
-outputs. It never waits, paces or decodes: a driver in :mod:`services.shell.drivers` does,
+outputs. It never waits, paces or decodes: a driver in :mod:`qddhand.services.shell.drivers` does,
 the lockstep one by collecting exactly the messages a tick needs, the realtime one by
 pacing on the monotonic clock and keeping the newest valid message per stream. (A node may
 still serve queries on a port it holds: the coordinator's control queryable.) The same node
@@ -15,8 +15,8 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from proto import keys
-from proto import messages as m
+from qddhand.proto import keys
+from qddhand.proto import messages as m
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,7 +75,7 @@ class Tick:
     period (lockstep: the next tick's control time; realtime: the clock now, as ``t_ns``).
     ``latest[name]``: per finger, the newest message (None before the
     first) and ``received_s[name]`` when it arrived on ``now_s``'s clock: realtime, the
-    loop's own :class:`~services.shell.pacer.ScheduledClock` (a stall of this process does
+    loop's own :class:`~qddhand.services.shell.pacer.ScheduledClock` (a stall of this process does
     not age its inputs); lockstep, the monotonic clock. ``ending``: realtime, why
     the session ends after this step ('' while it runs). ``lost``: services whose
     liveliness token vanished. ``k``: lockstep, the tick; realtime, the node's own steps
@@ -104,7 +104,7 @@ class EventPort:
     logged as a warning (safety trips are events: docs/design.md §8)."""
 
     def __init__(self, bus: Any, log: Any, source: str) -> None:
-        """``bus``: the service's :class:`~services.shell.bus.Bus`."""
+        """``bus``: the service's :class:`~qddhand.services.shell.bus.Bus`."""
         self.pub = bus.publisher(keys.event(bus.cfg.hand_id, source))
         self.log, self.source = log, source
 

@@ -2,9 +2,9 @@
 
 :func:`load_node_class` finds the class (``package.module:Class`` on the import path, or
 ``path/to/file.py:Class``, whose directory goes on the import path so it can import its
-neighbours) and checks it is a :class:`~services.shell.node.Node`; every failure is one
-:class:`~services.errors.ConfigError` line. :func:`node_body` is the service body that
-builds it from a :class:`~services.shell.context.NodeContext` and drives it like any
+neighbours) and checks it is a :class:`~qddhand.services.shell.node.Node`; every failure is one
+:class:`~qddhand.services.errors.ConfigError` line. :func:`node_body` is the service body that
+builds it from a :class:`~qddhand.services.shell.context.NodeContext` and drives it like any
 built-in service: the same drivers, health, deadlines, liveliness token and end of session.
 """
 
@@ -18,18 +18,18 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-from scenarios import plugins
-from scenarios.loader import load_scenario
-from services.errors import ConfigError
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import ServiceLog
-from services.shell.node import Node
-from services.shell.params import hand_params, node_graph
-from services.shell.security import acl
-from services.shell.security.profile import identity
+from qddhand.scenarios import plugins
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.node import Node
+from qddhand.services.shell.params import hand_params, node_graph
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.security.profile import identity
 
 
 def default_name(cls: type) -> str:

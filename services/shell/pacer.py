@@ -16,8 +16,8 @@ import os
 import threading
 import time
 
-from services.shell.health import LoopStats
-from services.shell.log import ServiceLog
+from qddhand.services.shell.health import LoopStats
+from qddhand.services.shell.log import ServiceLog
 
 SPIN_S = 150e-6
 #: The stack's loops at 1 kHz (physics and two boards) plus the coordinator's.

@@ -3,13 +3,13 @@
 
 from __future__ import annotations
 
-from hand_model.errors import HandModelError
-from hand_model.params import HandParams, load_params
-from scenarios.loader import Scenario, load_scenario
-from services.errors import ConfigError
-from services.shell.config import ServiceConfig
-from services.shell.graph import Graph
-from services.shell.topology import service_graph
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.params import HandParams, load_params
+from qddhand.scenarios.loader import Scenario, load_scenario
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.topology import service_graph
 
 
 def hand_source(cfg: ServiceConfig, scenario: Scenario | None = None) -> str:

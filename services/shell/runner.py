@@ -9,11 +9,11 @@ from __future__ import annotations
 import os
 from collections.abc import Callable
 
-from scenarios.errors import ScenarioError
-from services.errors import ParticipantLost, ServiceError, Stopping, WaitTimeout
-from services.shell.bus import Bus
-from services.shell.config import ServiceConfig
-from services.shell.log import ServiceLog, service_log
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.services.errors import ParticipantLost, ServiceError, Stopping, WaitTimeout
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import ServiceConfig
+from qddhand.services.shell.log import ServiceLog, service_log
 
 EXIT_OK, EXIT_ERROR, EXIT_LOST, EXIT_TIMEOUT = 0, 2, 3, 4
 

@@ -25,7 +25,7 @@ number: finite, boolean, string, array with ``items``/``minItems``/``maxItems``,
 ``properties``/``required`` or ``additionalProperties``), within ``minimum``/``maximum``,
 ``maxLength``, ``enum`` or ``const``. A schema using anything else is refused, so
 validation is never silently weaker than the schema says. Every refusal is a
-:class:`~proto.errors.ProtoError` naming the type and field, as for built-in messages.
+:class:`~qddhand.proto.errors.ProtoError` naming the type and field, as for built-in messages.
 """
 
 from __future__ import annotations
@@ -43,9 +43,9 @@ from typing import Any, ClassVar
 import msgpack
 import zenoh
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
 
 #: Wall s a reader waits for a user stream's schema before refusing the stream.
 SCHEMA_TIMEOUT_S = 2.0

@@ -33,11 +33,11 @@ from typing import Any
 
 import yaml
 
-from proto.errors import ProtoError
-from proto.keys import check_hand_id
-from services.errors import ConfigError
-from services.shell.graph import BLOCK, Graph
-from services.shell.security.acl import scoped
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.keys import check_hand_id
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.graph import BLOCK, Graph
+from qddhand.services.shell.security.acl import scoped
 
 _VAR = re.compile(
     r"\$\$|\$\{([A-Za-z_][A-Za-z0-9_]*)(?:(:?-)([^}]*))?\}|\$([A-Za-z_][A-Za-z0-9_]*)"
@@ -67,7 +67,8 @@ class ServiceSpec:
 
 
 def default_compose_path() -> Path:
-    """compose.yaml: ``QDD_COMPOSE`` (the image's copy, Dockerfile), else the checkout's."""
+    """compose.yaml: ``QDD_COMPOSE`` (the image's copy, Dockerfile), else the checkout's, or
+    installed, the package's copy (qddhand/compose.yaml: the same two levels up)."""
     given = os.environ.get("QDD_COMPOSE")
     return Path(given) if given else Path(__file__).resolve().parents[2] / "compose.yaml"
 

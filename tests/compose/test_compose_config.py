@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from compose_env import TOPOLOGY_ENV
 
-from services.shell.topology import load_topology
+from qddhand.services.shell.topology import load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 SCRIPT = REPO / "scripts" / "docker-e2e"
@@ -172,7 +172,7 @@ def test_the_generated_files_for_three_fingers_and_two_hands(
     compose.secure.yaml) resolve in Compose to the launcher's topology, each hand's copy
     authenticating as its own identity with only its own credentials."""
     from qddhand import cli
-    from services.shell.topology import hand_var
+    from qddhand.services.shell.topology import hand_var
 
     gen, sec = tmp_path / "hands.yaml", tmp_path / "hands.secure.yaml"
     args = ["compose", "--fingers", "3", "--hands", "2", "-o"]

@@ -13,13 +13,13 @@ import pytest
 import yaml
 from compose_env import TOPOLOGY_ENV
 
-from proto import keys
 from qddhand import cli
 from qddhand.launcher import RunOptions, stack_topology
-from services.errors import ConfigError
-from services.shell.config import resolve
-from services.shell.params import hand_params
-from services.shell.topology import expand, hand_var, load_topology, read_compose
+from qddhand.proto import keys
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.params import hand_params
+from qddhand.services.shell.topology import expand, hand_var, load_topology, read_compose
 
 PER_FINGER = ("foc", "board")
 

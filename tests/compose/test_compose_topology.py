@@ -16,8 +16,8 @@ import yaml
 from compose_env import TOPOLOGY_ENV
 
 from qddhand import cli
-from services.shell import config as cfgmod
-from services.shell.topology import default_compose_path, interpolate, load_topology
+from qddhand.services.shell import config as cfgmod
+from qddhand.services.shell.topology import default_compose_path, interpolate, load_topology
 
 REPO = Path(__file__).resolve().parents[2]
 COMPOSE = REPO / "compose.yaml"

@@ -23,7 +23,7 @@ from qddhand.batch_report import cell_table, plot_cells
 from qddhand.batch_results import ResultsFile, read_results
 from qddhand.cli import main
 from qddhand.launcher import free_port
-from services.errors import ConfigError
+from qddhand.services.errors import ConfigError
 
 SHORT = ("--set", "duration_s=1.0", "--set", "success.t_ref_s=0.8", "--quiet")
 #: 2 grid cells x 4 trials

@@ -7,9 +7,9 @@ import math
 import pytest
 from helpers import phase_changes, run_scenario
 
-from proto import messages as msg
-from scenarios.world_spec import WorldSpec, WorldSpecError
-from services.physics.judges import make_judge
+from qddhand.proto import messages as msg
+from qddhand.scenarios.world_spec import WorldSpec, WorldSpecError
+from qddhand.services.physics.judges import make_judge
 
 
 @pytest.mark.stack

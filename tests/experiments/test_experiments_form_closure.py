@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 from helpers import phase_changes, run_scenario
 
-from scenarios.loader import load_scenario
-from scenarios.world_spec import WorldSpec, WorldSpecError
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.world_spec import WorldSpec, WorldSpecError
 
 SHAKE = {"t0_s": 1.0, "cycles": 4, "frequency_hz": 4.0, "amplitude_m": [0.01, 0.0, 0.02]}
 

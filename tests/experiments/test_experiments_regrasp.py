@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 from helpers import phase_changes, run_scenario
 
-from proto import messages as msg
-from scenarios.loader import load_scenario
-from scenarios.schedules import palm_regrasp_schedule
-from services.coordinator.tasks import make_task
-from services.physics.judges import make_judge
+from qddhand.proto import messages as msg
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.schedules import palm_regrasp_schedule
+from qddhand.services.coordinator.tasks import make_task
+from qddhand.services.physics.judges import make_judge
 
 REPEATS = 5
 

@@ -9,15 +9,15 @@ import pytest
 from helpers import phase_changes
 from helpers import run_scenario as stack_run
 
-from hand_model.params import DEFAULT_PARAMS
-from proto import keys
 from qddhand.batch import run_batch
 from qddhand.batch_plan import sample_overrides, wilson_interval
 from qddhand.force_plot import plot, stages
-from scenarios.loader import load_scenario
-from scenarios.world_spec import WorldSpec, WorldSpecError
-from services.physics.world import HandWorld
-from services.shell.stamps import StampClock
+from qddhand.hand_model.params import DEFAULT_PARAMS
+from qddhand.proto import keys
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.world_spec import WorldSpec, WorldSpecError
+from qddhand.services.physics.world import HandWorld
+from qddhand.services.shell.stamps import StampClock
 
 
 def run_scenario(name, hand_id, tmp_path, *sets):
@@ -204,8 +204,8 @@ class _Log:
 
 @pytest.mark.parametrize("scenario", ["press_sweep", "smack_snatch", "press", "hold"])
 def test_coordinator_subscribes_to_encoder_readings_only(scenario):
-    from services.coordinator.service import body
-    from services.shell.config import resolve
+    from qddhand.services.coordinator.service import body
+    from qddhand.services.shell.config import resolve
 
     cfg = resolve("coordinator", env={"QDD_SCENARIO": scenario, "QDD_HAND_ID": "hx"})
     bus = _FakeBus(cfg)
@@ -236,8 +236,8 @@ def test_force_closure_grasp_survives_an_external_wrench(hand_id, tmp_path):
 
 
 def test_windowed_contact_force_ignores_one_step_impulses():
-    from proto import messages as msg
-    from services.physics.judges import make_judge
+    from qddhand.proto import messages as msg
+    from qddhand.services.physics.judges import make_judge
 
     spec = {"kind": "grasp", "object": "egg", "t_ref_s": 0.0, "max_contact_force_n": 25.0}
     raw = make_judge(spec, 1e-3)

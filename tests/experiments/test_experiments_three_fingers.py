@@ -14,9 +14,9 @@ import pytest
 from helpers import run_scenario
 from mcap.reader import make_reader
 
-from hand_model.params import load_params
-from recorder.cli import main
-from recorder.reader import open_recording
+from qddhand.hand_model.params import load_params
+from qddhand.recorder.cli import main
+from qddhand.recorder.reader import open_recording
 
 THREE = load_params("three_finger")
 MM = 1e-3

@@ -19,17 +19,17 @@ from pathlib import Path
 import pytest
 from helpers import REPO, processes_with_env, qddhand_done
 
-from hand_model.errors import TableError
-from hand_model.params import DEFAULT_PARAMS
 from qddhand.cli import main
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.params import DEFAULT_PARAMS
 from qddhand.scenario_check import check_scenario
-from scenarios import plugins
-from scenarios.errors import ScenarioError
-from scenarios.loader import list_scenarios, load_scenario
-from services.coordinator.tasks import make_task
-from services.coordinator.tasks.hold import HoldTask
-from services.errors import ConfigError
-from services.physics.judges import make_judge
+from qddhand.scenarios import plugins
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.loader import list_scenarios, load_scenario
+from qddhand.services.coordinator.tasks import make_task
+from qddhand.services.coordinator.tasks.hold import HoldTask
+from qddhand.services.errors import ConfigError
+from qddhand.services.physics.judges import make_judge
 
 SCENARIO = """\
 name = "{name}"
@@ -43,8 +43,8 @@ targets_m = [[-0.0104, -0.0989], [0.0104, -0.0989]]
 """
 
 MODULE = """\
-from services.coordinator.tasks.hold import HoldTask
-from services.physics.judges.track import TrackJudge
+from qddhand.services.coordinator.tasks.hold import HoldTask
+from qddhand.services.physics.judges.track import TrackJudge
 
 
 class FakeTask(HoldTask):
@@ -260,7 +260,7 @@ def test_an_entry_point_of_the_wrong_kind_is_named(install) -> None:
         tasks={"not_a_task": "fakeplug.mod:NotATask"},
         scenarios={"not_a_package": "fakeplug.mod:FakeTask"},
     )
-    with pytest.raises(plugins.PluginError, match=r"NotATask is not a Task \(services"):
+    with pytest.raises(plugins.PluginError, match=r"NotATask is not a Task \(qddhand\.services"):
         make_task({"kind": "not_a_task"}, 2)
     with pytest.raises(plugins.PluginError, match=r"'not_a_package'.* must name a package"):
         list_scenarios()

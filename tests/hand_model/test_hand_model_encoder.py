@@ -4,8 +4,13 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hand_model.encoder import TurnCounter, angle_from_counts, counts_from_angle, single_turn
-from hand_model.errors import HandModelError
+from qddhand.hand_model.encoder import (
+    TurnCounter,
+    angle_from_counts,
+    counts_from_angle,
+    single_turn,
+)
+from qddhand.hand_model.errors import HandModelError
 
 CPR = 16384
 counts = st.integers(-50 * CPR, 50 * CPR)

@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hand_model.encoder import angle_from_counts, counts_from_angle
-from hand_model.errors import HandModelError
-from hand_model.foc import (
+from qddhand.hand_model.encoder import angle_from_counts, counts_from_angle
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.foc import (
     CurrentLoop,
     LowPassFilter,
     MotorDrive,
@@ -20,7 +20,7 @@ from hand_model.foc import (
     park,
     supply_current_a,
 )
-from hand_model.params import DEFAULT_PARAMS
+from qddhand.hand_model.params import DEFAULT_PARAMS
 
 MOTOR = DEFAULT_PARAMS.motor
 CPR = DEFAULT_PARAMS.encoder_cpr

@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from hand_model.gravity import gravity_torque_nm
-from hand_model.params import DEFAULT_PARAMS
+from qddhand.hand_model.gravity import gravity_torque_nm
+from qddhand.hand_model.params import DEFAULT_PARAMS
 
 P = DEFAULT_PARAMS
 

@@ -5,12 +5,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hand_model.efficiency import peak_efficiency_force_n, static_press_supply_current_a
-from hand_model.errors import HandModelError
-from hand_model.impedance import cartesian_impedance, joint_impedance, max_fingertip_force_n
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import DEFAULT_PARAMS, load_params
-from hand_model.transmission import Differential
+from qddhand.hand_model.efficiency import peak_efficiency_force_n, static_press_supply_current_a
+from qddhand.hand_model.errors import HandModelError
+from qddhand.hand_model.impedance import cartesian_impedance, joint_impedance, max_fingertip_force_n
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import DEFAULT_PARAMS, load_params
+from qddhand.hand_model.transmission import Differential
 
 P = DEFAULT_PARAMS
 REF = P.press_reference_joint_rad

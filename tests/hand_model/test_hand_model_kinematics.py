@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hand_model.errors import UnreachableError
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import DEFAULT_PARAMS
+from qddhand.hand_model.errors import UnreachableError
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import DEFAULT_PARAMS
 
 FINGERS = DEFAULT_PARAMS.fingers
 finger_index = st.sampled_from([0, 1])

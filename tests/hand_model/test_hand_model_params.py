@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from hand_model.errors import ParamError
-from hand_model.params import (
+from qddhand.hand_model.errors import ParamError
+from qddhand.hand_model.params import (
     DEFAULT_PARAMS,
     MAX_FINGERS,
     FingerParams,

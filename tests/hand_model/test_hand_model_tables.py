@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from hand_model import tables as t
-from hand_model.errors import HandModelError, ParamError, TableError
+from qddhand.hand_model import tables as t
+from qddhand.hand_model.errors import HandModelError, ParamError, TableError
 
 
 @pytest.mark.parametrize(

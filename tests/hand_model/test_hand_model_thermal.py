@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from hand_model.params import DEFAULT_PARAMS, ParamError, load_params
-from hand_model.thermal import WindingThermalModel
+from qddhand.hand_model.params import DEFAULT_PARAMS, ParamError, load_params
+from qddhand.hand_model.thermal import WindingThermalModel
 
 M = DEFAULT_PARAMS.motor
 

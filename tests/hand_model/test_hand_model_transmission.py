@@ -2,8 +2,8 @@ import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hand_model.params import DEFAULT_PARAMS
-from hand_model.transmission import Differential
+from qddhand.hand_model.params import DEFAULT_PARAMS
+from qddhand.hand_model.transmission import Differential
 
 finite = st.floats(-50.0, 50.0, allow_nan=False)
 ratio = st.floats(0.2, 10.0)

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from hand_model.params import load_params
-from proto import messages as m
-from services.errors import ConfigError
-from services.physics.judges import make_judge
+from qddhand.hand_model.params import load_params
+from qddhand.proto import messages as m
+from qddhand.services.errors import ConfigError
+from qddhand.services.physics.judges import make_judge
 
 THREE = load_params("three_finger")
 

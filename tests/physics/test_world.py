@@ -5,14 +5,14 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from hand_model.gravity import gravity_torque_nm
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import DEFAULT_PARAMS, load_params
-from hand_model.transmission import Differential
-from scenarios.errors import ScenarioError
-from scenarios.world_spec import WorldSpec
-from services.physics import bodies
-from services.physics.world import HandWorld
+from qddhand.hand_model.gravity import gravity_torque_nm
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import DEFAULT_PARAMS, load_params
+from qddhand.hand_model.transmission import Differential
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.world_spec import WorldSpec
+from qddhand.services.physics import bodies
+from qddhand.services.physics.world import HandWorld
 
 P = DEFAULT_PARAMS
 DIFF = Differential.from_params(P)

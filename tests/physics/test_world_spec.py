@@ -1,6 +1,6 @@
 import pytest
 
-from scenarios.world_spec import DEFAULT_WRIST_M, WorldSpec, WorldSpecError
+from qddhand.scenarios.world_spec import DEFAULT_WRIST_M, WorldSpec, WorldSpecError
 
 
 def _ball(**kw):

@@ -13,8 +13,8 @@ from typing import Any
 
 from hypothesis import strategies as st
 
-from proto import messages as m
-from proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap
+from qddhand.proto import messages as m
+from qddhand.proto.fields import Array, Bool, Float, Int, Nested, Str, StrMap
 
 Z2 = [0.0, 0.0]
 M22 = [[0.1, -0.2], [0.3, 0.4]]

@@ -10,8 +10,8 @@ import msgpack
 import pytest
 from proto_factories import example, wire, wire_rows
 
-from proto import messages as m
-from proto.errors import ProtoError
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
 
 
 def _refused(cls: type, payload: bytes | bytearray) -> str:
@@ -273,7 +273,7 @@ def test_error_value_is_truncated_in_message() -> None:
 
 
 def test_proto_error_is_the_package_root() -> None:
-    import proto
+    from qddhand import proto
 
     assert proto.ProtoError is ProtoError
     assert issubclass(ProtoError, Exception)

@@ -7,8 +7,8 @@ import math
 import pytest
 from proto_factories import EXAMPLES, example
 
-from proto import messages as m
-from proto.fields import Float
+from qddhand.proto import messages as m
+from qddhand.proto.fields import Float
 
 
 def test_every_message_has_an_example() -> None:

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from proto_factories import EXAMPLES, example, wire, wire_rows
 
-from proto import messages as m
-from proto.errors import ProtoError
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
 
 FUZZ = settings(
     max_examples=300,

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
 
 HAND = "h0"
 

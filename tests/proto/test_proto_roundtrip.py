@@ -14,8 +14,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from proto_factories import EXAMPLES, example, strategy_for, wire, wire_rows
 
-from proto import messages as m
-from proto.message import VERSION_KEY
+from qddhand.proto import messages as m
+from qddhand.proto.message import VERSION_KEY
 
 BY_NAME = pytest.mark.parametrize("cls", m.ALL_MESSAGES, ids=lambda c: c.__name__)
 HAS_JSONSCHEMA = importlib.util.find_spec("jsonschema") is not None
@@ -269,7 +269,7 @@ def test_boundaries_are_inclusive() -> None:
 
 def test_max_fingers_agrees_with_the_hand_model() -> None:
     """proto may not import hand_model: its own MAX_FINGERS must be the same number."""
-    from hand_model import params
+    from qddhand.hand_model import params
 
     assert m.MAX_FINGERS == params.MAX_FINGERS
 

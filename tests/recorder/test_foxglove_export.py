@@ -16,16 +16,16 @@ import pytest
 from helpers import processes_with_env, recorded_run
 from mcap.reader import make_reader
 
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import load_params
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import load_params
 from qddhand.launcher import free_port
-from recorder import synthetic
-from recorder.cli import main
-from recorder.foxglove_export import export_foxglove
-from recorder.reader import open_recording
-from recorder.selection import Selection
-from scenarios.loader import load_scenario
-from scenarios.world_spec import WorldSpec
+from qddhand.recorder import synthetic
+from qddhand.recorder.cli import main
+from qddhand.recorder.foxglove_export import export_foxglove
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.selection import Selection
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.world_spec import WorldSpec
 
 SCENE_TOPICS = ("/tf", "/scene", "/desired", "/estimate")
 MM = 1e-3

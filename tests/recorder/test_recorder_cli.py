@@ -8,11 +8,11 @@ import sys
 import pytest
 from mcap.writer import Writer
 
-from recorder import synthetic
-from recorder.cli import add_commands, main
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.tools import digest
+from qddhand.recorder import synthetic
+from qddhand.recorder.cli import add_commands, main
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import digest
 
 COMMANDS = ("info", "digest", "export", "recover", "replay", "resim", "plot")
 
@@ -217,7 +217,7 @@ def test_main_prints_one_error_line(tmp_path, capsys):
 
 def test_module_entry_point(session):
     r = subprocess.run(
-        [sys.executable, "-m", "recorder.cli", "digest", str(session)],
+        [sys.executable, "-m", "qddhand.recorder.cli", "digest", str(session)],
         check=False,
         capture_output=True,
         text=True,

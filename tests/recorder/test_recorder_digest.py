@@ -1,10 +1,10 @@
 import time
 
-from proto import keys
-from proto import messages as m
-from recorder import synthetic
-from recorder.tools import canonical_payload, digest
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.tools import canonical_payload, digest
+from qddhand.recorder.writer import SessionWriter
 
 
 def _write(path, msgs):

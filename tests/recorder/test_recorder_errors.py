@@ -2,12 +2,12 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from proto import keys
-from proto import messages as m
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.tools import digest, export_csv, info
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import digest, export_csv, info
 
 
 def _foreign(path, schema_encoding="protobuf", message_encoding="protobuf"):

@@ -1,8 +1,8 @@
 import csv
 
-from proto import keys
-from recorder import synthetic
-from recorder.tools import csv_name, export_csv, flatten, info
+from qddhand.proto import keys
+from qddhand.recorder import synthetic
+from qddhand.recorder.tools import csv_name, export_csv, flatten, info
 
 
 def test_flatten_names():

@@ -8,19 +8,19 @@ import time
 import pytest
 from helpers import board_reading, record_lockstep_tick, run_cli
 
-from hand_model.params import load_params
-from proto import keys
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.plot import PANELS, figure
-from recorder.reader import open_recording
-from recorder.resim import resim
-from recorder.service import watched
-from recorder.tools import export_csv, info
-from recorder.writer import SessionWriter
-from scenarios.loader import load_scenario, scenario_dir
-from services.coordinator.controller import Coordinator
-from services.shell.topology import service_graph
+from qddhand.hand_model.params import load_params
+from qddhand.proto import keys
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.plot import PANELS, figure
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.resim import resim
+from qddhand.recorder.service import watched
+from qddhand.recorder.tools import export_csv, info
+from qddhand.recorder.writer import SessionWriter
+from qddhand.scenarios.loader import load_scenario, scenario_dir
+from qddhand.services.coordinator.controller import Coordinator
+from qddhand.services.shell.topology import service_graph
 
 
 @pytest.fixture(scope="module")

@@ -6,13 +6,13 @@ import time
 
 import msgspec
 
-from proto import keys
-from proto import messages as m
 from qddhand.launcher import recording_gap
-from recorder import synthetic
-from recorder.reader import open_recording
-from recorder.tools import info, missing
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import info, missing
+from qddhand.recorder.writer import SessionWriter
 
 H = "h0"
 TICKS = 60

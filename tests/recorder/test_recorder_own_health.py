@@ -9,12 +9,12 @@ import threading
 import zenoh
 from helpers import standalone_router
 
-from proto import keys
-from proto import messages as m
-from services.shell.bus import Bus
-from services.shell.config import resolve
-from services.shell.health import HealthReporter, LoopStats
-from services.shell.log import service_log
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.health import HealthReporter, LoopStats
+from qddhand.services.shell.log import service_log
 
 
 def test_own_health_bypasses_a_full_own_queue(hand_id, tmp_path):

@@ -7,11 +7,11 @@ import pytest
 from helpers import run_cli
 from matplotlib.image import imread
 
-from proto import keys
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.plot import PANELS, plot
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.plot import PANELS, plot
+from qddhand.recorder.writer import SessionWriter
 
 ROOT = Path(__file__).resolve().parents[2]
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -3,12 +3,12 @@ import time
 import pytest
 from mcap.reader import make_reader
 
-from proto import keys
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.tools import recover
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import recover
+from qddhand.recorder.writer import SessionWriter
 
 META = {"session": {"scenario": "press"}, "hand_params": {"n1": 2.57}}
 

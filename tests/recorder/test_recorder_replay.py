@@ -12,13 +12,13 @@ import pytest
 import zenoh
 from helpers import standalone_router
 
-from proto import keys
 from qddhand.launcher import free_port
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.replay import replay
-from recorder.selection import Selection
+from qddhand.proto import keys
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.replay import replay
+from qddhand.recorder.selection import Selection
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -188,7 +188,7 @@ def test_ctrl_c_exits_130_and_closes(router, listener, small):
         [
             sys.executable,
             "-m",
-            "recorder.cli",
+            "qddhand.recorder.cli",
             "replay",
             str(small),
             "--loop",

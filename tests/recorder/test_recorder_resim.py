@@ -6,16 +6,16 @@ from pathlib import Path
 import pytest
 from helpers import record_lockstep_tick, run_cli
 
-from hand_model.params import load_params
-from proto import keys
-from proto import messages as m
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.resim import resim
-from recorder.writer import SessionWriter
-from scenarios.loader import load_scenario, scenario_dir
-from services.coordinator.controller import Coordinator
+from qddhand.hand_model.params import load_params
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.resim import resim
+from qddhand.recorder.writer import SessionWriter
+from qddhand.scenarios.loader import load_scenario, scenario_dir
+from qddhand.services.coordinator.controller import Coordinator
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -4,11 +4,11 @@ import time
 import msgpack
 from mcap.reader import make_reader
 
-from proto import keys
-from proto import messages as m
-from recorder import synthetic
-from recorder.reader import open_recording
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.writer import SessionWriter
 
 
 def test_round_trip_channels_counts_metadata(tmp_path):

@@ -11,16 +11,16 @@ import threading
 import zenoh
 from helpers import client, standalone_router, wait_for
 
-from proto import keys
-from proto import messages as m
-from recorder import service
-from recorder.reader import open_recording
-from recorder.service import QUEUE, _record, watched
-from recorder.writer import SessionWriter
-from services.shell.bus import Bus
-from services.shell.config import resolve
-from services.shell.log import service_log
-from services.shell.topology import service_graph
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import service
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.service import QUEUE, _record, watched
+from qddhand.recorder.writer import SessionWriter
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.topology import service_graph
 
 
 def _gone_run(hand_id: str, tmp_path, backlog: int = 0):

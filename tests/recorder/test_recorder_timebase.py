@@ -7,15 +7,15 @@ import time
 import pytest
 from helpers import health_msg
 
-from proto import keys
-from proto import messages as m
-from recorder import synthetic
-from recorder.errors import RecordingError
-from recorder.reader import open_recording
-from recorder.selection import Selection, split_globs
-from recorder.timebase import TimeBase
-from recorder.tools import export_csv, info
-from recorder.writer import SessionWriter
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder import synthetic
+from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.selection import Selection, split_globs
+from qddhand.recorder.timebase import TimeBase
+from qddhand.recorder.tools import export_csv, info
+from qddhand.recorder.writer import SessionWriter
 
 S = 10**9
 

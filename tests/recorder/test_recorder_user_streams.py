@@ -18,19 +18,19 @@ import zenoh
 from helpers import client, qddhand, qddhand_done, standalone_router, wait_for
 from mcap.reader import make_reader
 
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
-from proto.fields import Array, Bool, Float, Int, Str, StrMap, vec
-from proto.message import T_NS, TICK, field, message
-from recorder import format as fmt
-from recorder.foxglove_export import export_foxglove
-from recorder.reader import open_recording
-from recorder.replay import replay
-from recorder.tools import digest, export_csv, info
-from recorder.user_streams import UserStreams
-from recorder.writer import SessionWriter
-from services.shell.schemas import (
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.proto.fields import Array, Bool, Float, Int, Str, StrMap, vec
+from qddhand.proto.message import T_NS, TICK, field, message
+from qddhand.recorder import format as fmt
+from qddhand.recorder.foxglove_export import export_foxglove
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.replay import replay
+from qddhand.recorder.tools import digest, export_csv, info
+from qddhand.recorder.user_streams import UserStreams
+from qddhand.recorder.writer import SessionWriter
+from qddhand.services.shell.schemas import (
     SchemaAnswer,
     SchemaClient,
     parse_reply,
@@ -360,7 +360,7 @@ def test_a_foreign_channel_still_makes_the_file_no_recording(tmp_path):
 
 
 def test_register_refuses_a_built_in_key(tmp_path, user_cls):
-    from recorder.errors import RecordingError
+    from qddhand.recorder.errors import RecordingError
 
     with _session(tmp_path / "x.mcap") as w, pytest.raises(RecordingError):
         w.register(keys.rotor("h0"), user_cls)

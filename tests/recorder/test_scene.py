@@ -9,12 +9,12 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from hand_model.kinematics import FingerKinematics
-from hand_model.params import load_params
-from recorder import scene
-from scenarios.loader import load_scenario
-from scenarios.world_spec import WorldSpec
-from services.physics.world import HandWorld
+from qddhand.hand_model.kinematics import FingerKinematics
+from qddhand.hand_model.params import load_params
+from qddhand.recorder import scene
+from qddhand.scenarios.loader import load_scenario
+from qddhand.scenarios.world_spec import WorldSpec
+from qddhand.services.physics.world import HandWorld
 
 
 def matrix(q):

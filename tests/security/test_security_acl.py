@@ -9,15 +9,15 @@ import pytest
 from cryptography import x509
 from helpers import REPO
 
-from hand_model.params import MAX_FINGERS
-from proto import keys
 from qddhand.certs import init_certs
-from services.errors import ConfigError
-from services.shell.config import resolve
-from services.shell.security import acl
-from services.shell.security.credentials import loose_files
-from services.shell.security.profile import every_identity, settings, tls_endpoints
-from services.shell.topology import load_topology, service_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.proto import keys
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.security.credentials import loose_files
+from qddhand.services.shell.security.profile import every_identity, settings, tls_endpoints
+from qddhand.services.shell.topology import load_topology, service_graph
 
 
 def rights(ac: dict, ident: str) -> set[tuple[str, str, str]]:

@@ -10,14 +10,14 @@ import uuid
 import pytest
 from helpers import acl_decisions, left_behind, qddhand, secure_client, wait_for
 
-from proto import keys
-from proto import messages as m
 from qddhand import cli
 from qddhand.certs import init_certs
-from recorder.reader import open_recording
-from recorder.tools import canonical_payload
-from services.shell.security import acl
-from services.shell.topology import service_graph
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import canonical_payload
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.topology import service_graph
 
 pytestmark = pytest.mark.stack
 

@@ -7,9 +7,9 @@ import shutil
 import pytest
 from helpers import qddhand, standalone_router
 
-from services.errors import ConfigError
-from services.shell.bus import open_session
-from services.shell.config import resolve
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.bus import open_session
+from qddhand.services.shell.config import resolve
 
 
 def _cfg(port: int, certs, auth: str, **env):

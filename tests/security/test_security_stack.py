@@ -9,9 +9,9 @@ import uuid
 import pytest
 from helpers import qddhand, run_scenario, secure_client, start_run
 
-from proto import keys
-from proto import messages as m
-from recorder.reader import open_recording
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
 
 # every stream but health (wall-clock by nature); key suffixes under hand/{id}/
 STREAMS = (

@@ -3,8 +3,8 @@ modules: the tick period, a coordinator on a hold task, the boards' encoder read
 
 from __future__ import annotations
 
-from hand_model.params import DEFAULT_PARAMS as P
-from services.coordinator.controller import Coordinator
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.services.coordinator.controller import Coordinator
 
 DT = 1e-3
 

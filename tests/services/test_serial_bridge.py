@@ -12,19 +12,19 @@ import msgspec
 import pytest
 from helpers import RecordingBus, node_context, node_tick, qddhand
 
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import keys
-from proto import messages as m
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
 from qddhand.launcher import free_port
-from scenarios.loader import load_scenario
-from services.coordinator.controller import Coordinator
-from services.coordinator.service import CoordinatorNode
-from services.foc import commander, frames
-from services.foc.board_link import RUNNING, BoardLink
-from services.foc.bridge import BridgeNode
-from services.foc.emulator import Pty
-from services.foc.firmware import Firmware
-from services.foc.serial_port import SerialPort
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.coordinator.controller import Coordinator
+from qddhand.services.coordinator.service import CoordinatorNode
+from qddhand.services.foc import commander, frames
+from qddhand.services.foc.board_link import RUNNING, BoardLink
+from qddhand.services.foc.bridge import BridgeNode
+from qddhand.services.foc.emulator import Pty
+from qddhand.services.foc.firmware import Firmware
+from qddhand.services.foc.serial_port import SerialPort
 
 SCENARIO = load_scenario("press")
 LIMIT_A = P.motor.current_limit_a

@@ -10,11 +10,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from services.foc import commander as c
-from services.foc import frames
-from services.foc.board_link import CONFIGURING, RUNNING, BoardLink
-from services.foc.firmware import BANNER, BOOT_S, Firmware
-from services.foc.link_budget import BAUDS, budget
+from qddhand.services.foc import commander as c
+from qddhand.services.foc import frames
+from qddhand.services.foc.board_link import CONFIGURING, RUNNING, BoardLink
+from qddhand.services.foc.firmware import BANNER, BOOT_S, Firmware
+from qddhand.services.foc.link_budget import BAUDS, budget
 
 FUZZ = settings(
     max_examples=300,

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from hand_model.params import MAX_FINGERS
-from services.errors import ConfigError, ServiceError
-from services.shell import config as c
-from services.shell.topology import service_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.services.errors import ConfigError, ServiceError
+from qddhand.services.shell import config as c
+from qddhand.services.shell.topology import service_graph
 
 
 def _args(**kw: object) -> argparse.Namespace:

@@ -10,12 +10,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from service_cores import DT, encoder_readings, hold_coordinator
 
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import messages as m
-from services.coordinator.impedance import MAX_HORIZON_S, loop_delay_s
-from services.foc.board import FocBoard
-from services.foc.service import RotorSide
-from services.shell.lockstep import TickCollector
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.proto import messages as m
+from qddhand.services.coordinator.impedance import MAX_HORIZON_S, loop_delay_s
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.foc.service import RotorSide
+from qddhand.services.shell.lockstep import TickCollector
 
 LIMIT = P.motor.torque_limit_nm
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from helpers import health_msg
 
-from services.shell import deadlines as d
+from qddhand.services.shell import deadlines as d
 
 
 def test_each_loop_takes_its_most_steps_misses_and_worst_period_in_any_order():

@@ -17,25 +17,25 @@ from helpers import (
     wait_for,
 )
 
-from hand_model.errors import TableError
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import keys
-from proto import messages as m
-from proto.errors import ProtoError
 from qddhand import cli
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.errors import ProtoError
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.coordinator.controller import Coordinator
+from qddhand.services.coordinator.service import CoordinatorNode
+from qddhand.services.coordinator.tasks import make_task
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.foc.service import BoardNode, prepare, rotor_input
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.context import NodeContext
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.topology import service_graph
 from qddhand.status import StackView, hand_services
-from scenarios.loader import load_scenario
-from services.coordinator.controller import Coordinator
-from services.coordinator.service import CoordinatorNode
-from services.coordinator.tasks import make_task
-from services.foc.board import FocBoard
-from services.foc.service import BoardNode, prepare, rotor_input
-from services.shell.bus import Bus
-from services.shell.config import resolve
-from services.shell.context import NodeContext
-from services.shell.drivers import Driver
-from services.shell.log import service_log
-from services.shell.topology import service_graph
 
 SCENARIO = load_scenario("press")
 #: Three fingers: the paper's two and a copy of finger 0 turned 120 degrees about the palm.

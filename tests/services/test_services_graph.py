@@ -9,9 +9,9 @@ from pathlib import Path
 import pytest
 from helpers import REPO
 
-from services.errors import ConfigError
-from services.shell.graph import Graph, parse_node
-from services.shell.topology import (
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.graph import Graph, parse_node
+from qddhand.services.shell.topology import (
     finger_families,
     load_graph,
     load_topology,

@@ -10,11 +10,11 @@ import pytest
 from helpers import health_msg
 from service_cores import DT, encoder_readings, hold_coordinator
 
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import messages as m
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.proto import messages as m
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.shell.health import InputStats, admit_input, percentiles_us
 from qddhand.status import StackView
-from services.foc.board import FocBoard
-from services.shell.health import InputStats, admit_input, percentiles_us
 
 MS = 1_000_000
 

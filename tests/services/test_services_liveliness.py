@@ -10,12 +10,12 @@ import time
 import pytest
 from helpers import client, standalone_router, wait_for
 
-from proto import keys
-from proto import messages as m
-from services.errors import ParticipantLost
-from services.shell.bus import LOSS_GRACE_S, Bus
-from services.shell.config import resolve
-from services.shell.log import service_log
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.errors import ParticipantLost
+from qddhand.services.shell.bus import LOSS_GRACE_S, Bus
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.log import service_log
 
 
 def test_a_message_sent_after_its_senders_loss_is_taken_then_the_wait_fails(hand_id, tmp_path):

@@ -6,16 +6,16 @@ from __future__ import annotations
 import pytest
 from helpers import RecordingBus, board_reading, node_context, node_tick
 
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import keys
-from proto import messages as m
-from scenarios.loader import load_scenario
-from services.coordinator.controller import Coordinator
-from services.coordinator.service import CoordinatorNode
-from services.foc.board import FocBoard
-from services.foc.service import BoardNode
-from services.shell.node import Input
-from services.shell.pacer import ScheduledClock, spin_s
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.coordinator.controller import Coordinator
+from qddhand.services.coordinator.service import CoordinatorNode
+from qddhand.services.foc.board import FocBoard
+from qddhand.services.foc.service import BoardNode
+from qddhand.services.shell.node import Input
+from qddhand.services.shell.pacer import ScheduledClock, spin_s
 
 MS = 1_000_000
 SCENARIO = load_scenario("press")

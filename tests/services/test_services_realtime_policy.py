@@ -19,8 +19,8 @@ REPO = Path(__file__).resolve().parents[2]
 CHILD = textwrap.dedent(
     """
     import json, os, threading
-    from services.shell.log import service_log
-    from services.shell.pacer import apply_realtime_policy, process_threads
+    from qddhand.services.shell.log import service_log
+    from qddhand.services.shell.pacer import apply_realtime_policy, process_threads
 
     release = threading.Event()
     helpers = [threading.Thread(target=release.wait, daemon=True) for _ in range(3)]

@@ -10,12 +10,12 @@ import threading
 
 from helpers import client, standalone_router
 
-from proto import keys
-from services.shell.bus import Bus
-from services.shell.config import resolve
-from services.shell.drivers import Driver
-from services.shell.log import service_log
-from services.shell.node import Node
+from qddhand.proto import keys
+from qddhand.services.shell.bus import Bus
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.drivers import Driver
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.node import Node
 
 
 class _Silent(Node):

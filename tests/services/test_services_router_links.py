@@ -27,15 +27,15 @@ from helpers import (
     wait_for,
 )
 
-from proto import keys
-from proto import messages as m
 from qddhand.certs import init_certs
-from services.errors import ConfigError
-from services.router.delay_proxy import ReleaseSchedule
-from services.shell.bus import zenoh_config
-from services.shell.config import resolve
-from services.shell.security import acl
-from services.shell.topology import service_graph
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.services.errors import ConfigError
+from qddhand.services.router.delay_proxy import ReleaseSchedule
+from qddhand.services.shell.bus import zenoh_config
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.topology import service_graph
 
 DEPLOY = sorted((REPO / "docs" / "deploy").glob("*.json5"))
 
@@ -324,7 +324,7 @@ def test_release_schedule_is_fifo_bounded_and_seeded():
 )
 def test_delay_proxy_bad_arguments_are_one_error_line(args):
     r = subprocess.run(
-        [sys.executable, "-m", "services.router.delay_proxy", *args],
+        [sys.executable, "-m", "qddhand.services.router.delay_proxy", *args],
         check=False,
         capture_output=True,
         text=True,

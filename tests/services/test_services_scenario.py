@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from scenarios import loader as sc
-from scenarios.errors import ScenarioError
+from qddhand.scenarios import loader as sc
+from qddhand.scenarios.errors import ScenarioError
 
 NAMES = [n for n, _ in sc.list_scenarios()]
 
@@ -230,10 +230,10 @@ def test_the_scenarios_hand() -> None:
 
 
 def test_hand_params_come_from_params_else_the_scenario_else_the_paper(tmp_path: Path) -> None:
-    from hand_model.params import DEFAULT_PARAMS
-    from services.errors import ConfigError
-    from services.shell.config import resolve
-    from services.shell.params import hand_params
+    from qddhand.hand_model.params import DEFAULT_PARAMS
+    from qddhand.services.errors import ConfigError
+    from qddhand.services.shell.config import resolve
+    from qddhand.services.shell.params import hand_params
 
     def params(**env: str):
         return hand_params(resolve("physics", env={f"QDD_{k.upper()}": v for k, v in env.items()}))

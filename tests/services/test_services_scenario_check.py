@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 from helpers import qddhand_done
 
-from hand_model.params import DEFAULT_PARAMS, load_params
+from qddhand.hand_model.params import DEFAULT_PARAMS, load_params
 from qddhand.scenario_check import check_scenario
-from scenarios.errors import ScenarioError
-from scenarios.loader import list_scenarios, load_scenario
+from qddhand.scenarios.errors import ScenarioError
+from qddhand.scenarios.loader import list_scenarios, load_scenario
 
 
 @pytest.mark.parametrize("name", [n for n, _ in list_scenarios()])

@@ -9,13 +9,13 @@ import time
 
 import pytest
 
-from recorder.timebase import TimeBase
-from services.errors import ConfigError
-from services.shell import bus as busmod
-from services.shell.config import resolve
-from services.shell.health import InputStats
-from services.shell.log import service_log
-from services.shell.stamps import StampClock, is_off_clock, off_clock
+from qddhand.recorder.timebase import TimeBase
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell import bus as busmod
+from qddhand.services.shell.config import resolve
+from qddhand.services.shell.health import InputStats
+from qddhand.services.shell.log import service_log
+from qddhand.services.shell.stamps import StampClock, is_off_clock, off_clock
 
 S = 10**9
 

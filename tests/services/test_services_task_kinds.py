@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 from pytest import approx
 
-from hand_model.errors import TableError
-from scenarios.loader import list_scenarios, load_scenario
-from scenarios.schedules import palm_regrasp_schedule, press_sweep_schedule
-from services.coordinator.impedance import FingerEstimate
-from services.coordinator.tasks import TASKS, make_task
+from qddhand.hand_model.errors import TableError
+from qddhand.scenarios.loader import list_scenarios, load_scenario
+from qddhand.scenarios.schedules import palm_regrasp_schedule, press_sweep_schedule
+from qddhand.services.coordinator.impedance import FingerEstimate
+from qddhand.services.coordinator.tasks import TASKS, make_task
 
 START = ((-0.03, -0.1), (0.03, -0.1))  # fingertips (hand frame, m) when a task begins
 THETA = ((0.2, 0.6), (0.2, 0.6))  # joint angles (rad) when a task begins

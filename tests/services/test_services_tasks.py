@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 from pytest import approx, raises
 
-from services.coordinator.impedance import FingerEstimate
-from services.coordinator.tasks import make_task
+from qddhand.services.coordinator.impedance import FingerEstimate
+from qddhand.services.coordinator.tasks import make_task
 
 SPEC = {
     "kind": "hold",

@@ -6,9 +6,9 @@ from pathlib import Path
 
 import pytest
 
-from proto import keys
-from services.errors import ConfigError
-from services.shell import topology as t
+from qddhand.proto import keys
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell import topology as t
 
 EXPECTED = {"router", "recorder", "physics", "foc0", "foc1", "coordinator"}
 

@@ -18,8 +18,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from helpers import client, holds_ball
 
-from proto import keys
-from proto import messages as m
+from qddhand.proto import keys
+from qddhand.proto import messages as m
 
 EVERY_NS = 50_000_000
 

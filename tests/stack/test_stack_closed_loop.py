@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 from helpers import fifo_permitted, run_scenario
 
-from proto import keys
-from recorder.reader import open_recording
-from recorder.tools import digest
-from scenarios.loader import load_scenario
+from qddhand.proto import keys
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import digest
+from qddhand.scenarios.loader import load_scenario
 
 pytestmark = pytest.mark.stack
 

@@ -19,10 +19,10 @@ from helpers import (
     wait_for,
 )
 
-from proto import keys
-from proto import messages as m
-from proto.malformed import MALFORMED
-from recorder.reader import is_complete, open_recording
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.malformed import MALFORMED
+from qddhand.recorder.reader import is_complete, open_recording
 
 pytestmark = pytest.mark.stack
 

@@ -33,11 +33,11 @@ from helpers import (
 from live import Live, first_event, hold_the_ball, stop_run
 from mcap.reader import make_reader
 
-from proto import keys
-from proto import messages as m
 from qddhand.launcher import free_port
-from recorder.reader import open_recording
-from recorder.tools import canonical_payload, digest
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import canonical_payload, digest
 
 COMPOSE = REPO / "compose.yaml"
 SLIP = "examples/slip_detector"

@@ -14,13 +14,13 @@ import uuid
 import pytest
 from helpers import left_behind, qddhand, run_scenario, service_pid, wait_for
 
-from proto import keys
-from proto import messages as m
 from qddhand import cli
 from qddhand.launcher import RunOptions, record_paths, run
-from recorder.format import RECEIVE_STATS
-from recorder.reader import open_recording
-from recorder.tools import canonical_payload
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.format import RECEIVE_STATS
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import canonical_payload
 
 pytestmark = pytest.mark.stack
 SETS = ("duration_s=4",)  # long enough to kill a service mid-run

@@ -18,10 +18,10 @@ from pathlib import Path
 import pytest
 from helpers import REPO, acl_decisions, acl_denied, holds_ball, run_scenario, wait_for
 
-from proto import keys
-from proto import messages as m
-from recorder.reader import open_recording
-from recorder.tools import digest, info
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.tools import digest, info
 
 pytestmark = [
     pytest.mark.stack,
@@ -254,11 +254,23 @@ def test_cutting_b_a_trips_the_boards_within_100ms_and_set_task_resumes(hand_id,
     try:
         assert "hosts up" in p.stdout.readline()
         probe = Probe(b, hand_id)
-        hold(probe, b, hand_id, since_ns=0)
-        cut_ns = time.monotonic_ns()
-        subprocess.run(["ip", "netns", "exec", b, "ip", "link", "set", "to-a", "down"], check=True)
-        time.sleep(1.0)
-        subprocess.run(["ip", "netns", "exec", b, "ip", "link", "set", "to-a", "up"], check=True)
+        # `ip` started beforehand in host b, reading commands: the cut is the moment its
+        # line is written, not after the tens of ms `ip netns exec` takes to start
+        ip = subprocess.Popen(
+            ["ip", "netns", "exec", b, "ip", "-batch", "-"], stdin=subprocess.PIPE, text=True
+        )
+        try:
+            hold(probe, b, hand_id, since_ns=0)
+            cut_ns = time.monotonic_ns()
+            ip.stdin.write("link set to-a down\n")
+            ip.stdin.flush()
+            time.sleep(1.0)
+            ip.stdin.write("link set to-a up\n")
+            ip.stdin.close()
+            assert ip.wait(timeout=10) == 0
+        finally:
+            ip.kill()
+            ip.wait()
         up_ns = time.monotonic_ns()
         wait_for(lambda: probe.truth[0] > up_ns, 20, "host b to hear host a again")
         set_task(b, hand_id)

@@ -24,13 +24,13 @@ from helpers import (
 )
 from live import Live, first_event, hold_the_ball, set_task, stop_run
 
-from proto import keys
-from proto import messages as m
-from proto.malformed import MALFORMED
-from recorder.plot import figure
-from recorder.reader import open_recording
-from recorder.timebase import PAST_S
-from recorder.tools import info
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.proto.malformed import MALFORMED
+from qddhand.recorder.plot import figure
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.timebase import PAST_S
+from qddhand.recorder.tools import info
 
 pytestmark = [pytest.mark.stack, pytest.mark.serial]
 

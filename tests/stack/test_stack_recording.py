@@ -14,12 +14,12 @@ import zenoh
 from helpers import client_when_up, qddhand, run_scenario, service_pid, start_run, wait_for
 from mcap.reader import make_reader
 
-from proto import keys
-from proto import messages as m
 from qddhand.launcher import RECORDER_NOTICE_S, RecorderWait
-from recorder.reader import open_recording
-from recorder.replay import replay
-from recorder.tools import recover, sent_per_channel
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
+from qddhand.recorder.replay import replay
+from qddhand.recorder.tools import recover, sent_per_channel
 
 pytestmark = pytest.mark.stack
 SERVICES = ("physics", "foc0", "foc1", "coordinator", "router")

@@ -21,13 +21,13 @@ from helpers import (
     wait_for,
 )
 
-from hand_model.params import DEFAULT_PARAMS as P
-from proto import keys
-from proto import messages as m
-from recorder.reader import open_recording
-from services.foc import commander, frames
-from services.foc.emulator import Pty
-from services.foc.firmware import Firmware
+from qddhand.hand_model.params import DEFAULT_PARAMS as P
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.reader import open_recording
+from qddhand.services.foc import commander, frames
+from qddhand.services.foc.emulator import Pty
+from qddhand.services.foc.firmware import Firmware
 
 pytestmark = [pytest.mark.stack, pytest.mark.serial]
 

@@ -24,10 +24,10 @@ from helpers import (
 )
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidStatus
 
-from proto import keys
-from proto import messages as m
 from qddhand.launcher import free_port
-from recorder.viewer import Throttle
+from qddhand.proto import keys
+from qddhand.proto import messages as m
+from qddhand.recorder.viewer import Throttle
 
 pytestmark = pytest.mark.stack
 
@@ -160,7 +160,7 @@ def test_a_foxglove_client_sees_the_run_as_published_on_zenoh(hand_id, port, tmp
 
 def test_a_client_offering_only_the_old_subprotocol_is_refused(tmp_path, hand_id) -> None:
     """foxglove-sdk serves the protocol as foxglove.sdk.v1 only: an older client that offers
-    foxglove.websocket.v1 alone gets HTTP 400 (what the README tells Lichtblick users)."""
+    foxglove.websocket.v1 alone gets HTTP 400 (what docs/how-to tells Lichtblick users)."""
     view_port = free_port()
     with standalone_router(tmp_path / "router.log") as port:
         connect = ("--connect", f"tcp/127.0.0.1:{port}")

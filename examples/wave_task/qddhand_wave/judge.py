@@ -8,11 +8,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.tables import entry
-from proto import messages as m
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import entry
+from qddhand.proto import messages as m
+from qddhand.services.physics.judges.base import Judge
 from qddhand_wave.schedule import Wave
-from services.physics.judges.base import Judge
 
 
 class WaveTrackedJudge(Judge):

@@ -12,9 +12,9 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import entry, require
-from scenarios.schedules import ramp_s
-from services.coordinator.tasks.base import per_finger
+from qddhand.hand_model.tables import entry, require
+from qddhand.scenarios.schedules import ramp_s
+from qddhand.services.coordinator.tasks.base import per_finger
 
 
 @dataclasses.dataclass(frozen=True)

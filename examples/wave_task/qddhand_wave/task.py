@@ -5,9 +5,9 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import Task
 from qddhand_wave.schedule import Wave
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task
 
 
 class WaveTask(Task):

@@ -1,9 +1,9 @@
 """Task state machines: each turns time and encoder estimates into one goal per finger.
 
-Tasks share the one impedance core (:mod:`services.coordinator.impedance`); they only decide
+Tasks share the one impedance core (:mod:`qddhand.services.coordinator.impedance`); they only decide
 targets, gains and phases (:mod:`.base`). A scenario's ``[task]`` table names its ``kind``,
 one of :data:`TASKS` or a kind an installed plug-in adds (entry point group
-``qddhand.tasks``, :mod:`scenarios.plugins`); every other key is a parameter of that kind
+``qddhand.tasks``, :mod:`qddhand.scenarios.plugins`); every other key is a parameter of that kind
 (see its module).
 """
 
@@ -12,15 +12,15 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from scenarios import plugins
-from services.coordinator.tasks.base import Task
-from services.coordinator.tasks.coin_pick import CoinPickTask
-from services.coordinator.tasks.hold import HoldTask
-from services.coordinator.tasks.palm_regrasp import PalmRegraspTask
-from services.coordinator.tasks.press import PressTask
-from services.coordinator.tasks.press_sweep import PressSweepTask
-from services.coordinator.tasks.smack_snatch import SmackSnatchTask
-from services.coordinator.tasks.trajectory import TrajectoryTask
+from qddhand.scenarios import plugins
+from qddhand.services.coordinator.tasks.base import Task
+from qddhand.services.coordinator.tasks.coin_pick import CoinPickTask
+from qddhand.services.coordinator.tasks.hold import HoldTask
+from qddhand.services.coordinator.tasks.palm_regrasp import PalmRegraspTask
+from qddhand.services.coordinator.tasks.press import PressTask
+from qddhand.services.coordinator.tasks.press_sweep import PressSweepTask
+from qddhand.services.coordinator.tasks.smack_snatch import SmackSnatchTask
+from qddhand.services.coordinator.tasks.trajectory import TrajectoryTask
 
 __all__ = ["TASKS", "Task", "make_task"]
 

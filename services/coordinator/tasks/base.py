@@ -1,7 +1,7 @@
 """The base of every task: gains per finger, the approach ramp, live gain changes.
 
 Parameters come from a scenario's ``[task]`` table (or a control request's parameters), all
-checked by :mod:`hand_model.tables` with paths ``task.<key>``; gains are either one pair for
+checked by :mod:`qddhand.hand_model.tables` with paths ``task.<key>``; gains are either one pair for
 every finger or one pair per finger of the hand (its ``n_fingers``). Units are in the
 names: ``k_n_m``/``b_ns_m`` (Cartesian), ``k_nm_rad``/``b_nms_rad`` (joint space).
 ``gravity_comp`` (default true) adds the finger model's gravity torque to every command;
@@ -18,12 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.errors import TableError
-from hand_model.gravity import DOWN_HAND
-from hand_model.maths import smoothstep
-from hand_model.tables import boolean, choice, entry, is_array, reject_unknown, vector
-from scenarios.schedules import ramp_s
-from services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.gravity import DOWN_HAND
+from qddhand.hand_model.maths import smoothstep
+from qddhand.hand_model.tables import boolean, choice, entry, is_array, reject_unknown, vector
+from qddhand.scenarios.schedules import ramp_s
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
 
 GAIN_KEYS = {  # stiffness, damping and target keys of each impedance space
     "cartesian": ("k_n_m", "b_ns_m", "x_d_m"),
@@ -34,7 +34,7 @@ DEFAULT_GAINS = {"cartesian": ((100.0, 100.0), (3.0, 3.0)), "joint": ((1.0, 1.0)
 
 def per_finger(value: Any, path: str, n_fingers: int, **bounds: float) -> list[tuple[float, ...]]:
     """One pair for every finger, or an array of one pair per finger of an ``n_fingers``
-    hand (numbers within ``bounds``, see :func:`hand_model.tables.number`)."""
+    hand (numbers within ``bounds``, see :func:`qddhand.hand_model.tables.number`)."""
     if is_array(value) and value and all(is_array(v) for v in value):
         if len(value) != n_fingers:
             raise TableError(

@@ -27,11 +27,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.maths import smoothstep
-from hand_model.tables import entry, vector
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.maths import smoothstep
+from qddhand.hand_model.tables import entry, vector
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import Task
 
 CLOSING = (1.0, -1.0)  # finger 0 (at -X) closes toward +X, finger 1 toward -X
 TABLE, COIN = 0, 1  # finger 0 stays on the table, finger 1 moves the coin

@@ -5,11 +5,11 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.maths import smoothstep
-from hand_model.params import finger_index
-from hand_model.tables import array, entry, reject_unknown, require, table, vector
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import DEFAULT_GAINS, Task, lerp
+from qddhand.hand_model.maths import smoothstep
+from qddhand.hand_model.params import finger_index
+from qddhand.hand_model.tables import array, entry, reject_unknown, require, table, vector
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import DEFAULT_GAINS, Task, lerp
 
 
 class HoldTask(Task):

@@ -12,7 +12,7 @@ from ``first_push_s`` (task time) on, ``repeats`` times:
 - ``rest<i>`` (``rest_s``): the targets stay; gravity settles the object back.
 
 A :class:`TrajectoryTask` whose waypoints are generated from these parameters; the judge
-reads the same timing from :func:`scenarios.schedules.palm_regrasp_schedule`.
+reads the same timing from :func:`qddhand.scenarios.schedules.palm_regrasp_schedule`.
 """
 
 from __future__ import annotations
@@ -20,11 +20,11 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.tables import entry, require
-from scenarios.schedules import palm_regrasp_schedule, ramp_s
-from services.coordinator.tasks.base import DEFAULT_GAINS, per_finger
-from services.coordinator.tasks.trajectory import TrajectoryTask
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import entry, require
+from qddhand.scenarios.schedules import palm_regrasp_schedule, ramp_s
+from qddhand.services.coordinator.tasks.base import DEFAULT_GAINS, per_finger
+from qddhand.services.coordinator.tasks.trajectory import TrajectoryTask
 
 PARAMS = frozenset(
     {"rest_x_d_m", "first_push_s", "repeats", "push_dy_m", "push_s", "return_s", "rest_s"}

@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.params import finger_index
-from hand_model.tables import entry, require, vector
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import DEFAULT_GAINS, Task
+from qddhand.hand_model.params import finger_index
+from qddhand.hand_model.tables import entry, require, vector
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import DEFAULT_GAINS, Task
 
 
 class OneFingerTask(Task):

@@ -6,16 +6,16 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hand_model.maths import smoothstep
-from hand_model.tables import entry
-from scenarios.schedules import press_sweep_schedule
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.press import OneFingerTask
+from qddhand.hand_model.maths import smoothstep
+from qddhand.hand_model.tables import entry
+from qddhand.scenarios.schedules import press_sweep_schedule
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.press import OneFingerTask
 
 
 class PressSweepTask(OneFingerTask):
     """``finger`` presses at x = ``x_d_m``'s x; y_d = ``y_d_m[i]`` during stage i (held
-    ``stage_s``, :func:`scenarios.schedules.press_sweep_schedule`).
+    ``stage_s``, :func:`qddhand.scenarios.schedules.press_sweep_schedule`).
 
     The approach ramp goes from the start pose to (x_d, y_d[0]) over ``ramp_s``; stage
     changes are smooth steps of ``step_s``. The other fingers hold their start poses.

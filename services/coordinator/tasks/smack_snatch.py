@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.maths import smoothstep
-from hand_model.tables import entry, vector
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task
+from qddhand.hand_model.maths import smoothstep
+from qddhand.hand_model.tables import entry, vector
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import Task
 
 
 class SmackSnatchTask(Task):

@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.errors import TableError
-from hand_model.tables import array, entry, reject_unknown, require, string, table
-from services.coordinator.impedance import FingerEstimate, FingerGoal
-from services.coordinator.tasks.base import Task
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import array, entry, reject_unknown, require, string, table
+from qddhand.services.coordinator.impedance import FingerEstimate, FingerGoal
+from qddhand.services.coordinator.tasks.base import Task
 
 
 class TrajectoryTask(Task):

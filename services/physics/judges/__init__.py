@@ -3,7 +3,7 @@
 A judge observes every GroundTruth of the run and returns a Verdict at the end
 (:mod:`.base`). The scenario's ``[success]`` table names its ``kind``, one of
 :data:`JUDGES` or a kind an installed plug-in adds (entry point group ``qddhand.judges``,
-:mod:`scenarios.plugins`); every other key is a parameter of that kind (see its module).
+:mod:`qddhand.scenarios.plugins`); every other key is a parameter of that kind (see its module).
 """
 
 from __future__ import annotations
@@ -11,17 +11,17 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.params import DEFAULT_PARAMS, HandParams
-from scenarios import plugins
-from services.errors import ConfigError
-from services.physics.judges.base import Judge
-from services.physics.judges.coin_pick import CoinPickJudge
-from services.physics.judges.contact_force import ContactForceJudge
-from services.physics.judges.force_displacement import ForceDisplacementJudge
-from services.physics.judges.grasp import GraspJudge
-from services.physics.judges.palm_regrasp import PalmRegraspJudge
-from services.physics.judges.track import TrackJudge
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.params import DEFAULT_PARAMS, HandParams
+from qddhand.scenarios import plugins
+from qddhand.services.errors import ConfigError
+from qddhand.services.physics.judges.base import Judge
+from qddhand.services.physics.judges.coin_pick import CoinPickJudge
+from qddhand.services.physics.judges.contact_force import ContactForceJudge
+from qddhand.services.physics.judges.force_displacement import ForceDisplacementJudge
+from qddhand.services.physics.judges.grasp import GraspJudge
+from qddhand.services.physics.judges.palm_regrasp import PalmRegraspJudge
+from qddhand.services.physics.judges.track import TrackJudge
 
 __all__ = ["JUDGES", "Judge", "make_judge"]
 

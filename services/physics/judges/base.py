@@ -2,7 +2,7 @@
 truth; pure code) and returns a Verdict at the end.
 
 Parameters come from the scenario's ``[success]`` table, checked by
-:mod:`hand_model.tables` with paths ``success.<key>``; ``window_s`` (default 0.5 s) is how
+:mod:`qddhand.hand_model.tables` with paths ``success.<key>``; ``window_s`` (default 0.5 s) is how
 much of the end of the run the base keeps in ``samples``.
 """
 
@@ -12,8 +12,8 @@ from collections import deque
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import entry
-from proto import messages as m
+from qddhand.hand_model.tables import entry
+from qddhand.proto import messages as m
 
 
 class Judge:

@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.errors import TableError
-from hand_model.tables import entry, require, string, vector
-from proto import messages as m
-from services.physics.judges.base import Judge, outcome
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import entry, require, string, vector
+from qddhand.proto import messages as m
+from qddhand.services.physics.judges.base import Judge, outcome
 
 ON_TABLE_M = 0.0005  # the coin still rests on the table: height within 0.5 mm
 SLIDING_M_S = 0.01  # the coin slides: in-plane speed above 10 mm/s

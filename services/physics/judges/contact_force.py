@@ -9,8 +9,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import array, entry, require, string
-from services.physics.judges.base import Judge, outcome
+from qddhand.hand_model.tables import array, entry, require, string
+from qddhand.services.physics.judges.base import Judge, outcome
 
 
 class ContactForceJudge(Judge):

@@ -1,10 +1,10 @@
 """Judge kind ``force_displacement`` (docs/design.md §5), with a ``press_sweep`` task.
 
-Per stage (:func:`scenarios.schedules.press_sweep_schedule`), mean scale force vs
+Per stage (:func:`qddhand.scenarios.schedules.press_sweep_schedule`), mean scale force vs
 displacement (actual ground-truth fingertip y minus the commanded y_d, orthogonal to the
 scale); the fitted slope must be within ``slope_tol_frac`` of ``slope_n_cm``. With the
 encoder readings (``needs_encoders``) it also computes the supply current (quiescent + bus
-currents, :func:`hand_model.foc.supply_current_a`) and efficiency = force / supply current
+currents, :func:`qddhand.hand_model.foc.supply_current_a`) and efficiency = force / supply current
 per stage; optional ``efficiency_peak_n = [lo, hi]`` and ``max_force_n`` checks.
 """
 
@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.errors import TableError
-from hand_model.foc import supply_current_a
-from hand_model.params import finger_index
-from hand_model.tables import entry, vector
-from proto import messages as m
-from scenarios.schedules import press_sweep_schedule
-from services.physics.judges.base import Judge
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.foc import supply_current_a
+from qddhand.hand_model.params import finger_index
+from qddhand.hand_model.tables import entry, vector
+from qddhand.proto import messages as m
+from qddhand.scenarios.schedules import press_sweep_schedule
+from qddhand.services.physics.judges.base import Judge
 
 
 class ForceDisplacementJudge(Judge):

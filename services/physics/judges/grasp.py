@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from hand_model.tables import entry, require, string, vector
-from proto import messages as m
-from services.physics.judges.base import Judge
+from qddhand.hand_model.tables import entry, require, string, vector
+from qddhand.proto import messages as m
+from qddhand.services.physics.judges.base import Judge
 
 
 def _yaw_deg(q: tuple[float, float, float, float]) -> float:

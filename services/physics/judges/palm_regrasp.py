@@ -2,7 +2,7 @@
 on ground truth.
 
 ``[success]`` with a ``palm_regrasp`` task (its schedule:
-:func:`scenarios.schedules.palm_regrasp_schedule`): ``object``,
+:func:`qddhand.scenarios.schedules.palm_regrasp_schedule`): ``object``,
 ``min_slide_m``, ``max_reset_m``, ``max_drift_m``. Hand frame throughout (object centre minus
 wrist); ``rel`` is the object's height above the fingertips (its y minus the mean y of
 every finger's tip).
@@ -25,11 +25,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.errors import TableError
-from hand_model.tables import entry, require, string
-from proto import messages as m
-from scenarios.schedules import palm_regrasp_schedule
-from services.physics.judges.base import Judge, outcome
+from qddhand.hand_model.errors import TableError
+from qddhand.hand_model.tables import entry, require, string
+from qddhand.proto import messages as m
+from qddhand.scenarios.schedules import palm_regrasp_schedule
+from qddhand.services.physics.judges.base import Judge, outcome
 
 
 class PalmRegraspJudge(Judge):

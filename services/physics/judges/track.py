@@ -8,8 +8,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from hand_model.tables import array, entry, require, vector
-from services.physics.judges.base import Judge
+from qddhand.hand_model.tables import array, entry, require, vector
+from qddhand.services.physics.judges.base import Judge
 
 
 class TrackJudge(Judge):

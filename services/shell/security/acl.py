@@ -36,8 +36,8 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
 
-from proto import keys
-from services.shell.graph import BUILTIN_TYPES, Graph
+from qddhand.proto import keys
+from qddhand.services.shell.graph import BUILTIN_TYPES, Graph
 
 OPERATOR = "operator"
 VIEWER = "viewer"

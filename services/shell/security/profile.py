@@ -5,7 +5,7 @@ service is a client of the router: peer-to-peer links would bypass the router's 
 control (docs/design.md §9). Authentication is ``mtls`` (the project CA signs one
 certificate per identity; the common name is the identity) or ``userpass`` (TLS checks the
 router's certificate; the client proves its identity with a user name and password).
-The router enforces :func:`services.shell.security.acl.access_control`, for the finger
+The router enforces :func:`qddhand.services.shell.security.acl.access_control`, for the finger
 count of its hand parameters and, with ``acl_hands``, per-hand identities (``NAME.ID``).
 """
 
@@ -15,16 +15,16 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hand_model.params import MAX_FINGERS
-from services.errors import ConfigError
-from services.shell.graph import Graph
-from services.shell.params import hand_params
-from services.shell.security import acl
-from services.shell.security.credentials import USERS, loose_files
-from services.shell.topology import service_graph
+from qddhand.hand_model.params import MAX_FINGERS
+from qddhand.services.errors import ConfigError
+from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.params import hand_params
+from qddhand.services.shell.security import acl
+from qddhand.services.shell.security.credentials import USERS, loose_files
+from qddhand.services.shell.topology import service_graph
 
 if TYPE_CHECKING:
-    from services.shell.config import ServiceConfig
+    from qddhand.services.shell.config import ServiceConfig
 
 AUTHS = ("mtls", "userpass")
 PROFILES = ("open", "secure")
