@@ -1,5 +1,6 @@
-"""The node tutorial and the graph reference cannot rot: their marked blocks are the files,
-commands and outputs they claim to be, and their links resolve.
+"""The documentation cannot rot: the marked blocks of every page (README.md and every
+Markdown file under docs/) are the files, commands and outputs they claim to be, and every
+page's links resolve.
 
 A marker is an HTML comment on the line right before a fenced block:
 
@@ -8,14 +9,19 @@ A marker is an HTML comment on the line right before a fenced block:
 - ``<!-- part: PATH -->``: the block is contained in file PATH;
 - ``<!-- run -->`` (a ``bash`` block): each line is a command run from the repository root
   (no shell: no pipes, redirections or substitutions; ``#`` starts a comment; a leading
-  ``qddhand`` is this interpreter's ``-m qddhand``), 60 s at most, exit 0;
+  ``qddhand`` is this interpreter's ``-m qddhand``), 60 s at most, exit 0. A page's run
+  blocks run in one test, in the page's order, so a command may read what an earlier block
+  of the page wrote: write it under ``/tmp/qddhand-NAME/``, which the test removes before
+  the page's first block runs;
 - ``<!-- output -->``: right after a run block, every line of this block but ``...`` is a
   line of the output of the run block's last command, in that order;
 - ``<!-- covered: TEST -->``: the block (too long to run here) is run by test file TEST,
   which must exist.
 
-Every relative link of the documents resolves to an existing file, and an ``#anchor`` on a
-Markdown file to one of its headings (GitHub's slugs). No network, no stack.
+Every relative link of the documents resolves to an existing file (or to a page the
+documentation build generates, ``GENERATED``), and an ``#anchor`` on a Markdown file to one
+of its headings (GitHub's slugs). No network; a page whose run blocks start a stack
+(``qddhand run``, ``qddhand batch``) is a ``stack`` test.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from __future__ import annotations
 import dataclasses
 import re
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -30,7 +37,34 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOCS = (ROOT / "docs" / "tutorials" / "write-a-node.md", ROOT / "docs" / "graph.md")
+DOCS = (ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md")))
+#: the tutorials, in their reading order: each exists and runs or names the test that runs it
+TUTORIALS = tuple(
+    ROOT / "docs" / "tutorials" / f"{name}.md"
+    for name in (
+        "first-run",
+        "first-recording-in-foxglove",
+        "write-a-node",
+        "real-boards-over-serial",
+        "study-on-dask",
+    )
+)
+#: pages the documentation build writes (from the CLI, the messages, the options, the API
+#: and the benchmarks' results): a link to one resolves whether or not it is in the tree
+GENERATED = frozenset(
+    ROOT / "docs" / page
+    for page in (
+        "benchmarks.md",
+        "reference/cli.md",
+        "reference/messages.md",
+        "reference/configuration.md",
+        "reference/api.md",
+    )
+)
+#: the subcommands that start a stack of services
+STACK_COMMANDS = ("run", "batch")
+#: where a page's run blocks write: /tmp/qddhand-NAME/..., removed before they run
+OUTPUTS = re.compile(r"^/tmp/qddhand-[\w.-]+(?=/|$)")
 MARKER = re.compile(r"<!--\s*(file|part|run|output|covered)(?::\s*(\S+))?\s*-->")
 FENCE = re.compile(r"^(```+)\s*([\w+-]*)\s*$")
 LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
@@ -88,7 +122,10 @@ def _of(kind: str) -> list[Block]:
 
 
 def test_the_documents_exist_and_mark_their_blocks() -> None:
-    assert DOCS[0].is_file(), DOCS[0]
+    for doc in TUTORIALS:
+        assert doc.is_file(), doc
+        kinds = {b.kind for b in marked_blocks(doc)}
+        assert kinds & {"run", "covered"}, f"{doc.relative_to(ROOT)}: no run or covered block"
     kinds = {b.kind for b in ALL}
     assert {"file", "part", "run", "output", "covered"} <= kinds, kinds
 
@@ -129,52 +166,84 @@ def commands(text: str) -> list[list[str]]:
     return out
 
 
-def run(argv: list[str]) -> str:
+def run(argv: list[str], block: Block) -> str:
     done = subprocess.run(
         argv, cwd=ROOT, capture_output=True, text=True, timeout=TIMEOUT_S, check=False
     )
     assert done.returncode == 0, (
-        f"{shlex.join(argv)}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
+        f"{block}: {shlex.join(argv)}: exit {done.returncode}\n{done.stdout}\n{done.stderr}"
     )
     return done.stdout
 
 
-def _runs_with_outputs() -> list[tuple[Block, Block | None]]:
+def _runs_with_outputs(doc: Path) -> list[tuple[Block, Block | None]]:
+    """``doc``'s run blocks in order, each with the output block right after it, if any."""
     pairs = []
-    for doc in DOCS:
-        blocks = marked_blocks(doc) if doc.is_file() else []
-        for i, b in enumerate(blocks):
-            if b.kind == "run":
-                nxt = blocks[i + 1] if i + 1 < len(blocks) else None
-                pairs.append((b, nxt if nxt is not None and nxt.kind == "output" else None))
-            elif b.kind == "output":
-                before = blocks[i - 1] if i else None
-                assert before is not None and before.kind == "run", (
-                    f"{b}: an output block follows a run block"
-                )
+    blocks = marked_blocks(doc)
+    for i, b in enumerate(blocks):
+        if b.kind == "run":
+            nxt = blocks[i + 1] if i + 1 < len(blocks) else None
+            pairs.append((b, nxt if nxt is not None and nxt.kind == "output" else None))
+        elif b.kind == "output":
+            before = blocks[i - 1] if i else None
+            assert before is not None and before.kind == "run", (
+                f"{b}: an output block follows a run block"
+            )
     return pairs
 
 
-@pytest.mark.parametrize("pair", _runs_with_outputs(), ids=lambda p: str(p[0]))
-def test_a_run_block_runs(pair: tuple[Block, Block | None]) -> None:
-    block, output = pair
-    assert block.lang == "bash", f"{block}: a run block is a ```bash block"
-    argvs = commands(block.text)
-    assert argvs, f"{block}: no command"
-    stdout = ""
-    for argv in argvs:
-        stdout = run(argv)
-    if output is None:
-        return
-    got = stdout.splitlines()
-    at = 0
-    for want in output.text.splitlines():
-        if want.strip() == "...":
+def _starts_a_stack(doc: Path) -> bool:
+    """Whether a run block of ``doc`` runs ``qddhand run`` or ``qddhand batch``."""
+    for block, _ in _runs_with_outputs(doc):
+        for line in block.text.replace("\\\n", " ").splitlines():
+            words = line.split()
+            if words[:1] == ["qddhand"] and words[1:2] and words[1] in STACK_COMMANDS:
+                return True
+    return False
+
+
+def _docs_that_run() -> list:
+    return [
+        pytest.param(
+            doc,
+            id=str(doc.relative_to(ROOT)),
+            marks=[pytest.mark.stack] if _starts_a_stack(doc) else [],
+        )
+        for doc in DOCS
+        if doc.is_file() and _runs_with_outputs(doc)
+    ]
+
+
+@pytest.mark.parametrize("doc", _docs_that_run())
+def test_a_pages_run_blocks_run_in_order(doc: Path) -> None:
+    pairs = _runs_with_outputs(doc)
+    outputs = {
+        mt.group(0)
+        for block, _ in pairs
+        for argv in commands(block.text)
+        for arg in argv
+        if (mt := OUTPUTS.match(arg))
+    }
+    for d in sorted(outputs):  # a clean start: what the page reads, it wrote itself
+        shutil.rmtree(d, ignore_errors=True)
+    for block, output in pairs:
+        assert block.lang == "bash", f"{block}: a run block is a ```bash block"
+        argvs = commands(block.text)
+        assert argvs, f"{block}: no command"
+        stdout = ""
+        for argv in argvs:
+            stdout = run(argv, block)
+        if output is None:
             continue
-        try:
-            at = got.index(want, at) + 1
-        except ValueError:
-            pytest.fail(f"{output}: line {want!r} is not in the output (in order):\n{stdout}")
+        got = stdout.splitlines()
+        at = 0
+        for want in output.text.splitlines():
+            if want.strip() == "...":
+                continue
+            try:
+                at = got.index(want, at) + 1
+            except ValueError:
+                pytest.fail(f"{output}: line {want!r} is not in the output (in order):\n{stdout}")
 
 
 def github_slug(heading: str) -> str:
@@ -213,15 +282,19 @@ def links(doc: Path) -> list[tuple[int, str]]:
     return out
 
 
-@pytest.mark.parametrize("doc", [d for d in DOCS if d.is_file()], ids=lambda d: d.name)
+@pytest.mark.parametrize(
+    "doc", [d for d in DOCS if d.is_file()], ids=lambda d: str(d.relative_to(ROOT))
+)
 def test_every_relative_link_resolves(doc: Path) -> None:
     for n, target in links(doc):
         if re.match(r"[a-z][a-z0-9+.-]*:", target):  # https:, mailto:, ws:
             continue
         path, _, anchor = target.partition("#")
         dest = (doc.parent / path).resolve() if path else doc
-        assert dest.exists(), f"{doc.relative_to(ROOT)}:{n}: {target}: no such file"
-        if anchor and dest.suffix == ".md":
+        assert dest.exists() or dest in GENERATED, (
+            f"{doc.relative_to(ROOT)}:{n}: {target}: no such file"
+        )
+        if anchor and dest.suffix == ".md" and dest.exists():
             assert anchor in anchors(dest), (
                 f"{doc.relative_to(ROOT)}:{n}: {target}: no heading #{anchor} in {dest.name}"
             )
