@@ -17,6 +17,9 @@ from typing import Any
 
 from qddhand.hand_model.params import DEFAULT_PARAMS
 
+#: the recording's own layout (channels, schemas, metadata records above), in the session
+#: record as ``recording_format``; a change a reader must know about raises it (CHANGELOG.md)
+RECORDING_FORMAT = 1
 SCHEMA_ENCODING = "jsonschema"
 MESSAGE_ENCODING = "msgpack"
 PROFILE = ""

@@ -318,6 +318,7 @@ def environment() -> dict[str, Any]:
     """Package versions, git revision (best effort) and start wall time of this process."""
     now = time.time_ns()
     return {
+        "recording_format": fmt.RECORDING_FORMAT,
         "versions": {p: _version(p) for p in PACKAGES},
         "git_revision": _git_revision(),
         "start_wall_ns": now,

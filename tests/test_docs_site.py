@@ -70,3 +70,15 @@ def test_the_api_reference_documents_every_public_name(site):
     for name in qddhand.api.__all__:
         if name[0].isupper() and name not in ("FINGER", "FINGER_OR_NONE", "MAX_FINGERS", "TICK"):
             assert name in text, name
+
+
+def test_the_changelog_states_the_current_wire_and_recording_versions():
+    """CHANGELOG.md's unreleased section names every message's schema version and the
+    recording format as the code has them (Keep a Changelog)."""
+    from qddhand.recorder.format import RECORDING_FORMAT
+
+    text = (ROOT / "CHANGELOG.md").read_text()
+    unreleased = text.split("## [Unreleased]", 1)[1].split("\n## ", 1)[0]
+    wire = ", ".join(f"{c.NAME} v{c.VERSION}" for c in m.ALL_MESSAGES)
+    assert f"Wire contract: {wire}." in " ".join(unreleased.split())
+    assert f"Recording format {RECORDING_FORMAT}." in unreleased
