@@ -48,6 +48,7 @@ nav:
   - How-to guides:
       - Run in realtime: how-to/run-realtime.md
       - Steer a running stack: how-to/operate-a-running-stack.md
+      - Drive the stack from Python: how-to/drive-from-python.md
       - Several fingers and hands: how-to/several-hands-and-fingers.md
       - Docker Compose: how-to/docker-compose.md
       - Secure the bus: how-to/secure-profile.md

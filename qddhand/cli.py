@@ -75,19 +75,13 @@ def cmd_service(a: argparse.Namespace) -> int:
 
 
 def cmd_run(a: argparse.Namespace) -> int:
-    from qddhand import launcher
+    from qddhand import scripting
     from qddhand.graph_command import files_of
     from qddhand.hand_options import hand_ids
-    from qddhand.scenario_check import check_scenario
-    from qddhand.scenarios.loader import load_scenario
-    from qddhand.services.shell.params import hand_params
 
     if a.view and not 0 < a.view_port < 65536:
         raise ServiceError(f"--view-port {a.view_port}: expected a TCP port, 1 to 65535")
     sets = tuple(a.set or ())
-    overrides = dict(s.split("=", 1) for s in sets if "=" in s)
-    scenario = load_scenario(a.scenario, overrides)
-    check_scenario(a.scenario, overrides, hand_params(cfgmod.resolve("operator"), scenario))
     bad = [s for s in sets if "=" not in s]
     if bad:
         raise ServiceError(f"--set {bad[0]!r}: expected KEY=VALUE")
@@ -102,17 +96,17 @@ def cmd_run(a: argparse.Namespace) -> int:
     hands = hand_ids(a)
     if a.view and len(hands) > 1:
         raise ServiceError("--view watches one hand: run without --hands (or `qddhand view`)")
-    opts = launcher.RunOptions(
-        scenario=a.scenario,
+    opts = scripting.options(
+        a.scenario,
+        seed=a.seed,
+        clock=a.clock,
+        overrides=dict(s.split("=", 1) for s in sets),
+        graph=files_of(a),
+        record=None if a.no_record else (a.record_path or True),
         hand_id=hands[0],
         hands=hands if len(hands) > 1 else (),
         port=a.port,
-        clock=a.clock,
         stamp_clock=a.stamp_clock or "",
-        seed=a.seed,
-        sets=sets,
-        record=not a.no_record,
-        record_path=a.record_path or "",
         log_dir=a.log_dir or "",
         timeout_s=a.timeout_s,
         profile=a.profile,
@@ -122,10 +116,9 @@ def cmd_run(a: argparse.Namespace) -> int:
         view_port=a.view_port,
         serial_boards=a.serial_boards,
         recorder_timeout_s=a.recorder_timeout_s,
-        files=tuple(map(str, files_of(a))),
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
-    res = launcher.run(opts)
+    res = scripting.run(opts, on_line=print)
     for h in res.hands:
         of = f" (hand {h.hand_id})" * bool(opts.hands)
         if h.verdict is not None:
