@@ -25,6 +25,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from results import add_save_option, keep
+
 from qddhand.batch import run_batch
 from qddhand.batch_backends import RUN_FIELDS
 
@@ -65,6 +67,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="rounds of every mode")
     ap.add_argument("--trials", type=int, default=8, help="trials per study")
     ap.add_argument("--duration", type=float, default=2.0, help="simulated s per trial")
+    add_save_option(ap)
     a = ap.parse_args()
     runs: dict[str, list[dict]] = {m: [] for m in MODES}
     same = True
@@ -102,6 +105,21 @@ def main() -> None:
         f"(+{100 * 2 * fixed / n / 2.0:.1f} % of a 2 s trial over {n} trials)"
     )
     print(f"identical trials in every mode and round: {'yes' if same else 'NO'}")
+    if a.save:
+        wd, w2 = med(dask, lambda r: r["wall"]), med(local2, lambda r: r["wall"])
+        keep(
+            "batch_throughput",
+            f"smack_snatch studies of {n} trials: a Dask LocalCluster of 2 workers against "
+            "local --jobs 1 (simulated s per wall s)",
+            figure=f"{n * a.duration / wd:.3f} sim s / wall s (dask, 2 workers)",
+            baseline=f"{n * a.duration / base:.3f} sim s / wall s (local --jobs 1)",
+            ratio=base / wd,
+            extra={
+                "local --jobs 2 vs --jobs 1": round(base / w2, 3),
+                "cluster overhead per trial, worker-s": round(over, 3),
+                "identical trials": same,
+            },
+        )
 
 
 if __name__ == "__main__":

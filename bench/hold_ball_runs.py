@@ -25,6 +25,8 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 
+from results import add_save_option, keep  # noqa: E402
+
 from qddhand.launcher import RunOptions, free_port, run  # noqa: E402
 from qddhand.proto import keys  # noqa: E402
 from qddhand.proto import messages as m  # noqa: E402
@@ -116,6 +118,7 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=14.0, help="simulated s per run")
     ap.add_argument("--flood", type=float, default=0.0, help="malformed messages per s (0: none)")
     ap.add_argument("--keep", help="directory to keep the recordings in (default: a temp dir)")
+    add_save_option(ap)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(a.keep or d)
@@ -135,6 +138,17 @@ def main() -> None:
             )
     print(f"\nhold_ball realtime, {a.duration:g} s: {passed}/{a.runs} held", end="")
     print(f" under {a.flood:g} malformed msg/s" if a.flood else " (quiet machine)")
+    if a.save:
+        under = f" under {a.flood:g} malformed msg/s" if a.flood else ", no flood"
+        keep(
+            "hold_ball_runs",
+            "realtime hold_ball runs in a row that hold the ball (passed verdicts), "
+            "quiet or under a flood of malformed messages",
+            figure=f"{passed} held ({a.duration:g} s each{under})",
+            baseline=f"{a.runs} runs",
+            ratio=passed / a.runs,
+            extra={"flood_msg_per_s": a.flood, "duration_s": a.duration},
+        )
 
 
 if __name__ == "__main__":

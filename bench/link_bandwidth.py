@@ -27,6 +27,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from results import add_save_option, keep
+
 from qddhand.proto import keys
 from qddhand.recorder.reader import open_recording
 
@@ -86,6 +88,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n", 1)[0])
     ap.add_argument("--duration", type=float, default=4.0, help="simulated s (default 4)")
     ap.add_argument("--run", type=Path, help="a netns-hosts run dir (hosts.mcap, logs/)")
+    add_save_option(ap)
     a = ap.parse_args()
     d = a.run or Path(tempfile.mkdtemp(prefix="link_bandwidth-"))
     if a.run is None:
@@ -122,11 +125,27 @@ def main() -> None:
         "a->c (everything -> recorder)": lambda s, h: h != "c" and s != "health/router",
     }
     print()
+    bw = {}  # link: (payload, with framing) kbit/s
     for name, crosses in links.items():
         sel = [(hz, size) for s, h, hz, size, _, _ in rows if crosses(s, h)]
         pay = sum(hz * size for hz, size in sel) * 8 / 1e3
         full = sum(hz * (size + overhead) for hz, size in sel) * 8 / 1e3
         print(f"{name:40} {pay:8.0f} kbit/s payload, {full:8.0f} kbit/s with framing")
+        bw[name.split()[0]] = (pay, full)
+    if a.save:
+        pay, full = bw["a->c"]
+        keep(
+            "link_bandwidth",
+            "bandwidth of a realtime hold_ball across three hosts: the link that carries "
+            "everything to the recorder (a->c), with Zenoh's framing against the payload alone",
+            figure=f"{full:.0f} kbit/s a->c with framing",
+            baseline=f"{pay:.0f} kbit/s a->c payload",
+            ratio=full / pay,
+            extra={
+                "framing_bytes_per_message": round(overhead, 1),
+                **{f"{k} kbit/s (payload, framed)": [round(x) for x in v] for k, v in bw.items()},
+            },
+        )
 
 
 if __name__ == "__main__":

@@ -36,6 +36,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from results import add_save_option, keep  # noqa: E402
+
 from qddhand.launcher import free_port  # noqa: E402
 from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 
@@ -287,6 +289,7 @@ def main() -> None:
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    add_save_option(ap)
     a = ap.parse_args()
     if a.role:
         pingpong_role(a.port, a.role, a.n)
@@ -324,7 +327,26 @@ def main() -> None:
         finally:
             if a.baseline != "none":
                 remove_tree(trees[a.baseline][0])
-    report(runs, rtt, p90)
+    med = report(runs, rtt, p90)
+    if a.save:
+        rtf, bound = med["this tree"]["real_time_factor"], 1000.0 / rtt
+        pairs = {f"{n} vs {r}": (med[n], med[r]) for n, r in ratio_pairs(list(med))}
+        keep(
+            "lockstep_rtf",
+            "real-time factor of the full lockstep press against its bound at one Zenoh round "
+            "trip per 1 ms tick (tick period / the median ping-pong round trip)",
+            figure=f"RTF {rtf:.2f} ({a.mode} mode)",
+            baseline=f"RTF bound {bound:.2f} (round trip {rtt:.0f} us)",
+            ratio=rtf / bound,
+            extra={
+                "cpu_core_s_per_sim_s": round(med["this tree"]["cpu_total"], 3),
+                **{
+                    k: f"RTF x{m['real_time_factor'] / r['real_time_factor']:.2f}, "
+                    f"CPU / {r['cpu_total'] / m['cpu_total']:.2f}"
+                    for k, (m, r) in pairs.items()
+                },
+            },
+        )
 
 
 def ratio_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
@@ -339,7 +361,10 @@ def ratio_pairs(names: Sequence[str]) -> list[tuple[str, str]]:
     return pairs
 
 
-def report(runs: dict[str, list[dict[str, float]]], rtt: float, p90: float) -> None:
+def report(
+    runs: dict[str, list[dict[str, float]]], rtt: float, p90: float
+) -> dict[str, dict[str, float]]:
+    """Prints the medians, the ratios and the targets; the medians per tree."""
     med = {
         name: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for name, rs in runs.items()
     }
@@ -385,6 +410,7 @@ def report(runs: dict[str, list[dict[str, float]]], rtt: float, p90: float) -> N
         print(
             f"target: CPU / 2.5 against {ref}: {'met' if cut >= 2.5 else 'NOT met'} (/ {cut:.2f})"
         )
+    return med
 
 
 if __name__ == "__main__":

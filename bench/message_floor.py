@@ -39,6 +39,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "bench"))
 
 from lockstep_rtf import baseline_tree, checked, per_sim_s, remove_tree  # noqa: E402
+from results import add_save_option, keep  # noqa: E402
 
 from qddhand.launcher import free_port  # noqa: E402
 
@@ -193,6 +194,7 @@ def main() -> None:
     ap.add_argument("--role", help=argparse.SUPPRESS)
     ap.add_argument("--port", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--ticks", type=int, help=argparse.SUPPRESS)
+    add_save_option(ap)
     a = ap.parse_args()
     if a.role:
         role(a.role, a.port, a.ticks)
@@ -242,6 +244,16 @@ def main() -> None:
             f["total"],
             cpu,
             statistics.median(r["step_us_per_tick"] for r in stacks),
+        )
+    if a.save:
+        keep(
+            "message_floor",
+            "CPU of the lockstep press's message pattern alone (5 processes over Zenoh, no "
+            "work) against the full stack, per simulated second",
+            figure=f"{f['total']:.2f} core-s / sim s (messages alone)",
+            baseline=f"{cpu:.2f} core-s / sim s (full stack)",
+            ratio=f["total"] / cpu,
+            extra={"floor_rtf": round(f["rtf"], 3), "stack_rtf": round(rtf, 3)},
         )
 
 

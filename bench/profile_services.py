@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results import add_save_option, keep
+
 REPO = Path(__file__).resolve().parent.parent
 
 #: What a frame is, by the first pattern its ``function (file)`` text contains.
@@ -136,6 +138,7 @@ def main() -> None:
     ap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--seconds", type=float, default=5.0, help="sampling window, wall s")
     ap.add_argument("--top", type=int, default=8, help="groups shown per service")
+    add_save_option(ap)
     a = ap.parse_args()
     spy = shutil.which("py-spy") or str(Path(sys.executable).with_name("py-spy"))
     if not Path(spy).exists():
@@ -181,10 +184,12 @@ def main() -> None:
             run.wait(timeout=120)
         print(f"{a.clock} press, {a.seconds:g} s sampled; CPU in core-s per wall s\n")
         print(f"{'service':12} {'python':>7} {'zenoh':>7} {'total':>7}")
+        sums = collections.Counter()  # over the services: python, total, gil
         for n in sorted(procs):
             used = {k: after[n].get(k, 0) - before[n].get(k, 0) for k in after[n]}
             py = used.get("python", 0) / wall
             tot = sum(used.values()) / wall
+            sums.update(python=py, total=tot)
             print(f"{n:12} {py:7.2f} {tot - py:7.2f} {tot:7.2f}")
         print(
             "\nPython holding the GIL (core-s per wall s) and what it does then (inclusive shares)"
@@ -193,8 +198,22 @@ def main() -> None:
             raw = tmp / f"{n}.txt"
             if raw.exists():
                 samples, shares = summarize(raw, a.top)
+                sums["gil"] += samples / RATE_HZ / a.seconds
                 rows = ", ".join(f"{g} {s:.0%}" for g, s in shares)
                 print(f"  {n:12} {samples / RATE_HZ / a.seconds:5.2f}  {rows}")
+    if a.save:
+        keep(
+            "profile_services",
+            f"{a.clock} press: the CPU of the services' Python threads against the whole "
+            "stack's (Python and Zenoh's runtime threads), per wall second",
+            figure=f"{sums['python']:.2f} core-s / wall s (Python threads)",
+            baseline=f"{sums['total']:.2f} core-s / wall s (every thread)",
+            ratio=sums["python"] / sums["total"],
+            extra={
+                "zenoh_core_s_per_wall_s": round(sums["total"] - sums["python"], 3),
+                "gil_held_core_s_per_wall_s": round(sums["gil"], 3),
+            },
+        )
 
 
 if __name__ == "__main__":

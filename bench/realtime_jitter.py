@@ -33,6 +33,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from results import add_save_option, keep  # noqa: E402
+
 from qddhand.launcher import RunOptions, run  # noqa: E402
 from qddhand.proto import keys  # noqa: E402
 from qddhand.recorder.reader import open_recording  # noqa: E402
@@ -116,6 +118,7 @@ def main() -> None:
         "--rt-priority", type=fifo_priority_arg, default=0, help="SCHED_FIFO priority (0: off)"
     )
     ap.add_argument("--spin-us", default="auto", help="pacer busy-wait, µs (default auto)")
+    add_save_option(ap)
     a = ap.parse_args()
     os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)
     os.environ["QDD_SPIN_US"] = a.spin_us
@@ -146,6 +149,23 @@ def main() -> None:
         "target, every 1 kHz loop: p99 jitter <= 3x bare and misses <= 0.5%: "
         + ("met" if ok else "NOT met")
     )
+    if a.save:
+        name, worst = max(
+            ((n, s) for n, s in loops.items() if "1 kHz" in n), key=lambda x: x[1]["p99"]
+        )
+        keep(
+            "realtime_jitter",
+            "p99 period jitter of the realtime press's 1 kHz loops against a bare Python loop "
+            "paced like the services",
+            figure=f"{worst['p99']:.0f} us p99 jitter ({name.split()[0]}, the worst 1 kHz loop)",
+            baseline=f"{base['p99']:.0f} us p99 jitter (bare paced loop)",
+            ratio=worst["p99"] / base["p99"] if base["p99"] else float("inf"),
+            extra={
+                "worst_1khz_miss_pct": round(100 * max(s["miss"] for s in fast), 3),
+                "target_met": ok,
+                "duration_s": a.duration,
+            },
+        )
 
 
 if __name__ == "__main__":

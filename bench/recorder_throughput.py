@@ -31,6 +31,7 @@ sys.path.insert(0, str(REPO))
 
 from mcap.reader import make_reader  # noqa: E402
 from mcap.writer import CompressionType, Writer  # noqa: E402
+from results import add_save_option, keep  # noqa: E402
 
 from qddhand.launcher import free_port  # noqa: E402
 from qddhand.proto import keys  # noqa: E402
@@ -82,6 +83,7 @@ def recorder_run(publishers: int, n: int, path: Path) -> float:
         "QDD_CONNECT": f"tcp/127.0.0.1:{port}",
         "QDD_RECORD_PATH": str(path),
         "QDD_SCENARIO": "press",
+        "QDD_SET": f"duration_s={n / 1000:g}",  # the session spans every stamp (i ms)
     }
     py = [sys.executable, "-m", "qddhand", "service"]
     router = subprocess.Popen([*py, "router"], env=env, cwd=REPO, stderr=subprocess.DEVNULL)
@@ -152,6 +154,7 @@ def main() -> None:
     ap.add_argument("--messages", type=int, default=20000, help="messages per publisher")
     ap.add_argument("--repeat", type=int, default=3, help="repetitions (medians reported)")
     ap.add_argument("--role", help=argparse.SUPPRESS)
+    add_save_option(ap)
     a = ap.parse_args()
     if a.role:
         port, finger, n = map(int, a.role.split(":"))
@@ -178,6 +181,16 @@ def main() -> None:
     print(f"read, mcap raw reader        median {med['rawread']:9.0f} msg/s")
     print(f"qddhand / raw reader         {med['read'] / med['rawread']:9.2f}")
     print("stack load for comparison    ~8600 msg/s at 1 kHz (lockstep, RTF 1)")
+    if a.save:
+        keep(
+            "recorder_throughput",
+            f"messages per second the recorder process keeps with zero loss ({a.publishers} "
+            "publisher processes through a router) against mcap's raw writer in-process",
+            figure=f"{med['rec']:.0f} msg/s (recorder, zero loss)",
+            baseline=f"{med['raw']:.0f} msg/s (mcap raw writer)",
+            ratio=med["rec"] / med["raw"],
+            extra={"reader_vs_raw_reader": round(med["read"] / med["rawread"], 3)},
+        )
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ sys.path.insert(0, str(REPO / "bench"))
 
 from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
+from results import add_save_option, keep  # noqa: E402
 
 from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 
@@ -78,12 +79,15 @@ def main() -> None:
         metavar="N",
         help="SCHED_FIFO priority of every configuration's loop services (0: off, the default)",
     )
+    add_save_option(ap)
     a = checked(ap.parse_args())
     os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)  # both clocks' stacks inherit it
     names = [n.strip() for n in a.only.split(",") if n.strip()]
     unknown = [n for n in names if n not in CONFIGS]
     if unknown or not names:
         raise SystemExit(f"error: --only takes some of: {', '.join(CONFIGS)} (got {a.only!r})")
+    if a.save and (BASE not in names or len(names) < 2):
+        raise SystemExit(f"error: --save needs {BASE!r} and another configuration in --only")
     runs: dict[str, list[dict[str, float]]] = {n: [] for n in names}
     with tempfile.TemporaryDirectory() as d:
         for i in range(a.repeat):
@@ -95,10 +99,27 @@ def main() -> None:
                     flush=True,
                 )
                 runs[n].append(measure(n, a, Path(d), i))
-    report(runs)
+    med = report(runs)
+    if a.save:
+        b, others = med[BASE], [n for n in med if n != BASE]
+        head = "3 fingers" if "3 fingers" in med else others[0]
+        keep(
+            "scale_cost",
+            "lockstep real-time factor of a bigger stack (three fingers; four fingers and two "
+            "hands on one router in extra) against the two-finger, one-hand press",
+            figure=f"RTF {med[head]['rtf']:.2f} ({head})",
+            baseline=f"RTF {b['rtf']:.2f} ({BASE})",
+            ratio=med[head]["rtf"] / b["rtf"],
+            extra={
+                n: f"RTF x{med[n]['rtf'] / b['rtf']:.2f}, CPU x{med[n]['cpu'] / b['cpu']:.2f}, "
+                f"RT misses {100 * med[n]['miss']:.2f} %"
+                for n in others
+            },
+        )
 
 
-def report(runs: dict[str, list[dict[str, float]]]) -> None:
+def report(runs: dict[str, list[dict[str, float]]]) -> dict[str, dict[str, float]]:
+    """Prints the medians, the ratios and the targets; the medians per configuration."""
     med = {n: {k: statistics.median(r[k] for r in rs) for k in rs[0]} for n, rs in runs.items()}
     base = med.get(BASE)
     print()
@@ -125,6 +146,7 @@ def report(runs: dict[str, list[dict[str, float]]]) -> None:
     if "2 hands" in med:
         ok = med["2 hands"]["rtf"] >= 1.0
         print(f"target 2 hands: lockstep RTF >= 1.0 each: {'met' if ok else 'NOT met'}")
+    return med
 
 
 if __name__ == "__main__":

@@ -21,7 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from lockstep_rtf import pingpong, stack_run
+from lockstep_rtf import REPO, pingpong, stack_run
+from results import add_save_option, keep
 
 from qddhand.certs import init_certs
 from qddhand.services.shell.security.profile import every_identity
@@ -36,6 +37,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="rounds of both profiles")
     ap.add_argument("--duration", type=float, default=3.0, help="simulated s per stack run")
     ap.add_argument("--pings", type=int, default=2000, help="round trips per ping-pong")
+    add_save_option(ap)
     a = ap.parse_args()
     rtt: dict[str, list[float]] = {p: [] for p in PROFILES}
     rtf: dict[str, list[float]] = {p: [] for p in PROFILES}
@@ -51,7 +53,10 @@ def main() -> None:
                 print(f"round {i + 1}/{a.repeat}, {p}: ping-pong, stack run ...", flush=True)
                 rtt[p].append(statistics.median(pingpong(a.pings, env[p])))
                 n = i * len(PROFILES) + PROFILES.index(p)
-                run = stack_run(a.duration, Path(d), n, profile=p, certs=str(certs))
+                profile = ("--profile", p, "--certs", str(certs))
+                run = stack_run(
+                    REPO, a.duration, Path(d), f"{p}{n}", cli="qddhand", mode="auto", extra=profile
+                )
                 rtf[p].append(run["real_time_factor"])
     med_rtt = {p: statistics.median(v) for p, v in rtt.items()}
     med_rtf = {p: statistics.median(v) for p, v in rtf.items()}
@@ -68,6 +73,16 @@ def main() -> None:
     for p in PROFILES:
         rounds = ", ".join(f"{x:.0f} us / RTF {y:.2f}" for x, y in zip(rtt[p], rtf[p], strict=True))
         print(f"  {p:7} rounds: {rounds}")
+    if a.save:
+        keep(
+            "secure_overhead",
+            "median Zenoh round trip through a router in the secure profile (TLS, mutual-TLS, "
+            "the router's ACL) against the open one",
+            figure=f"{med_rtt['secure']:.0f} us round trip (secure)",
+            baseline=f"{med_rtt['open']:.0f} us round trip (open)",
+            ratio=med_rtt["secure"] / med_rtt["open"],
+            extra={"stack_rtf_secure_vs_open": round(med_rtf["secure"] / med_rtf["open"], 3)},
+        )
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 import zenoh  # noqa: E402
+from results import add_save_option, keep  # noqa: E402
 
 from qddhand.hand_model.params import DEFAULT_PARAMS as P  # noqa: E402
 from qddhand.launcher import free_port  # noqa: E402
@@ -217,6 +218,7 @@ def main() -> None:
     ap.add_argument("--modes", default="ascii,binary", help="comma-separated: ascii, binary")
     ap.add_argument("--baud", type=int, default=921600, help="the bridge's baud rate")
     ap.add_argument("--torque", type=float, default=0.05, help="step amplitude, Nm")
+    add_save_option(ap)
     a = ap.parse_args()
     results = {}
     with tempfile.TemporaryDirectory() as d:
@@ -244,6 +246,27 @@ def main() -> None:
         up = f"{r['rx_bps']:7.0f} | {b.up_bps:7.0f} | {100 * r['rx_bps'] / cap:5.1f} %"
         down = f"{r['tx_bps']:6.0f} | {b.down_bps:6.0f} | {100 * r['tx_bps'] / cap:5.1f} %"
         print(f"{mode:8s} board->host {up}   host->board {down}   refused {r['refused']}")
+    if a.save:
+        rt = {  # mode: median round trip (serial, in-process), ms
+            mode: (statistics.median(r["serial"]), statistics.median(r["in-process"]))
+            for mode, r in results.items()
+        }
+        head, (ser, inproc) = next(iter(rt.items()))  # the first of --modes
+        keep(
+            "serial_loop",
+            "command-to-reading round trip through the serial bridge and an emulated board "
+            "against the in-process board, the same torque steps",
+            figure=f"{ser:.2f} ms round trip (serial, {head}, {a.baud} baud)",
+            baseline=f"{inproc:.2f} ms round trip (in-process board)",
+            ratio=ser / inproc,
+            extra={
+                **{f"{m} serial - in-process, ms": round(s - i, 2) for m, (s, i) in rt.items()},
+                **{
+                    f"{m} board->host % of baud/10": round(100 * r["rx_bps"] / cap, 1)
+                    for m, r in results.items()
+                },
+            },
+        )
 
 
 if __name__ == "__main__":

@@ -36,6 +36,7 @@ sys.path.insert(0, str(REPO / "tests"))
 from foxglove_client import FoxgloveClient  # noqa: E402
 from lockstep_rtf import checked, lockstep_and_realtime_parser, per_sim_s  # noqa: E402
 from realtime_jitter import stack  # noqa: E402
+from results import add_save_option, keep  # noqa: E402
 from websockets.exceptions import ConnectionClosed, InvalidHandshake  # noqa: E402
 
 from qddhand.launcher import free_port  # noqa: E402
@@ -143,6 +144,7 @@ def main() -> None:
     ap.add_argument(
         "--max-hz", default="100,0", help="viewer rate limits to measure, comma-separated"
     )
+    add_save_option(ap)
     a = checked(ap.parse_args())
     configs: dict[str, str | None] = {"no viewer": None}
     configs |= {f"view@{hz}": hz for hz in a.max_hz.split(",")}
@@ -162,14 +164,33 @@ def main() -> None:
                     flush=True,
                 )
                 rt[c].append(realtime(c, hz, a.rt_duration, tmp, i))
-    report(ls, rt, a)
+    med = report(ls, rt, a)
+    if a.save:
+        head = f"view@{a.max_hz.split(',')[0]}"
+        (b_rtf, b_cpu), cpu = med["no viewer"], med[head][1]
+        keep(
+            "view_cost",
+            "the lockstep press's CPU per simulated second with the live viewer and a Foxglove "
+            "client subscribed to everything against the press without it",
+            figure=f"{cpu:.2f} core-s / sim s ({head})",
+            baseline=f"{b_cpu:.2f} core-s / sim s (no viewer)",
+            ratio=cpu / b_cpu,
+            extra={
+                c: f"CPU x{v[1] / b_cpu:.2f}, RTF x{v[0] / b_rtf:.2f}"
+                for c, v in med.items()
+                if c != "no viewer"
+            },
+        )
 
 
 def _med(values) -> float:
     return statistics.median(list(values))
 
 
-def report(ls: dict[str, list[dict]], rt: dict[str, list[dict]], a: argparse.Namespace) -> None:
+def report(
+    ls: dict[str, list[dict]], rt: dict[str, list[dict]], a: argparse.Namespace
+) -> dict[str, tuple[float, float]]:
+    """Prints the medians and the ratios; each configuration's lockstep (RTF, CPU)."""
     base = "no viewer"
     print()
     print(
@@ -183,9 +204,11 @@ def report(ls: dict[str, list[dict]], rt: dict[str, list[dict]], a: argparse.Nam
     )
     b_rtf = _med(r["real_time_factor"] for r in ls[base])
     b_cpu = _med(r["cpu_total"] for r in ls[base])
+    med = {}
     for c, runs in ls.items():
         rtf = _med(r["real_time_factor"] for r in runs)
         cpu = _med(r["cpu_total"] for r in runs)
+        med[c] = (rtf, cpu)
         vcpu = _med(r["viewer_cpu_pct"] for r in runs) if c != base else 0.0
         msgs = _med(r["client_messages"] for r in runs) if c != base else 0
         print(
@@ -207,6 +230,7 @@ def report(ls: dict[str, list[dict]], rt: dict[str, list[dict]], a: argparse.Nam
             cells.append(f"{miss:9.2f} % {p99:7.0f} us")
         vcpu = _med(r["viewer_cpu_pct"] for r in runs) if c != base else 0.0
         print(f"{c:12s} " + " ".join(f"{x:>22s}" for x in cells) + f" {vcpu:13.1f}")
+    return med
 
 
 if __name__ == "__main__":

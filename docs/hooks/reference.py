@@ -227,7 +227,7 @@ def benchmarks_page() -> str:
         for r in mine:
             mach = f"{r['machine']['cores']} cores, {r['machine']['cpu']}"
             lines.append(
-                f"| {r['date']} | {mach} | `{r['commit'][:10]}` | {r['figure']} | {r['baseline']}"
+                f"| {r['date']} | {mach} | `{r['commit'][:10]}{'+dirty' * r['commit'].endswith('+dirty')}` | {r['figure']} | {r['baseline']}"
                 f" | {r['ratio']} |"
             )
         lines.append("")
