@@ -18,7 +18,7 @@ failed)::
     with qddhand.Stack("hold_ball", duration_s=30) as stack:
         stack.set_gains(k_x=250)
         for truth in stack.stream("truth", limit=100):
-            print(truth.t_ns, truth.object_pos_m)
+            print(truth.t_ns, truth.fingertip_m)
 """
 
 from __future__ import annotations

@@ -111,9 +111,12 @@ def _new_output(path: str, what: str, overwrite_ok: bool = True) -> Path:
 
 # -- handlers -----------------------------------------------------------------------------
 def cmd_info(a: argparse.Namespace) -> int:
-    from qddhand.recorder.tools import info
+    from qddhand.recorder.tools import info, verify
 
-    _out(info(a.file))
+    text = info(a.file)
+    if a.verify:
+        text += "\n" + verify(a.file)  # RecordingError (one line) for a damaged chunk
+    _out(text)
     return 0
 
 
@@ -149,7 +152,8 @@ def cmd_export(a: argparse.Namespace) -> int:
 
 
 def cmd_recover(a: argparse.Namespace) -> int:
-    from qddhand.recorder.reader import check_file, is_complete
+    from qddhand.recorder import format as fmt
+    from qddhand.recorder.reader import check_file, is_complete, open_recording
     from qddhand.recorder.tools import recover
 
     src = check_file(a.file)
@@ -159,7 +163,9 @@ def cmd_recover(a: argparse.Namespace) -> int:
     if is_complete(src):
         _out(f"note: {src} looks complete (it has an MCAP footer); copying its chunks anyway")
     messages, chunks = recover(src, dst)
-    _out(f"recovered {messages} messages in {chunks} chunks from {src} into {dst}")
+    damaged = open_recording(dst).metadata[fmt.RECOVERED].get("damaged_chunks", 0)
+    skipped = f" ({damaged} damaged chunks skipped)" if damaged else ""
+    _out(f"recovered {messages} messages in {chunks} chunks from {src} into {dst}{skipped}")
     if chunks == 0:
         _out("warning: no complete chunk survived; the output holds only the session metadata")
     return 0
@@ -228,6 +234,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "publisher served) is listed like any other, marked 'user'.\n\n" + _EXIT_BAD,
     )
     s.add_argument("file", metavar="FILE", help=file_help)
+    s.add_argument(
+        "--verify",
+        action="store_true",
+        help="also read every chunk and check its CRC (info alone reads the summary only); "
+        "a damaged chunk is one error line naming it and its time range, exit 2",
+    )
     s.set_defaults(fn=cmd_info)
 
     s = _parser(

@@ -26,6 +26,7 @@ from mcap.records import Channel, Schema
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
+from qddhand.recorder.chunks import READ_ERRORS, damage_line
 from qddhand.recorder.errors import RecordingError
 from qddhand.services.shell.schemas import user_type
 
@@ -259,14 +260,12 @@ class Recording:
         wanted = list(self.channels if topics is None else topics)
         with open(self.path, "rb") as f:
             try:
-                for _, ch, msg in make_reader(f).iter_messages(
+                for _, ch, msg in make_reader(f, validate_crcs=True).iter_messages(
                     wanted, starting_at=start_ns, ending_before=end_ns, log_time_order=True
                 ):
                     yield ch.topic, msg.log_time, msg.publish_time, msg.data
-            except (McapError, ValueError, struct.error) as e:
-                raise RecordingError(
-                    f"{self.path}: corrupt data ({type(e).__name__}: {e})"
-                ) from None
+            except READ_ERRORS as e:
+                raise RecordingError(damage_line(self.path, self.session_s, e)) from None
 
     def decoded(
         self,

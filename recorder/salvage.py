@@ -5,11 +5,15 @@ wraps; used directly here to count chunks and check each chunk's CRC) over the p
 *complete* records only: a record is complete when its 9-byte header and its whole body lie
 inside the file, so a cut in the middle of a record never reaches the parser. Everything in
 a complete chunk, and every schema, channel, metadata record and attachment before the cut,
-is written to a new, finished MCAP file. The first corrupt chunk ends the salvage.
+is written to a new, finished MCAP file. A chunk whose record is whole but whose content
+is damaged (its CRC does not match) is skipped and counted, and the salvage goes on with the
+next; the schemas and channels come from the file's summary too when it still reads, so that
+the messages after a damaged chunk keep their channels.
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import struct
@@ -17,10 +21,12 @@ from pathlib import Path
 
 from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
+from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from qddhand.recorder import format as fmt
+from qddhand.recorder.chunks import READ_ERRORS
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import MAGIC, check_file
 from qddhand.recorder.writer import McapOut
@@ -99,16 +105,23 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
     chunks = 0
     with open(src, "rb") as f:
         keep = complete_prefix(f, size)
-        records = StreamReader(_Bounded(f, keep), emit_chunks=True).records
         w = McapOut(dst)
         copier = _Copier(w)
+        with contextlib.suppress(*READ_ERRORS):  # a cut file has no summary
+            summary = make_reader(f).get_summary()
+            for r in [*summary.schemas.values(), *summary.channels.values()]:
+                copier.add(r)
+        f.seek(0)
+        records = StreamReader(_Bounded(f, keep), emit_chunks=True).records
+        damaged = 0
         try:
             for r in _until_end(records):
                 if isinstance(r, Chunk):
                     try:
                         inner = breakup_chunk(r, validate_crc=True)
                     except Exception:  # CRC mismatch, zstd error, bad inner record
-                        break
+                        damaged += 1
+                        continue
                     chunks += 1
                     for x in inner:
                         copier.add(x)
@@ -122,6 +135,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
                     "complete_bytes": keep,
                     "messages": copier.messages,
                     "chunks": chunks,
+                    "damaged_chunks": damaged,
                 },
             )
         finally:

@@ -19,6 +19,7 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
+from qddhand.recorder.chunks import damage_line, damaged
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import Recording, open_recording
 from qddhand.recorder.salvage import recover
@@ -27,7 +28,7 @@ from qddhand.services.errors import ConfigError
 from qddhand.services.shell import deadlines
 from qddhand.services.shell.graph import Graph
 
-__all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover"]
+__all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover", "verify"]
 
 
 def info(path: str | os.PathLike[str]) -> str:
@@ -135,6 +136,16 @@ def missing_text(rec: Recording) -> str:
     """:func:`missing` in words ('' when nothing is missing)."""
     gaps = missing(rec)
     return "; ".join(f"{k}: {got} of {n} recorded" for k, n, got in gaps)
+
+
+def verify(path: str | os.PathLike[str]) -> str:
+    """The line of ``info --verify``: every chunk read and its CRC checked; RecordingError
+    naming the damaged chunks (recorder.chunks) otherwise."""
+    rec = open_recording(path)
+    n, bad = damaged(rec.path)
+    if bad:
+        raise RecordingError(damage_line(rec.path, rec.session_s, ValueError("CRC")))
+    return f"verify     {n} chunks read, every CRC matches"
 
 
 def _span(rec: Recording, key: str) -> tuple[float, float, float] | None:

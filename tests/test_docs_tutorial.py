@@ -7,6 +7,8 @@ A marker is an HTML comment on the line right before a fenced block:
 - ``<!-- file: PATH -->``: the block is file PATH (repository root), byte for byte, but for
   a trailing newline;
 - ``<!-- part: PATH -->``: the block is contained in file PATH;
+- ``<!-- run -->`` on a ``python`` block: the block is run as a script (``python -c``) from
+  the repository root, 60 s at most, exit 0;
 - ``<!-- run -->`` (a ``bash`` block): each line is a command run from the repository root
   (no shell: no pipes, redirections or substitutions; ``#`` starts a comment; a leading
   ``qddhand`` is this interpreter's ``-m qddhand``), 60 s at most, exit 0. A page's run
@@ -193,8 +195,11 @@ def _runs_with_outputs(doc: Path) -> list[tuple[Block, Block | None]]:
 
 
 def _starts_a_stack(doc: Path) -> bool:
-    """Whether a run block of ``doc`` runs ``qddhand run`` or ``qddhand batch``."""
+    """Whether a run block of ``doc`` runs ``qddhand run`` or ``qddhand batch``, or is a
+    Python script (which drives the stack: qddhand.run_scenario, qddhand.Stack)."""
     for block, _ in _runs_with_outputs(doc):
+        if block.lang == "python":
+            return True
         for line in block.text.replace("\\\n", " ").splitlines():
             words = line.split()
             if words[:1] == ["qddhand"] and words[1:2] and words[1] in STACK_COMMANDS:
@@ -227,12 +232,15 @@ def test_a_pages_run_blocks_run_in_order(doc: Path) -> None:
     for d in sorted(outputs):  # a clean start: what the page reads, it wrote itself
         shutil.rmtree(d, ignore_errors=True)
     for block, output in pairs:
-        assert block.lang == "bash", f"{block}: a run block is a ```bash block"
-        argvs = commands(block.text)
-        assert argvs, f"{block}: no command"
-        stdout = ""
-        for argv in argvs:
-            stdout = run(argv, block)
+        if block.lang == "python":  # a script, run whole by this interpreter
+            stdout = run([sys.executable, "-c", block.text], block)
+        else:
+            assert block.lang == "bash", f"{block}: a run block is a ```bash or ```python block"
+            argvs = commands(block.text)
+            assert argvs, f"{block}: no command"
+            stdout = ""
+            for argv in argvs:
+                stdout = run(argv, block)
         if output is None:
             continue
         got = stdout.splitlines()

@@ -226,8 +226,9 @@ def benchmarks_page() -> str:
         ]
         for r in mine:
             mach = f"{r['machine']['cores']} cores, {r['machine']['cpu']}"
+            rev = r["commit"][:10] + "+dirty" * r["commit"].endswith("+dirty")
             lines.append(
-                f"| {r['date']} | {mach} | `{r['commit'][:10]}{'+dirty' * r['commit'].endswith('+dirty')}` | {r['figure']} | {r['baseline']}"
+                f"| {r['date']} | {mach} | `{rev}` | {r['figure']} | {r['baseline']}"
                 f" | {r['ratio']} |"
             )
         lines.append("")

@@ -86,6 +86,7 @@ def test_a_foxglove_client_sees_the_run_as_published_on_zenoh(hand_id, port, tmp
     )
     published: dict[int, dict] = {}  # tick -> finger 0's reading as published (msgpack map)
     truths: list[m.GroundTruth] = []
+    truth_wall_ns: list[int] = []  # when each came
     got: dict[str, list] = {"/scene": [], enc_key: []}
     try:
         # the launcher starts the stack once the viewer serves; the test's Zenoh session
@@ -101,7 +102,10 @@ def test_a_foxglove_client_sees_the_run_as_published_on_zenoh(hand_id, port, tmp
             zs.declare_subscriber(f"{enc_key}/**", on_encoder)
             zs.declare_subscriber(
                 keys.truth(hand_id),
-                lambda s: truths.append(m.GroundTruth.decode(s.payload.to_bytes())),
+                lambda s: (
+                    truths.append(m.GroundTruth.decode(s.payload.to_bytes())),
+                    truth_wall_ns.append(time.time_ns()),
+                ),
             )
             with fox:
                 assert fox.subprotocol == "foxglove.sdk.v1"
@@ -152,7 +156,14 @@ def test_a_foxglove_client_sees_the_run_as_published_on_zenoh(hand_id, port, tmp
     for msg in scenes:
         assert wanted <= {e["id"] for e in msg.data["entities"]}, msg.data["entities"]
     span_s = (scenes[-1].log_time_ns - scenes[0].log_time_ns) * 1e-9
-    assert 20 <= (len(scenes) - 1) / span_s <= 31, (len(scenes), span_s)  # about 30 Hz
+    scene_hz = (len(scenes) - 1) / span_s
+    # about 30 Hz: never more (the throttle), and as many as physics' own pace allows (a
+    # loaded hour slows physics, and the viewer must never hold it up): at least 2/3 of
+    # min(30 Hz, the ground truth's rate over the same time, on physics' clock)
+    truth_hz = (len(truths) - 1) / ((truths[-1].t_ns - truths[0].t_ns) * 1e-9)
+    wall_rtf = (truths[-1].t_ns - truths[0].t_ns) / (truth_wall_ns[-1] - truth_wall_ns[0])
+    assert scene_hz <= 31, (len(scenes), span_s)
+    assert scene_hz >= 2 / 3 * min(30.0, truth_hz * wall_rtf), (scene_hz, truth_hz, wall_rtf)
 
     log = (tmp_path / "logs" / "viewer.log").read_text()
     assert 'msg="bridged" rejected=0' in log, log  # stopped by the launcher, cleanly
