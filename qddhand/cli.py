@@ -179,14 +179,20 @@ def cmd_params(a: argparse.Namespace) -> int:
         p = load_params(a.file)
     except HandModelError as e:
         raise ServiceError(str(e)) from None
+    print(json.dumps(params_document(p), indent=2))
+    return 0
+
+
+def params_document(p) -> dict:
+    """A hand's parameters and the values derived from them, as `qddhand params` prints
+    them (and the documentation's hand-parameters reference shows the paper's hand)."""
     d = p.to_dict()
     d["derived"] = {
         "kt_nm_per_a": p.motor.kt_nm_per_a,
         "torque_limit_nm": p.motor.torque_limit_nm,
         "max_voltage_v": p.motor.max_voltage_v,
     }
-    print(json.dumps(d, indent=2))
-    return 0
+    return d
 
 
 def cmd_health(a: argparse.Namespace) -> int:
@@ -451,3 +457,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `qddhand params | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1

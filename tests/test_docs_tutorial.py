@@ -61,6 +61,7 @@ GENERATED = frozenset(
         "reference/messages.md",
         "reference/configuration.md",
         "reference/api.md",
+        "reference/dependencies.md",
     )
 )
 #: the subcommands that start a stack of services

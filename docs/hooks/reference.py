@@ -237,7 +237,92 @@ def benchmarks_page() -> str:
     return "\n".join(lines)
 
 
+def dependencies_page() -> str:
+    """pyproject.toml's requirements, each with its range, the lock's version and what it is
+    for (the comment on its line in pyproject.toml)."""
+    text = (ROOT / "pyproject.toml").read_text()
+    project = tomllib.loads(text)["project"]
+    locked = {}
+    for raw in (ROOT / "constraints.txt").read_text().splitlines():
+        line = raw.split("#")[0].strip()
+        if "==" in line:
+            name, version = line.split("==", 1)
+            locked[_canon(name)] = version
+    why = {}
+    for line in text.splitlines():
+        m = re.match(r'\s*"([^"]+)",?\s*#\s*(.+)$', line)
+        if m:
+            why[m.group(1)] = m.group(2).strip()
+
+    def table(reqs: list[str]) -> list[str]:
+        rows = ["| package | range | locked | what for |", "|---|---|---|---|"]
+        for r in reqs:
+            name = re.split(r"[<>=!~\[ ]", r, maxsplit=1)[0]
+            spec = re.sub(r"^\[[^\]]*\]", "", r[len(name) :]).strip() or "any"
+            pin = locked.get(_canon(name), "")
+            rows.append(f"| `{name}` | `{spec}` | {pin} | {why.get(r, '')} |")
+        return rows
+
+    lines = [
+        "# Dependencies",
+        "",
+        "Generated from `pyproject.toml` (compatible ranges: what `pip install qddhand`",
+        "accepts) and `constraints.txt` (the lock: the versions tested together, which",
+        "`./dev`, CI and the Docker image install; `./dev lock` remakes it). Python 3.11.",
+        "",
+        "## Required",
+        "",
+        *table(project["dependencies"]),
+        "",
+    ]
+    for extra, reqs in project["optional-dependencies"].items():
+        own = [r for r in reqs if not r.startswith("qddhand")]
+        incl = [r for r in reqs if r.startswith("qddhand")]
+        lines += [f"## Extra `{extra}`", "", f"`pip install 'qddhand[{extra}]'`."]
+        if incl:
+            lines += [f"It includes {', '.join(f'`{r}`' for r in incl)}."]
+        lines += ["", *table(own), ""]
+    lines += [
+        "## Outside Python",
+        "",
+        "- Docker Engine with Compose v2, for [Docker Compose](../how-to/docker-compose.md);",
+        "  `scripts/docker-e2e` installs both from the package registries.",
+        "- iproute2 and root, for `scripts/netns-hosts`",
+        "  ([several computers on one machine](../how-to/several-hosts.md)).",
+        "- [Foxglove](https://foxglove.dev) or PlotJuggler, to look at recordings.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _canon(name: str) -> str:
+    return re.sub(r"[-_.]+", "-", name).lower()
+
+
+def _params_appendix(markdown: str) -> str:
+    """reference/hand-parameters.md: every parameter and derived value, generated (what
+    ``qddhand params`` prints), after the page's explanation of where they come from."""
+    from qddhand.cli import params_document
+    from qddhand.hand_model.params import DEFAULT_PARAMS
+
+    d = params_document(DEFAULT_PARAMS)
+    return markdown + "\n".join(
+        [
+            "",
+            "## Every parameter (generated)",
+            "",
+            "The paper's hand as `qddhand params` prints it (`hand_model/params.py`):",
+            "",
+            "```json",
+            json.dumps(d, indent=2),
+            "```",
+            "",
+        ]
+    )
+
+
 PAGES = {
+    "reference/dependencies.md": dependencies_page,
     "reference/cli.md": cli_page,
     "reference/messages.md": messages_page,
     "reference/configuration.md": configuration_page,
@@ -270,6 +355,8 @@ def on_page_markdown(markdown: str, page, config, files: Files) -> str:
             else f"`{path.relative_to(ROOT)}`"
         )
 
+    if page.file.src_uri == "reference/hand-parameters.md":
+        markdown = _params_appendix(markdown)
     return _LINK.sub(outside, markdown)
 
 
