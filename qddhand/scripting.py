@@ -264,18 +264,18 @@ class Stack:
             if time.monotonic() > deadline:
                 raise StackError(f"the stack did not start within {self.startup_timeout_s:g} s")
             time.sleep(0.05)
-        first = self._queue(keys.rotor(self.hand_id), 1)
-        while True:
-            with contextlib.suppress(queue.Empty):
-                first.get(timeout=0.1)
-                return
-            if not self.alive:
-                self._raise_ended("before physics ran")
-            if time.monotonic() > deadline:
-                raise StackError(
-                    f"physics did not run within {self.startup_timeout_s:g} s"
-                    f" (logs: {self.log_dir})"
-                )
+        with self._queue(keys.rotor(self.hand_id), 1) as first:
+            while True:
+                with contextlib.suppress(queue.Empty):
+                    first.get(timeout=0.1)
+                    return
+                if not self.alive:
+                    self._raise_ended("before physics ran")
+                if time.monotonic() > deadline:
+                    raise StackError(
+                        f"physics did not run within {self.startup_timeout_s:g} s"
+                        f" (logs: {self.log_dir})"
+                    )
 
     def _raise_ended(self, when: str) -> None:
         if self._error is not None:
@@ -353,15 +353,22 @@ class Stack:
         return self._control("stop")
 
     # -- streams ------------------------------------------------------------------------------
-    def _queue(self, key: str, size: int) -> queue.Queue:
+    @contextlib.contextmanager
+    def _queue(self, key: str, size: int) -> Iterator[queue.Queue]:
+        """A queue of ``key``'s payloads while the block runs (its subscriber undeclared
+        after: a finished stream costs nothing)."""
         q: queue.Queue = queue.Queue(maxsize=size)
 
         def put(sample: Any) -> None:
             with contextlib.suppress(queue.Full):  # a slow reader loses the newest
                 q.put_nowait(sample.payload.to_bytes())
 
-        self._subs = [*getattr(self, "_subs", []), self._session.declare_subscriber(key, put)]
-        return q
+        sub = self._session.declare_subscriber(key, put)
+        try:
+            yield q
+        finally:
+            with contextlib.suppress(Exception):  # the session may be closed already
+                sub.undeclare()
 
     def stream(
         self, key: str, *, limit: int | None = None, timeout_s: float = 5.0, buffer: int = 4096
@@ -369,7 +376,8 @@ class Stack:
         """The decoded messages of stream ``key`` (under ``hand/{id}/``: ``truth``,
         ``finger/0/encoder``, a user stream's key), from now on; ``limit``: stop after that
         many. StackError when none comes for ``timeout_s`` or the stack ends; a message that
-        does not decode is skipped (the recorder counts it)."""
+        does not decode is skipped (the recorder counts it). The subscription starts at the
+        first ``next()`` and ends with the iteration (or the generator's close)."""
         if self._session is None:
             raise StackError("the stack is not running (use it inside `with`)")
         full = f"{keys.hand(self.hand_id)}/{key}"
@@ -377,19 +385,20 @@ class Stack:
             msg_type = keys.message_type(full)
         except (KeyError, ValueError, ProtoError):
             msg_type = None  # a user stream: its payload as a dict
-        q = self._queue(full, buffer)
-        n = 0
-        while limit is None or n < limit:
-            try:
-                raw = q.get(timeout=timeout_s)
-            except queue.Empty:
-                state = "has ended" if not self.alive else f"sent nothing for {timeout_s:g} s"
-                raise StackError(f"stream {key}: the stack {state}") from None
-            try:
-                yield msg_type.decode(raw) if msg_type else _plain(raw)
-            except ProtoError:
-                continue
-            n += 1
+        with self._queue(full, buffer) as q:
+            n = 0
+            while limit is None or n < limit:
+                try:
+                    raw = q.get(timeout=timeout_s)
+                except queue.Empty:
+                    state = "has ended" if not self.alive else f"sent nothing for {timeout_s:g} s"
+                    raise StackError(f"stream {key}: the stack {state}") from None
+                try:
+                    msg = msg_type.decode(raw) if msg_type else _plain(raw)
+                except ProtoError:
+                    continue
+                yield msg
+                n += 1
 
 
 def _plain(raw: bytes) -> dict:

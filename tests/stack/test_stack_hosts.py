@@ -219,20 +219,26 @@ def set_task(ns: str, hand_id: str) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+RETRY_NS = 4_000_000_000  # an operator retries a grasp not held after this long
+
+
 def hold(probe: Probe, ns: str, hand_id: str, since_ns: int, timeout_s: float = 40) -> None:
     """Until the ball has been held for 0.3 s of physics time, answering a trip after
     ``since_ns`` or a grasp not made within 4 s with set_task (as test_stack_realtime's
-    hold_the_ball does on this loaded VM)."""
+    hold_the_ball does on this loaded VM). The 4 s are physics time as the probe has seen
+    it: the probe hears host a through the delayed router links, and a retry timed by the
+    wall clock restarted grasps that held but had not reached it yet."""
     deadline = time.monotonic() + timeout_s
-    held_from, answered, retry_at = None, probe.trips_after(since_ns), time.monotonic() + 4
+    held_from, answered, retry_from = None, probe.trips_after(since_ns), 0
     while True:
         t, held = probe.truth
+        retry_from = retry_from or t  # the first sample seen
         held_from = (held_from or t) if held else None
         if held_from is not None and t - held_from >= 300_000_000:
             return
         trips = probe.trips_after(since_ns)
-        if trips > answered or time.monotonic() > retry_at:
-            answered, held_from, retry_at = trips, None, time.monotonic() + 4
+        if trips > answered or (retry_from and t - retry_from > RETRY_NS):
+            answered, held_from, retry_from = trips, None, t
             set_task(ns, hand_id)
         assert time.monotonic() < deadline, f"the ball not held in {timeout_s} s: {probe.events}"
         time.sleep(0.05)
