@@ -101,9 +101,16 @@ class Driver:
             )
             for i in node.inputs
         }
-        if cfg.record:  # its first tick's messages reach the recording (the digest's terms)
-            recorders = service_graph(cfg.graph).recorders
-            self.bus.wait_alive(recorders, cfg.startup_timeout_s, watch=False)
+        # Its first tick's messages must reach every reader: the recording (the digest's
+        # terms) and the lockstep nodes that read them. Physics' barrier saw their tokens,
+        # but this session may not have their subscriptions yet (a board's tick-0 reading
+        # lost to the coordinator: every loop waiting 10 s, docs/design.md §9); a token
+        # comes after its subscription on the same link, so seeing it here is enough.
+        n = next((i.n_fingers for i in node.inputs if i.n_fingers), None)  # the hand's
+        graph = service_graph(cfg.graph, (), n)
+        readers = [*(graph.recorders if cfg.record else ()), *graph.readers(self.bus.name)]
+        if readers:
+            self.bus.wait_alive(list(dict.fromkeys(readers)), cfg.startup_timeout_s, watch=False)
         node.start(self._tick(0, 0, {}))
         wait_s = step_s = 0.0
         publish0 = self._publish_s()

@@ -246,6 +246,18 @@ class Graph:
             for f in fingers
         }
 
+    def readers(self, name: str) -> list[str]:
+        """The lockstep participants (``barrier``) other than ``name`` with an input that
+        one of ``name``'s outputs publishes."""
+        outs = [o.key for o in self.nodes[name].outputs] if name in self.nodes else []
+        return [
+            n.name
+            for n in self.nodes.values()
+            if n.barrier
+            and n.name != name
+            and any(_intersect(i.key, o) for i in n.inputs for o in outs)
+        ]
+
     @property
     def barrier(self) -> list[str]:
         """Lockstep participants (physics waits for them at tick 0), the clock's included."""

@@ -228,3 +228,13 @@ def test_the_per_finger_families_are_the_blocks_that_name_a_finger():
     assert finger_families(secure) == ("foc", "board")
     mine = {"tip0": {"x-qddhand": {"finger": 0}}, "planner": {"x-qddhand": {}}}
     assert finger_families(mine) == ("tip",)
+
+
+def test_a_nodes_readers_are_the_lockstep_nodes_that_read_its_outputs():
+    """What a lockstep loop waits to see before its first tick (drivers, beside the
+    recorder): the barrier nodes with an input its outputs publish."""
+    g = service_graph("", (), 2)
+    assert g.readers("physics") == ["foc0", "foc1"]
+    assert g.readers("foc1") == ["physics", "coordinator"]
+    assert g.readers("coordinator") == ["foc0", "foc1"]
+    assert g.readers("recorder") == [] and g.readers("nobody") == []

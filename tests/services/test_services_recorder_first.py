@@ -2,7 +2,9 @@
 barrier seeing the recorder's token says nothing of the other sessions, and a coordinator's
 tick-0 command, state and events once went unrecorded in a two-hand run (CI,
 test_each_hand_hears_only_its_own). Seeing the token means the recorder's subscription, declared
-before it, is known there too."""
+before it, is known there too. The same holds for the lockstep nodes that read its outputs
+(a board's tick-0 reading lost to the coordinator stalled a four-finger press for 10 s):
+the loop waits for their tokens too, from the graph (Graph.readers)."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from qddhand.services.shell.config import resolve
 from qddhand.services.shell.drivers import Driver
 from qddhand.services.shell.log import service_log
 from qddhand.services.shell.node import Node
+from qddhand.services.shell.topology import service_graph
 
 
 class _Silent(Node):
@@ -49,10 +52,16 @@ def test_a_lockstep_loop_starts_once_the_recorder_is_up_and_may_lose_it(hand_id,
             driver = Driver(bus, log, _Silent(seen, up), 0.001, 50)
             done = threading.Event()
             threading.Thread(target=lambda: (driver.run(), done.set()), daemon=True).start()
-            with client(port) as recorder:
+            readers = service_graph("", (), 2).readers("coordinator")
+            assert readers == ["foc0", "foc1"]  # the boards read its commands
+            with client(port) as others:
+                live = others.liveliness()
+                tokens = [live.declare_token(keys.alive(hand_id, n)) for n in readers]
+                assert not done.wait(1.0), "the loop ran before the recorder was up"
                 up.set()
-                token = recorder.liveliness().declare_token(keys.alive(hand_id, "recorder"))
+                tokens.append(live.declare_token(keys.alive(hand_id, "recorder")))
                 assert done.wait(15), "the loop did not run once the recorder was up"
-                token.undeclare()
+                for token in tokens:
+                    token.undeclare()
             assert seen == ["start after the recorder"]
             assert "recorder" not in bus.watched  # its loss later stops no loop
