@@ -58,7 +58,10 @@ def router_graph(n: int):
 def test_identities_are_the_topology_plus_the_operator(n):
     assert set(acl.services(graph(n))) == set(load_topology({}, profiles=("view",), fingers=n))
     assert acl.identities(graph(n)) == (*acl.services(graph(n)), "operator")
-    assert set(acl.identities(graph())) <= set(IDENTITIES)  # any hand's (and the boards')
+    # what certs init makes: every identity of any hand, every profile's (the serial boards')
+    assert acl.identities(service_graph("", None, MAX_FINGERS)) == IDENTITIES
+    boards = {f"board{f}" for f in range(MAX_FINGERS)}
+    assert set(acl.identities(graph())) == set(IDENTITIES) - boards
     # per hand: a hand's copy NAME-ID of the topology is the identity NAME.ID
     hands = ("h0", "h1")
     topo = load_topology({}, profiles=("view",), fingers=n, hands=hands)
