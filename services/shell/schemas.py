@@ -119,6 +119,19 @@ def _bound(s: dict, name: str, where: str, *, integer: bool = False) -> Any:
     return v
 
 
+def _sized(kind: type, what: str, unit: str, lo: int, hi: int | None):
+    """The check of a string or an array: its type, then its length in [lo, hi]."""
+
+    def check(v: Any, w: str) -> Any:
+        if type(v) is not kind:
+            raise _fail(w, f"must be {what}", v)
+        if len(v) < lo or (hi is not None and len(v) > hi):
+            raise _fail(w, f"must have {lo} to {hi} {unit}", v)
+        return v
+
+    return check
+
+
 def _compile(s: Any, where: str, depth: int = 0) -> Check:
     """The check of one (sub)schema: ``check(value, where) -> value`` or ProtoError."""
     if depth > _MAX_DEPTH:
@@ -190,30 +203,15 @@ def _compile(s: Any, where: str, depth: int = 0) -> Check:
     elif t == "string":
         lo = _bound(s, "minLength", where, integer=True) or 0
         hi = _bound(s, "maxLength", where, integer=True)
-
-        def string(v: Any, w: str) -> Any:
-            if type(v) is not str:
-                raise _fail(w, "must be a string", v)
-            if len(v) < lo or (hi is not None and len(v) > hi):
-                raise _fail(w, f"must have {lo} to {hi} characters", v)
-            return v
-
-        checks.append(string)
+        checks.append(_sized(str, "a string", "characters", lo, hi))
     elif t == "array":
         if "items" not in s:
             raise ProtoError(f"schema {where}: an array must give its items' schema")
         item = _compile(s["items"], f"{where}[]", depth + 1)
         lo = _bound(s, "minItems", where, integer=True) or 0
         hi = _bound(s, "maxItems", where, integer=True)
-
-        def array(v: Any, w: str) -> Any:
-            if type(v) is not list:
-                raise _fail(w, "must be an array", v)
-            if len(v) < lo or (hi is not None and len(v) > hi):
-                raise _fail(w, f"must have {lo} to {hi} items", v)
-            return [item(x, f"{w}[{i}]") for i, x in enumerate(v)]
-
-        checks.append(array)
+        sized = _sized(list, "an array", "items", lo, hi)
+        checks.append(lambda v, w: [item(x, f"{w}[{i}]") for i, x in enumerate(sized(v, w))])
     elif t == "object":
         checks.append(_compile_object(s, where, depth))
     if len(checks) == 1:
