@@ -49,6 +49,7 @@ nav:
       - Run in realtime: how-to/run-realtime.md
       - Steer a running stack: how-to/operate-a-running-stack.md
       - Drive the stack from Python: how-to/drive-from-python.md
+      - Train a policy (Gymnasium): how-to/train-a-policy.md
       - Several fingers and hands: how-to/several-hands-and-fingers.md
       - Docker Compose: how-to/docker-compose.md
       - Secure the bus: how-to/secure-profile.md

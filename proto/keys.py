@@ -154,6 +154,16 @@ def foc_finger(name: str) -> int | None:
     return int(match.group(1)) if match else None
 
 
+def episode(hand_id: str) -> str:
+    """Episode requests of an episode stack (EpisodeRequest, docs/design.md §3.5)."""
+    return f"{hand(hand_id)}/episode"
+
+
+def episode_hand(hand_id: str, n: int) -> str:
+    """The hand id of episode ``n`` of the episode stack ``hand_id``: ``{id}-e{n}``."""
+    return check_hand_id(f"{hand_id}-e{n}")
+
+
 def _service(name: str) -> str:
     if not _SERVICE.fullmatch(name):
         raise ProtoError(f"service name must match [a-z][a-z0-9_]{{0,31}} (got {name!r})")
@@ -170,6 +180,7 @@ _PATTERNS = (
     (re.compile(r"^event/[a-z][a-z0-9_]*$"), m.Event),
     (re.compile(r"^health/[a-z][a-z0-9_]*$"), m.Health),
     (re.compile(r"^verdict$"), m.Verdict),
+    (re.compile(r"^episode$"), m.EpisodeRequest),
 )
 
 

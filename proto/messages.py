@@ -231,6 +231,21 @@ class ControlReply:
     reason: str = field(Str(1024))
 
 
+@message("episode", version=1)
+class EpisodeRequest:
+    """env -> every service of an episode stack (``hand/{id}/episode``): run episode
+    ``episode`` as a fresh session under hand id ``{id}-e{episode}`` with ``seed``, recorded
+    to ``record_path`` ("": not recorded); ``abort``: end that episode's session now
+    (docs/design.md §3.5)."""
+
+    tick: int = field(TICK, "0")
+    t_ns: int = field(T_NS, "0")
+    episode: int = field(Int(0, 2**31 - 1), "episode number, from 0")
+    seed: int = field(Int(0, 2**63 - 1), "the scenario's seed for this episode")
+    record_path: str = field(Str(4096), "MCAP path of this episode's recording, or empty")
+    abort: bool = field(Bool(), "end the episode's session instead of starting it")
+
+
 ALL_MESSAGES = (
     RotorState,
     EncoderReading,
@@ -242,4 +257,5 @@ ALL_MESSAGES = (
     Verdict,
     ControlRequest,
     ControlReply,
+    EpisodeRequest,
 )

@@ -68,10 +68,13 @@ def cmd_service(a: argparse.Namespace) -> int:
         from qddhand.services.foc.bridge import connect  # bridge's board configured)
         from qddhand.services.foc.service import prepare
 
-        body = (connect if cfg.serial else prepare)(cfg)
+        make = connect if cfg.serial else prepare
+        body = make(cfg)
+        if cfg.episodes:  # each episode's board anew, from its own seed
+            body = lambda c, bus, log: make(c)(c, bus, log)  # noqa: E731
     else:
         body = _service_body(a.name)
-    return run_service(cfg, lambda bus, log: body(cfg, bus, log), router=a.name == "router")
+    return run_service(cfg, body, router=a.name == "router")
 
 
 def cmd_run(a: argparse.Namespace) -> int:

@@ -98,6 +98,8 @@ class RunOptions:
     stop: threading.Event | None = None  # set: stop the stack, as SIGINT would (batch threads)
     recorder_timeout_s: float = RECORDER_TIMEOUT_S  # a hand's recorder, after its loops ended
     files: tuple[str, ...] = ()  # compose files merged in order (-f; empty: compose.yaml)
+    episodes: bool = False  # lockstep services serve episode requests (qddhand.gym)
+    hosted: tuple[str, ...] = ()  # graph nodes the caller runs itself (not started here)
 
 
 @dataclasses.dataclass
@@ -345,7 +347,11 @@ def stack_topology(
     recorders = stack_graph(opts, n_fingers).recorders
     files = list(opts.files) or None
     topo = load_topology(env, files, profiles=_profiles(opts), fingers=n_fingers, hands=opts.hands)
-    return {n: s for n, s in topo.items() if opts.record or base_name(n) not in recorders}
+    return {
+        n: s
+        for n, s in topo.items()
+        if (opts.record or base_name(n) not in recorders) and base_name(n) not in opts.hosted
+    }
 
 
 def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
@@ -361,6 +367,7 @@ def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
         "QDD_SET": ";".join(opts.sets),
         "QDD_PORT": str(port),
         "QDD_RECORD": "true" if opts.record else "false",
+        "QDD_EPISODES": "true" if opts.episodes else "false",
         "QDD_TIMEOUT_S": str(opts.timeout_s),
         "QDD_PROFILE": opts.profile,
         "QDD_CERTS": str(Path(opts.certs).resolve()),

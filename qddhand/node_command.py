@@ -50,7 +50,7 @@ def cmd_node(a: argparse.Namespace) -> int:
     name = cfgmod.check_node_name(a.node_name or default_name(cls))
     cfg = cfgmod.resolve(name, a)
     body = node_body(cls, node_params(a.param))
-    return run_service(cfg, lambda bus, log: body(cfg, bus, log))
+    return run_service(cfg, body)
 
 
 def add_command(sub: argparse._SubParsersAction) -> None:

@@ -86,6 +86,11 @@ def _sets(overrides: Mapping[str, Any]) -> tuple[str, ...]:
     return tuple(out)
 
 
+def override_strings(overrides: Mapping[str, Any]) -> dict[str, str]:
+    """``overrides`` as the scenario loader takes them (key -> ``--set`` value string)."""
+    return dict(s.split("=", 1) for s in _sets(overrides))
+
+
 def options(
     scenario: str,
     *,
@@ -105,7 +110,7 @@ def options(
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ConfigError(f"seed {seed!r}: expected an integer >= 0")
     sets = _sets(overrides or {})
-    pairs = dict(s.split("=", 1) for s in sets)
+    pairs = override_strings(overrides or {})
     check_scenario(
         scenario, pairs, hand_params(cfgmod.resolve("operator"), load_scenario(scenario, pairs))
     )

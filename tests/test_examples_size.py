@@ -16,8 +16,9 @@ BOUNDS = {
     "examples/slip_detector/compose.yaml": 10,
     "examples/my_controller/pd.py": 60,
     "examples/tune_gains.py": 80,
+    "examples/random_policy.py": 40,
 }
-PUBLIC = ("qddhand", "qddhand.api", "qddhand.hand_model", "numpy")
+PUBLIC = ("qddhand", "qddhand.api", "qddhand.gym", "qddhand.hand_model", "numpy", "gymnasium")
 STDLIB = ("argparse", "math", "random")
 
 
@@ -55,3 +56,20 @@ def test_tune_gains_runs_the_cross_entropy_method_on_press():
     lines = r.stdout.splitlines()
     assert [ln.split(":")[0] for ln in lines[:2]] == ["iteration 1", "iteration 2"], r.stdout
     assert lines[-1].startswith("best: k_y = ") and "against 1.5 N" in lines[-1], r.stdout
+
+
+@pytest.mark.stack
+def test_random_policy_runs_episodes_on_the_env():
+    """examples/random_policy.py with a tiny budget: two short episodes to their verdicts."""
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "random_policy.py"), "--episodes", "2",
+         "--duration-s", "0.5"],
+        cwd=ROOT, capture_output=True, text=True, timeout=240, check=False,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout + r.stderr
+    lines = r.stdout.splitlines()
+    assert [ln.split(":")[0] for ln in lines] == ["episode 0", "episode 1"], r.stdout
+    assert all("scale force" in ln for ln in lines), r.stdout

@@ -127,6 +127,11 @@ class ImpedanceCore:
             tau_theta = tau_theta + gravity_torque_nm(
                 self.params.fingers[finger], est.theta_rad, down_hand=down_hand
             )
+        return self.motor_torques(tau_theta)
+
+    def motor_torques(self, tau_theta: Sequence[float]) -> tuple[float, float]:
+        """Motor torque commands of joint torques ``tau_theta`` (N*m), Nm: D^T tau_theta,
+        scaled down as a vector to the torque limit."""
         tau_q = self.diff.motor_torque_from_joint_torque(tau_theta)
         # saturate the vector, not each motor, so the fingertip force keeps its direction
         peak = max(abs(tau_q[0]), abs(tau_q[1]))

@@ -150,7 +150,7 @@ def run_board(cfg: ServiceConfig, link: str = "") -> int:
     print(pty.path, flush=True)
     try:
         return run_service(
-            cfg, lambda bus, log: body(cfg, bus, log, pty, board=board, scenario=scenario)
+            cfg, lambda c, bus, log: body(c, bus, log, pty, board=board, scenario=scenario)
         )
     finally:
         pty.close()

@@ -212,7 +212,11 @@ class Queryable:
 class Bus:
     """One service's Zenoh session and everything declared on it; closed on every exit path."""
 
-    def __init__(self, cfg: ServiceConfig, log: ServiceLog, router: bool = False) -> None:
+    def __init__(
+        self, cfg: ServiceConfig, log: ServiceLog, router: bool = False, signals: bool = True
+    ) -> None:
+        """``signals`` False: a bus hosted in another program's thread (qddhand.gym), which
+        keeps its own SIGINT/SIGTERM; its owner ends a session by setting :attr:`stop`."""
         self.cfg = cfg
         self.log = log
         self.name = cfg.name
@@ -234,7 +238,9 @@ class Bus:
         self._parent = int(os.environ.get("QDD_PARENT_PID") or 0)
         self._wake_r, self._wake_w = os.pipe()
         os.set_blocking(self._wake_w, False)
-        self._install_signals()
+        self._signals = signals
+        if signals:
+            self._install_signals()
         try:
             self.session = open_session(cfg, router)
         except ServiceError:
@@ -403,16 +409,24 @@ class Bus:
 
     def _install_signals(self) -> None:
         self._old_wakeup = signal.set_wakeup_fd(self._wake_w, warn_on_full_buffer=False)
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, self._on_signal)
+        self._old_handlers = {
+            sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGTERM, signal.SIGINT)
+        }
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
-        self.stop_reason = f"{signal.Signals(signum).name} received"
+        self.request_stop(f"{signal.Signals(signum).name} received")
+
+    def request_stop(self, reason: str) -> None:
+        """End the session from any thread: its waits raise :class:`Stopping` (``reason``)."""
+        self.stop_reason = reason
         self.stop.set()
         self._poke()
 
     def _uninstall(self) -> None:
-        signal.set_wakeup_fd(self._old_wakeup)
+        if self._signals:  # the process's own again (an episode's bus is one of many)
+            signal.set_wakeup_fd(self._old_wakeup)
+            for sig, handler in self._old_handlers.items():
+                signal.signal(sig, handler)
         for fd in (self._wake_r, self._wake_w):
             os.close(fd)
 

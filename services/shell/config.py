@@ -186,6 +186,13 @@ OPTIONS: tuple[Option, ...] = (
         "else the paper's two-finger hand)",
     ),
     Option("record", _bool, True, "physics waits for the recorder before the first tick"),
+    Option(
+        "episodes",
+        _bool,
+        False,
+        "lockstep: serve episodes (qddhand.gym): one fresh session per request on "
+        "hand/{id}/episode, each under hand id {id}-eN, in this same process",
+    ),
     Option("record_dir", str, "recordings", "directory for the recorder's MCAP files"),
     Option("record_path", str, "", "exact MCAP output path (overrides record_dir)"),
     Option("timeout_s", _positive(float), 10.0, "longest wait for any one message"),
@@ -299,6 +306,7 @@ class ServiceConfig:
     set: tuple[str, ...]
     params: str
     record: bool
+    episodes: bool
     record_dir: str
     record_path: str
     timeout_s: float

@@ -122,6 +122,14 @@ EXAMPLES: dict[type, dict[str, Any]] = {
         "params": {"k_x": 100.0, "k_y": 50.0},
     },
     m.ControlReply: {"tick": 15, "t_ns": 15_000_000, "accepted": False, "reason": "unknown op"},
+    m.EpisodeRequest: {
+        "tick": 0,
+        "t_ns": 0,
+        "episode": 3,
+        "seed": 7,
+        "record_path": "episodes/press_e0003.mcap",
+        "abort": False,
+    },
 }
 
 

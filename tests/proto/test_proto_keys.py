@@ -135,12 +135,19 @@ def test_message_type_of_every_published_key() -> None:
         keys.health(HAND, "foc1"): m.Health,
         keys.health(HAND, "recorder"): m.Health,
         keys.verdict(HAND): m.Verdict,
+        keys.episode(HAND): m.EpisodeRequest,
     }
     for key, cls in expect.items():
         assert keys.message_type(key) is cls, key
     published = {cls for _, cls in PUBLISHED} | set(expect.values())
     # ControlRequest/Reply travel as query payloads on the control key, not as publications
     assert published == set(m.ALL_MESSAGES) - {m.ControlRequest, m.ControlReply}
+
+
+def test_an_episode_has_its_own_hand_id() -> None:
+    assert keys.episode_hand("h0", 12) == "h0-e12"
+    with pytest.raises(ProtoError):
+        keys.episode_hand("h" * 30, 12345)  # past the 32 characters of a hand id
 
 
 @pytest.mark.parametrize(
