@@ -33,6 +33,8 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import zenoh
+
 from qddhand import launcher
 from qddhand.proto import keys
 from qddhand.proto import messages as m
@@ -359,18 +361,14 @@ class Stack:
 
     # -- streams ------------------------------------------------------------------------------
     @contextlib.contextmanager
-    def _queue(self, key: str, size: int) -> Iterator[queue.Queue]:
-        """A queue of ``key``'s payloads while the block runs (its subscriber undeclared
-        after: a finished stream costs nothing)."""
-        q: queue.Queue = queue.Queue(maxsize=size)
-
-        def put(sample: Any) -> None:
-            with contextlib.suppress(queue.Full):  # a slow reader loses the newest
-                q.put_nowait(sample.payload.to_bytes())
-
-        sub = self._session.declare_subscriber(key, put)
+    def _queue(self, key: str, size: int) -> Iterator[_Ring]:
+        """``key``'s newest ``size`` payloads while the block runs (a slow reader loses the
+        oldest); its subscriber undeclared after: a finished stream costs nothing. A ring
+        channel, not a Python callback: zenoh runs none of this process's Python on its own
+        threads, which at interpreter exit could abort the process."""
+        sub = self._session.declare_subscriber(key, zenoh.handlers.RingChannel(size))
         try:
-            yield q
+            yield _Ring(sub)
         finally:
             with contextlib.suppress(Exception):  # the session may be closed already
                 sub.undeclare()
@@ -404,6 +402,21 @@ class Stack:
                     continue
                 yield msg
                 n += 1
+
+
+class _Ring:
+    """``get(timeout)`` of a subscriber's ring channel, as :class:`queue.Queue` has it."""
+
+    def __init__(self, sub: Any) -> None:
+        self.sub = sub
+
+    def get(self, timeout: float) -> bytes:
+        deadline = time.monotonic() + timeout
+        while (s := self.sub.try_recv()) is None:
+            if time.monotonic() > deadline:
+                raise queue.Empty
+            time.sleep(0.001)
+        return s.payload.to_bytes()
 
 
 def _plain(raw: bytes) -> dict:
