@@ -58,6 +58,7 @@ class EventKind(enum.StrEnum):
     STOP = "stop"  # coordinator: the session is over, zero torque
     WATCHDOG = "watchdog"  # foc: no command in time; physics: a finger's torque expired
     REARMED = "rearmed"  # foc: a command with ``arm`` cleared the latch (watchdog, disarmed)
+    GAP = "gap"  # recorder: messages their senders counted never reached it (recorder.losses)
 
 
 @message("rotor", version=2, rows=("angle_rad", "velocity_rad_s"))

@@ -135,6 +135,8 @@ def cmd_run(a: argparse.Namespace) -> int:
                 print(f"  {line}")
             if tip := deadlines.hint(h.loops):
                 print(f"  note: {tip}")
+        for gap in h.lost:
+            print(f"warning{of}: lost from the recording: {gap}")
         if h.record_path:
             print(f"recording{of}: {h.record_path}")
     print(f"logs: {res.log_dir}/")

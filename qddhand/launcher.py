@@ -39,7 +39,7 @@ from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import open_recording
-from qddhand.recorder.tools import missing_text
+from qddhand.recorder.tools import lost, missing_text
 from qddhand.services.errors import ServiceError
 from qddhand.services.shell.bus import open_session, zenoh_config
 from qddhand.services.shell.config import ServiceConfig, resolve
@@ -114,6 +114,7 @@ class HandResult:
     record_path: str
     failed: str = ""
     loops: tuple[LoopOutcome, ...] = ()  # realtime: how its loops kept their deadlines
+    lost: tuple[str, ...] = ()  # realtime: messages that never reached its recording
 
 
 @dataclasses.dataclass
@@ -564,6 +565,7 @@ def _judged(
         out(f"error: {why}" + f" (hand {hand_id})" * several)
     else:
         res.code = EXIT_PASS if verdict.passed else EXIT_FAIL
+        res.lost = recording_losses(record_path)
     return res
 
 
@@ -599,6 +601,16 @@ class RecorderWait:
         return ""
 
 
+def recording_losses(path: str) -> tuple[str, ...]:
+    """The recorder's gap events in a judged run's recording (none without one)."""
+    if not path:
+        return ()
+    try:
+        return tuple(lost(open_recording(path)))
+    except RecordingError:
+        return ()
+
+
 def recording_gap(path: str) -> str:
     """What is wrong with the recording of a judged run ('' if it holds the verdict)."""
     try:
@@ -611,7 +623,7 @@ def recording_gap(path: str) -> str:
             "them (a recorder that reads nothing for 5 s loses its links: docs/design.md §9; "
             "its log says what it saw)"
         )
-    if rec.lockstep and (gaps := missing_text(rec)):
+    if rec.lockstep and (gaps := "; ".join(lost(rec)) or missing_text(rec)):
         return (
             f"{path} lacks messages its senders counted ({gaps}): the recorder lost them "
             "(a recorder that reads nothing for 5 s loses its links: docs/design.md §9)"

@@ -8,8 +8,9 @@ every ``FLUSH_S``; the session ends on SIGTERM/SIGINT (queued samples are draine
 participants) seen alive is gone, the queue is empty once, and the verdict arrived (or
 ``GRACE_S`` after that): a backlog is recorded in full however long it takes. Log time
 follows the session's time base (recorder.timebase: control time in lockstep, wall epoch ns
-in realtime); a stamp outside the session is refused like a malformed message. Publishes
-nothing but its health and token.
+in realtime); a stamp outside the session is refused like a malformed message. Each
+sender's health is checked against what was received, and each loss filed as a ``gap``
+event (recorder.losses). Publishes nothing but its health and token.
 
 User streams (keys outside the built-in contract, recorder.user_streams): the first sample
 of one asks its publisher's schema (services.shell.schemas, a query answered in the loop's
@@ -33,6 +34,7 @@ from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.losses import Gap, LossTracker, gap_event
 from qddhand.recorder.timebase import TimeBase
 from qddhand.recorder.user_streams import UserStreams
 from qddhand.recorder.writer import SessionWriter
@@ -158,6 +160,9 @@ def _record(
     stats = LoopStats()
     recorded = [0]
     verdict: m.Verdict | None = None
+    losses = LossTracker(cfg.hand_id, cfg.name, exact_start=cfg.clock == "lockstep")
+    health_prefix = keys.health_all(cfg.hand_id)[:-1]
+    origin_ns = w.time_base.origin_ns if w.time_base is not None else 0
 
     def refused(key: str, n: int, why: str) -> None:
         bus.rejected += n  # counted like any refusal; one line for the key, not one per sample
@@ -190,13 +195,33 @@ def _record(
             except ProtoError as e:
                 bus.reject(key, e)
 
+    def check(payload: bytes) -> None:
+        """A sender's health: file an event for each stream short of its count."""
+        try:
+            h = m.Health.decode(payload)
+        except ProtoError:
+            return  # refused and counted by the writer
+        file_gaps(losses.health(h, (h.t_ns - origin_ns) * 1e-9))
+
+    def file_gaps(gaps: list[tuple[Gap, int, int]]) -> None:
+        for gap, tick, t_ns in gaps:
+            event = gap_event(gap, cfg.name, tick, t_ns)
+            keep(keys.event(cfg.hand_id, cfg.name), event.encode(), None)
+            log.warning(
+                "messages lost",
+                key=keys.split(gap.key)[1],
+                lost=gap.lost,
+                from_s=f"{gap.from_s:.3f}",
+                to_s=f"{gap.to_s:.3f}",
+            )
+
     verdict_key = keys.verdict(cfg.hand_id)
     # its own health straight to the file: delivered through its own full queue, the put
     # would block the thread that drains it (and so the recorder, for good)
     health = HealthReporter(
         bus,
         stats,
-        extra_counts=lambda: {"recorded": recorded[0]},
+        extra_counts=lambda: {"recorded": recorded[0], "lost": losses.lost},
         own=lambda k, p: keep(k, p, None),
     )
     bus.watch(services)
@@ -210,11 +235,11 @@ def _record(
         if att is not None and att.to_bytes() == WAKE:
             return
         ts = s.timestamp
-        keep(
-            str(s.key_expr),
-            s.payload.to_bytes(),
-            ts.get_time_as_ntp64().as_nanos() if ts is not None else None,
-        )
+        key, payload = str(s.key_expr), s.payload.to_bytes()
+        losses.receive(key)
+        keep(key, payload, ts.get_time_as_ntp64().as_nanos() if ts is not None else None)
+        if key.startswith(health_prefix):
+            check(payload)
 
     while True:
         n = 0
@@ -257,7 +282,10 @@ def _record(
             return time.monotonic() < end
 
         users.settle(write, wait)
+    file_gaps(losses.finish())
     health.poll(w.last_tick, w.last_t_ns, state="done", force=True)
+    if losses.lost:
+        log.warning("messages lost in all", lost=losses.lost)
     if verdict is None:
         log.warning("no verdict received")
     return verdict.to_dict() if verdict is not None else None

@@ -75,6 +75,8 @@ def info(path: str | os.PathLike[str]) -> str:
         if outcomes:
             lines.append("deadlines")
             lines += [f"  {line}" for line in deadlines.describe(outcomes)]
+    if "hand_id" in s:
+        lines += [f"lost       {gap}" for gap in lost(rec)]
     if rec.lockstep and "hand_id" in s:
         gaps = missing_text(rec)
         lines.append(
@@ -130,6 +132,16 @@ def missing(rec: Recording) -> list[tuple[str, int, int]]:
     have = rec.counts
     sent = sent_per_channel(rec)
     return [(k, n, have.get(k, 0)) for k, n in sorted(sent.items()) if have.get(k, 0) < n]
+
+
+def lost(rec: Recording) -> list[str]:
+    """The details of the recorder's ``gap`` events (recorder.losses): each stream, count
+    and time range in which messages its senders counted never reached the file."""
+    hand = keys.hand(rec.session["hand_id"])
+    events = [k for k in rec.channels if k.startswith(f"{hand}/event/")]
+    if not events:
+        return []
+    return [e.detail for _, _, e in rec.decoded(events) if e.kind == m.EventKind.GAP]
 
 
 def missing_text(rec: Recording) -> str:

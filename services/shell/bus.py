@@ -101,14 +101,21 @@ def open_session(cfg: ServiceConfig, router: bool = False) -> zenoh.Session:
 
 class Publisher:
     """A declared publisher that encodes messages, counts them (reported in health) and sums
-    the wall time spent publishing (``busy_s``, s: the lockstep driver's timing split)."""
+    the wall time spent publishing (``busy_s``, s: the lockstep driver's timing split).
+
+    ``block``: a put waits for room on a congested link (lockstep: nothing is lost); else
+    it drops the message there (realtime: a loop never waits for a stalled reader; the
+    recorder counts what it lost, recorder.losses)."""
 
     __slots__ = ("_put", "busy_s", "count", "key", "zpub")
 
-    def __init__(self, session: zenoh.Session, key: str, remote_only: bool = False) -> None:
+    def __init__(
+        self, session: zenoh.Session, key: str, remote_only: bool = False, block: bool = True
+    ) -> None:
+        cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         pub = session.declare_publisher(
             key,
-            congestion_control=zenoh.CongestionControl.BLOCK,
+            congestion_control=cc,
             allowed_destination=zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY,
         )
         self.zpub = pub
@@ -250,10 +257,14 @@ class Bus:
         self._alarm.start()
 
     # -- declarations -------------------------------------------------------------------
-    def publisher(self, key: str, remote_only: bool = False) -> Publisher:
+    def publisher(
+        self, key: str, remote_only: bool = False, block: bool | None = None
+    ) -> Publisher:
         """``remote_only``: never delivered to this session's own subscribers (a put into
-        its own full queue would block the one thread that drains it)."""
-        p = Publisher(self.session, key, remote_only)
+        its own full queue would block the one thread that drains it). ``block``: wait for
+        room on a congested link (:class:`Publisher`; default: in lockstep only)."""
+        block = self.cfg.clock == "lockstep" if block is None else block
+        p = Publisher(self.session, key, remote_only, block)
         self.publishers.append(p)
         return p
 

@@ -129,9 +129,11 @@ class HealthReporter:
         self.own = own
         self.stats = stats
         self.inputs = inputs or InputStats(window=1)
-        self.pub = bus.publisher(
-            keys.health(bus.cfg.hand_id, bus.name), remote_only=own is not None
-        )
+        key = keys.health(bus.cfg.hand_id, bus.name)
+        self.pub = bus.publisher(key, remote_only=own is not None)
+        # the last one waits for room (the loop is over): its counts are the session's
+        # totals, which the recorder checks what it received against (recorder.losses)
+        self.last = bus.publisher(key, remote_only=own is not None, block=True)
         self.realtime = bus.cfg.clock == "realtime"
         self.period_s = 1.0 / bus.cfg.health_hz
         self.next_s = 0.0
@@ -156,7 +158,8 @@ class HealthReporter:
         p50, p99, pmax = self.stats.percentiles_us()
         a50, a99, amax = self.inputs.percentiles_us()
         prefix = len(keys.hand(self.bus.cfg.hand_id)) + 1
-        sent = {p.key[prefix:]: p.count for p in self.bus.publishers if p is not self.pub}
+        mine = (self.pub, self.last)
+        sent = {p.key[prefix:]: p.count for p in self.bus.publishers if p not in mine}
         if self.extra_counts is not None:
             sent.update(self.extra_counts())
         payload = m.Health(
@@ -180,6 +183,6 @@ class HealthReporter:
             cpu_s=cpu_s,
             cpu_pct=cpu_pct,
         ).encode()
-        self.pub.put_raw(payload)
+        (self.last if state == "done" else self.pub).put_raw(payload)
         if self.own is not None:
             self.own(self.pub.key, payload)

@@ -227,6 +227,7 @@ def test_status_bits_and_event_kinds_are_plain_on_the_wire() -> None:
         "STOP": "stop",
         "WATCHDOG": "watchdog",
         "REARMED": "rearmed",
+        "GAP": "gap",
         "LINK_UP": "link_up",
     }
     reading = example(m.EncoderReading)
