@@ -13,6 +13,9 @@ the time the stream was last found whole until it is found whole again (or the s
 ends), with that time range. The recorder files each gap as an event of kind ``gap``
 (docs/design.md §6).
 
+The recorder checks only the health of services it has seen alive (their liveliness
+tokens): a replay republishes recorded health, whose counts are another session's.
+
 ``exact_start``: lockstep, where every loop waits for the recorder before its first message,
 so the count is exact from the first message on. Realtime: a shortfall already there at the
 first health that counts a stream is taken as sent before the recorder subscribed.

@@ -201,6 +201,8 @@ def _record(
             h = m.Health.decode(payload)
         except ProtoError:
             return  # refused and counted by the writer
+        if h.service not in bus.seen:  # no live sender: a replay (tokens are not replayed)
+            return
         file_gaps(losses.health(h, (h.t_ns - origin_ns) * 1e-9))
 
     def file_gaps(gaps: list[tuple[Gap, int, int]]) -> None:

@@ -188,7 +188,7 @@ class _FakeBus:
         self.queryables.append(key)
         return _FakeInbox(key)
 
-    def publisher(self, key, remote_only=False):
+    def publisher(self, key, remote_only=False, block=None):
         self.pub_keys.append(key)
         nothing = lambda self, m: None  # noqa: E731
         return type("P", (), {"put": nothing, "put_raw": nothing, "busy_s": 0.0})()
