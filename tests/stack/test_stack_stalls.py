@@ -70,12 +70,21 @@ def test_a_stalled_recorder_holds_back_no_realtime_loop_and_its_loss_is_counted(
     assert rec.outcome and rec.outcome.get("passed") is True  # the session's end is kept
 
 
-def test_a_stalled_recorder_in_lockstep_fails_the_run_saying_what_it_lacks(hand_id, port, tmp_path):
-    """Lockstep waits for a stalled recorder until Zenoh closes its link (a put blocked
-    for 5 s, docs/design.md §9); then the recording has a gap, and the run says so."""
+def test_a_stalled_recorder_in_lockstep_waits_or_fails_saying_what_it_lacks(
+    hand_id, port, tmp_path
+):
+    """Lockstep publishers wait for a stalled recorder: either the links hold and the run
+    ends with every message recorded, or Zenoh closes the recorder's link (a put blocked
+    for 5 s, docs/design.md §9) and the run exits 2 saying what the recording lacks. Never
+    a pass with a gap."""
     path = tmp_path / "stall.mcap"
     code, out = run_with_stalled_recorder(
         hand_id, port, tmp_path, "--set", "duration_s=30", "--record-path", str(path)
     )
-    assert code == 2, out
-    assert re.search(r"error: \S+ lacks (messages its senders counted|the session's end)", out), out
+    if code == 0:
+        rec = open_recording(path)
+        assert missing(rec) == [] and lost(rec) == [] and rec.outcome, out
+    else:
+        assert code == 2, out
+        lacks = r"error: \S+ lacks (messages its senders counted|the session's end)"
+        assert re.search(lacks, out), out
