@@ -11,6 +11,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -114,6 +115,26 @@ def start_run(
     log = log_dir / "physics.log"
     wait_for(lambda: log.exists() and "running" in log.read_text(), 30, "the run to start")
     return p
+
+
+def run_and_act(
+    hand_id: str, port: int, log_dir: Path, act, *args: str, timeout_s: float = 120
+) -> tuple[int, str]:
+    """:func:`start_run` with ARGS, then ``act(lines)`` (the stdout lines so far, growing)
+    while it runs: (exit code, stdout). The run is killed if it outlives ``timeout_s``."""
+    p = start_run(hand_id, port, log_dir, *args)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
+    reader.start()
+    try:
+        act(lines)
+        code = p.wait(timeout=timeout_s)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(timeout=10)
+    reader.join(10)
+    return code, "".join(lines)
 
 
 @contextlib.contextmanager

@@ -5,13 +5,12 @@ from __future__ import annotations
 import json
 import os
 import signal
-import threading
 import time
 
 import jsonschema
 import pytest
 import zenoh
-from helpers import client_when_up, qddhand, run_scenario, service_pid, start_run, wait_for
+from helpers import client_when_up, qddhand, run_and_act, run_scenario, service_pid, wait_for
 from mcap.reader import make_reader
 
 from qddhand.launcher import RECORDER_NOTICE_S, RecorderWait
@@ -146,20 +145,12 @@ def signal_recorder_at_tick_0(
 ) -> tuple[int, str]:
     """``qddhand run press ARGS``, ``sig`` to its recorder once the task has started: (exit
     code, stdout)."""
-    p = start_run(hand_id, port, d, *args)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
-    reader.start()
-    try:
+
+    def act(lines: list[str]) -> None:
         wait_for(lambda: any("task_start" in ln for ln in lines), 60, "tick 0")
         os.kill(service_pid(hand_id, "service recorder"), sig)
-        code = p.wait(timeout=60)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=10)
-    reader.join(10)
-    return code, "".join(lines)
+
+    return run_and_act(hand_id, port, d, act, *args, timeout_s=60)
 
 
 def test_replay_under_new_hand_id_records_the_same_messages(hand_id, port, tmp_path):

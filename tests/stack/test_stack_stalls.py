@@ -7,11 +7,10 @@ import collections
 import os
 import re
 import signal
-import threading
 import time
 
 import pytest
-from helpers import service_pid, start_run
+from helpers import run_and_act, service_pid
 
 from qddhand.proto import keys
 from qddhand.recorder.reader import open_recording
@@ -24,11 +23,8 @@ STALL_S = 10.0
 def run_with_stalled_recorder(hand_id, port, d, *args: str) -> tuple[int, str]:
     """``qddhand run press ARGS`` with its recorder stopped for STALL_S from 2 s into the
     run: (exit code, stdout)."""
-    p = start_run(hand_id, port, d, *args)
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(p.stdout), daemon=True)
-    reader.start()
-    try:
+
+    def act(_lines: list[str]) -> None:
         time.sleep(2.0)
         pid = service_pid(hand_id, "service recorder")
         os.kill(pid, signal.SIGSTOP)
@@ -36,13 +32,8 @@ def run_with_stalled_recorder(hand_id, port, d, *args: str) -> tuple[int, str]:
             time.sleep(STALL_S)
         finally:
             os.kill(pid, signal.SIGCONT)
-        code = p.wait(timeout=120)
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(timeout=10)
-    reader.join(10)
-    return code, "".join(lines)
+
+    return run_and_act(hand_id, port, d, act, *args)
 
 
 def test_a_stalled_recorder_holds_back_no_realtime_loop_and_its_loss_is_counted(
