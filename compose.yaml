@@ -37,6 +37,7 @@ x-env: &env
   QDD_SERIAL_BOARDS: ${QDD_SERIAL_BOARDS:-false}
   QDD_ROUTER_LINKS: ${QDD_ROUTER_LINKS:-} # router: other routers to link to (docs/deployment.md)
   QDD_GRAPH: ${QDD_GRAPH:-} # the graph as JSON (`qddhand graph --json`); empty: this file's
+  QDD_RT_PRIORITY: ${QDD_RT_PRIORITY:-} # loops' SCHED_FIFO priority; empty: 50 in realtime
 
 # Healthchecks run `qddhand health NAME` inside the container: it opens its own Zenoh
 # session (QDD_CONNECT, QDD_HAND_ID from the environment above) and passes only when NAME's
@@ -53,6 +54,11 @@ x-service: &service
   init: true # tini as PID 1 forwards SIGTERM; every service stops cleanly within 1 s
   environment: *env
   stop_grace_period: 3s
+  # what a realtime loop (and a router, which carries its messages) needs to run SCHED_FIFO
+  # with its memory locked (docs/how-to/run-realtime.md); without it: one log line each,
+  # normal scheduling
+  cap_add: [SYS_NICE, IPC_LOCK]
+  ulimits: { rtprio: 99, memlock: -1 }
   # A lockstep run cannot resume with one participant restarted: a failed service stays
   # failed (the others end on its lost liveliness), and the run is started again as a whole.
   restart: "no"

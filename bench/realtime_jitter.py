@@ -8,16 +8,20 @@ In one run on this machine:
      timestamps it put in its messages (monotonic ns): physics rotor(k), foc encoder(k),
      coordinator command(k), over physics' span (the boards linger past its last tick, to
      end after it, and a stall there is no deadline of the run).
-Jitter = |period - nominal|; a miss = a period over 1.5 x nominal. Prints p50/p99/max per
-loop, the miss rate, and the ratio of each loop's p99 jitter to the bare loop's.
+Jitter = |period - nominal| of those stamps. A miss is the loops' own, as ``qddhand run``
+reports it: a period over 1.5 x nominal from one iteration's start to the next
+(services.shell.health.LoopStats, MISS_FACTOR), counted by each loop and folded from its
+health messages (services.shell.deadlines); the bare loop counts its misses with the same
+LoopStats. Prints p50/p99/max per loop, the miss rate, and the ratio of each loop's p99
+jitter to the bare loop's.
 
-    ./dev bench realtime_jitter [--duration 30] [--rt-priority 50] [--spin-us auto|N]
+    ./dev bench realtime_jitter [--duration 30] [--rt-priority N] [--spin-us auto|N]
 
 ``--spin-us`` sets the pacer's busy-wait before each deadline for the bare loop and every
 service (QDD_SPIN_US; auto: none on a machine with fewer cores than busy loops).
 ``--rt-priority N`` runs the bare loop and every service's loop thread under SCHED_FIFO at N,
-the services' other threads (Zenoh's, the alarm) at N - 1
-(QDD_RT_PRIORITY; needs CAP_SYS_NICE, else both fall back to normal scheduling).
+the services' other threads (Zenoh's, the alarm) at N - 1 (QDD_RT_PRIORITY; default: what
+``qddhand run --clock realtime`` uses, 50 where permitted; 0: normal scheduling).
 """
 
 from __future__ import annotations
@@ -41,10 +45,17 @@ from qddhand.recorder.reader import open_recording  # noqa: E402
 from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 from qddhand.services.shell.health import LoopStats  # noqa: E402
 from qddhand.services.shell.log import service_log  # noqa: E402
-from qddhand.services.shell.pacer import Pacer, apply_realtime_policy, spin_s  # noqa: E402
+from qddhand.services.shell.pacer import (  # noqa: E402
+    DEFAULT_RT_PRIORITY,
+    Pacer,
+    apply_realtime_policy,
+    fifo_permitted,
+    spin_s,
+)
 
 
-def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
+def stats(stamps_ns: list[int], nominal_s: float, miss: float) -> dict[str, float]:
+    """Jitter percentiles of the periods between ``stamps_ns``, µs, and the ``miss`` share."""
     periods = [(b - a) * 1e-9 for a, b in itertools.pairwise(stamps_ns)]
     jit = sorted(abs(p - nominal_s) * 1e6 for p in periods)
     n = len(jit)
@@ -52,14 +63,15 @@ def stats(stamps_ns: list[int], nominal_s: float) -> dict[str, float]:
         "p50": jit[n // 2],
         "p99": jit[min(n - 1, int(0.99 * n))],
         "max": jit[-1],
-        "miss": sum(p > 1.5 * nominal_s for p in periods) / n,
+        "miss": miss,
         "n": n,
     }
 
 
 def bare_loop(duration_s: float, period_s: float, priority: int, spin: str) -> dict[str, float]:
     apply_realtime_policy(service_log("bench", "info"), priority, "")
-    pacer = Pacer(period_s, LoopStats(), spin_s(spin))
+    loop = LoopStats(period_s=period_s)
+    pacer = Pacer(period_s, loop, spin_s(spin))
     stamps = []
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
@@ -67,7 +79,7 @@ def bare_loop(duration_s: float, period_s: float, priority: int, spin: str) -> d
         stamps.append(time.monotonic_ns())
     if priority > 0:  # back to normal scheduling for the stack's launcher
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-    return stats(stamps, period_s)
+    return stats(stamps, period_s, loop.misses / max(loop.count - 1, 1))
 
 
 def stack(
@@ -95,17 +107,19 @@ def stack(
         raise SystemExit(f"realtime run failed: {res.failed}; logs in {res.log_dir}")
     out = {}
     for h in res.hands or ():
+        missed = {o.service: o.missed for o in h.loops}  # the run's own deadline report
         rec = open_recording(h.record_path)
         of = f" {h.hand_id}" if ids else ""
-        loops = {f"physics{of} (1 kHz)": (keys.rotor(h.hand_id), 1e-3)}
+        loops = {f"physics{of} (1 kHz)": ("physics", keys.rotor(h.hand_id), 1e-3)}
         for f in range(rec.n_fingers):
-            loops[f"foc{f}{of} (1 kHz)"] = (keys.encoder(h.hand_id, f), 1e-3)
-        loops[f"coordinator{of} (200 Hz)"] = (keys.command(h.hand_id, 0), 5e-3)
+            loops[f"foc{f}{of} (1 kHz)"] = (f"foc{f}", keys.encoder(h.hand_id, f), 1e-3)
+        loops[f"coordinator{of} (200 Hz)"] = ("coordinator", keys.command(h.hand_id, 0), 5e-3)
         span = None  # physics' first and last tick: the boards linger past the end
-        for name, (key, nominal) in loops.items():
+        for name, (service, key, nominal) in loops.items():
             stamps = [msg.t_ns for _, _, msg in rec.decoded([key])]
             span = span or (stamps[0], stamps[-1])
-            out[name] = stats([t for t in stamps if span[0] <= t <= span[1]], nominal)
+            inside = [t for t in stamps if span[0] <= t <= span[1]]
+            out[name] = stats(inside, nominal, missed[service])
     return out
 
 
@@ -115,14 +129,19 @@ def main() -> None:
     )
     ap.add_argument("--duration", type=float, default=30.0, help="seconds per measurement")
     ap.add_argument(
-        "--rt-priority", type=fifo_priority_arg, default=0, help="SCHED_FIFO priority (0: off)"
+        "--rt-priority",
+        type=fifo_priority_arg,
+        help="SCHED_FIFO priority (0: off; default: qddhand run's, 50 where permitted)",
     )
     ap.add_argument("--spin-us", default="auto", help="pacer busy-wait, µs (default auto)")
     add_save_option(ap)
     a = ap.parse_args()
+    if a.rt_priority is None:  # what a realtime run uses by default (launcher.run)
+        a.rt_priority = 0 if fifo_permitted(DEFAULT_RT_PRIORITY) else DEFAULT_RT_PRIORITY
     os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)
     os.environ["QDD_SPIN_US"] = a.spin_us
     print(
+        f"scheduling: {f'SCHED_FIFO {a.rt_priority}' if a.rt_priority else 'normal'}\n"
         f"baseline: bare paced loop at 1 kHz for {a.duration:g} s "
         f"(spin {spin_s(a.spin_us) * 1e6:.0f} us) ...",
         flush=True,

@@ -119,6 +119,7 @@ def cmd_run(a: argparse.Namespace) -> int:
         view_port=a.view_port,
         serial_boards=a.serial_boards,
         recorder_timeout_s=a.recorder_timeout_s,
+        rt_priority=a.rt_priority,
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = scripting.run(opts, on_line=print)
@@ -130,10 +131,11 @@ def cmd_run(a: argparse.Namespace) -> int:
             for k, val in sorted(v.metrics.items()):
                 print(f"  {k} = {val:.6g}")
         if h.loops:
-            print(f"deadlines{of}:")
+            sched = f"SCHED_FIFO {res.rt_priority}" if res.rt_priority else "normal scheduling"
+            print(f"deadlines{of} ({sched}):")
             for line in deadlines.describe(h.loops):
                 print(f"  {line}")
-            if tip := deadlines.hint(h.loops):
+            if tip := deadlines.hint(h.loops, res.rt_priority):
                 print(f"  note: {tip}")
         for gap in h.lost:
             print(f"warning{of}: lost from the recording: {gap}")
@@ -295,6 +297,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="also start the viewer (`qddhand view`) before the stack: watch the run live in "
         "Foxglove at ws://127.0.0.1:VIEW_PORT (use --clock realtime to watch at the speed "
         "of the hand)",
+    )
+    s.add_argument(
+        "--rt-priority",
+        type=cfgmod.fifo_priority_arg,
+        metavar="N",
+        help="SCHED_FIFO priority of the loops (physics, boards, coordinator), 1-99, with "
+        "their memory locked; 0: normal scheduling (default: QDD_RT_PRIORITY, else 50 in "
+        "realtime where permitted, with one warning line where not; 0 in lockstep)",
     )
     s.add_argument(
         "--view-port", type=int, default=8765, help="--view: the viewer's port (default 8765)"

@@ -45,6 +45,7 @@ from qddhand.services.shell.bus import open_session, zenoh_config
 from qddhand.services.shell.config import ServiceConfig, resolve
 from qddhand.services.shell.deadlines import DeadlineTally, LoopOutcome, loops_of
 from qddhand.services.shell.graph import Graph
+from qddhand.services.shell.pacer import fifo_permitted
 from qddhand.services.shell.params import hand_params
 from qddhand.services.shell.topology import (
     SHARED,
@@ -100,6 +101,8 @@ class RunOptions:
     files: tuple[str, ...] = ()  # compose files merged in order (-f; empty: compose.yaml)
     episodes: bool = False  # lockstep services serve episode requests (qddhand.gym)
     hosted: tuple[str, ...] = ()  # graph nodes the caller runs itself (not started here)
+    rt_priority: int | None = None  # the loops' SCHED_FIFO priority (None: QDD_RT_PRIORITY's,
+    # else auto: 50 in realtime where permitted; 0: normal scheduling; docs/design.md §9)
 
 
 @dataclasses.dataclass
@@ -129,6 +132,7 @@ class RunResult:
     log_dir: str
     failed: str = ""
     hands: tuple[HandResult, ...] = ()
+    rt_priority: int = 0  # the SCHED_FIFO priority the loops were started at (0: normal)
 
 
 class Stack:
@@ -377,6 +381,8 @@ def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
     }
     if opts.stamp_clock:
         env["QDD_STAMP_CLOCK"] = opts.stamp_clock
+    if opts.rt_priority is not None:
+        env["QDD_RT_PRIORITY"] = str(opts.rt_priority)
     if opts.hands:  # secure: identities per hand (NAME.ID), the router's ACL for each hand
         env["QDD_ACL_HANDS"] = ",".join(opts.hands)
     return env
@@ -398,6 +404,15 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
         env[_var(opts, "QDD_RECORD_PATH", h)] = str(Path(path).resolve()) if path else ""
     op_cfg = resolve("operator", env={**env, "QDD_CONNECT": f"tcp/127.0.0.1:{port}"})
     n_fingers = hand_params(op_cfg).n_fingers
+    rt_priority = op_cfg.rt_priority
+    if rt_priority and (why := fifo_permitted(rt_priority)):  # one line, not one per loop
+        out(
+            f"warning: realtime scheduling not permitted ({why}): the loops run at normal "
+            f"priority and may miss deadlines; grant CAP_SYS_NICE or an rtprio limit of "
+            f"{rt_priority} (docs/how-to/run-realtime.md), or set --rt-priority 0"
+        )
+        rt_priority = 0
+    env["QDD_RT_PRIORITY"] = str(rt_priority)
     if opts.serial_boards:  # each board's pseudo-terminal, linked in the log directory
         env["QDD_SERIAL_BOARDS"] = "true"
         for h in hands:
@@ -517,9 +532,11 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     code = max(r.code for r in results)
     if not opts.hands:
         (r,) = results
-        return RunResult(code, r.verdict, r.events, r.record_path, str(log_dir), r.failed, results)
+        return RunResult(
+            code, r.verdict, r.events, r.record_path, str(log_dir), r.failed, results, rt_priority
+        )
     bad = "; ".join(f"{r.hand_id}: {r.failed}" for r in results if r.failed)
-    return RunResult(code, None, [], "", str(log_dir), bad, results)
+    return RunResult(code, None, [], "", str(log_dir), bad, results, rt_priority)
 
 
 def _judged(

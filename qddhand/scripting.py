@@ -62,7 +62,9 @@ class Result:
     None when no verdict came (``failed`` says why); ``counts``: messages recorded per
     stream, by key under ``hand/{id}/`` (empty without a recording); ``deadlines``: realtime
     only, each loop's deadline record. ``hands``: one per hand, as ``qddhand run
-    --hands`` reports them (the fields above are the first hand's)."""
+    --hands`` reports them (the fields above are the first hand's); ``rt_priority``: the
+    SCHED_FIFO priority the loops ran at (0: normal scheduling, as in lockstep by default or
+    where FIFO is not permitted)."""
 
     code: int
     passed: bool | None
@@ -75,6 +77,7 @@ class Result:
     log_dir: Path
     failed: str = ""
     hands: tuple[launcher.HandResult, ...] = ()
+    rt_priority: int = 0
 
 
 def _sets(overrides: Mapping[str, Any]) -> tuple[str, ...]:
@@ -111,6 +114,11 @@ def options(
         raise ConfigError(f"clock {clock!r}: expected lockstep or realtime")
     if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
         raise ConfigError(f"seed {seed!r}: expected an integer >= 0")
+    prio = more.get("rt_priority")
+    if prio is not None and (
+        not isinstance(prio, int) or isinstance(prio, bool) or not 0 <= prio <= 99
+    ):
+        raise ConfigError(f"rt_priority {prio!r}: expected None (auto) or an integer 0-99")
     sets = _sets(overrides or {})
     pairs = override_strings(overrides or {})
     check_scenario(
@@ -162,6 +170,7 @@ def result_of(res: launcher.RunResult) -> Result:
         log_dir=Path(res.log_dir),
         failed=res.failed,
         hands=res.hands,
+        rt_priority=res.rt_priority,
     )
 
 

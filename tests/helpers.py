@@ -22,6 +22,7 @@ import zenoh
 from qddhand.launcher import RunOptions, free_port, run
 from qddhand.proto import keys
 from qddhand.proto import messages as m
+from qddhand.services.shell import pacer
 from qddhand.services.shell.bus import open_session
 from qddhand.services.shell.config import resolve
 from qddhand.services.shell.node import Tick
@@ -504,11 +505,5 @@ def node_tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received
 
 
 def fifo_permitted() -> bool:
-    """Whether this process may use SCHED_FIFO (it is put back to normal scheduling)."""
-    try:
-        param = os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except PermissionError:
-        return False
-    os.sched_setscheduler(0, os.SCHED_OTHER, param)
-    return True
+    """Whether this process may use SCHED_FIFO (the launcher's probe, on a passing thread)."""
+    return not pacer.fifo_permitted(1)

@@ -14,11 +14,15 @@ from qddhand.services.shell.bus import Bus
 from qddhand.services.shell.config import ServiceConfig
 from qddhand.services.shell.health import HealthReporter, LoopStats
 from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.pacer import apply_realtime_policy
 
 PERIOD_S = 0.25
 
 
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
+    # the loops' messages cross it (between hosts, in the secure profile): its Zenoh threads
+    # run where the loops' own do, one step below them (docs/design.md §9)
+    apply_realtime_policy(log, cfg.rt_priority, cfg.cpus)
     stats = LoopStats()
     health = HealthReporter(bus, stats)
     bus.declare_token()

@@ -22,6 +22,7 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.proto.keys import check_hand_id
 from qddhand.services.errors import ConfigError
+from qddhand.services.shell.pacer import DEFAULT_RT_PRIORITY
 from qddhand.services.shell.stamps import STAMP_CLOCKS
 from qddhand.services.shell.topology import service_graph
 
@@ -85,6 +86,11 @@ def fifo_priority(s: str) -> int:
     if not s.strip().isdigit() or int(s) > 99:
         raise ValueError(f"{s!r} must be an integer from 0 (normal scheduling) to 99")
     return int(s)
+
+
+def _rt_priority(s: str) -> str:
+    """``auto`` or a :func:`fifo_priority`."""
+    return s if s == "auto" else str(fifo_priority(s))
 
 
 def fifo_priority_arg(s: str) -> int:
@@ -211,16 +217,17 @@ OPTIONS: tuple[Option, ...] = (
         _nice,
         "auto",
         "niceness added at start, 0-19 (auto: 10 for the recorder and the viewer, which no "
-        "loop waits for, so the loops get the CPU first; 0 for the others)",
+        "loop waits for, so the loops get the CPU first, unless the loops run SCHED_FIFO; 0 "
+        "for the others)",
     ),
-    # 0: FIFO loops starve the normal-priority recorder and routers on 2 cores (design §9)
     Option(
         "rt_priority",
-        fifo_priority,
-        0,
+        _rt_priority,
+        "auto",
         "SCHED_FIFO priority of a loop service's loop thread, 1-99, its other threads one "
-        "below (realtime and lockstep); without permission (CAP_SYS_NICE or an rtprio "
-        "limit) one log line and normal scheduling (0: normal scheduling)",
+        "below, and its memory locked (auto: 50 in realtime, 0 in lockstep; 0: normal "
+        "scheduling); without permission (CAP_SYS_NICE or an rtprio limit) one log line and "
+        "normal scheduling",
     ),
     Option("cpus", str, "", "a loop service's CPU affinity, comma-separated CPU numbers"),
     Option(
@@ -427,8 +434,13 @@ def resolve(
     # background: no loop waits for it) gets nice 10 (docs/design.md §3)
     name = f"{service}{finger}" if finger is not None else service
     node = service_graph(values["graph"], None, MAX_FINGERS).nodes.get(name)
-    if values["nice"] == "auto":
-        values["nice"] = 10 if node is not None and node.sched == "background" else 0
+    if values["rt_priority"] == "auto":  # realtime loops under FIFO, as ros2_control's (§9)
+        values["rt_priority"] = DEFAULT_RT_PRIORITY if values["clock"] == "realtime" else 0
+    values["rt_priority"] = int(values["rt_priority"])
+    if values["nice"] == "auto":  # FIFO loops come first anyway: a niced recorder would only
+        # yield to unrelated work, and fall behind on a busy machine (docs/design.md §9)
+        background = node is not None and node.sched == "background"
+        values["nice"] = 10 if background and not values["rt_priority"] else 0
     values["nice"] = int(values["nice"])
     if values["mode"] == "auto":
         peer = values["profile"] == "open" and node is not None

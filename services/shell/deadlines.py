@@ -93,14 +93,19 @@ def describe(outcomes: Iterable[LoopOutcome]) -> list[str]:
     ]
 
 
-def hint(outcomes: Iterable[LoopOutcome]) -> str:
+def hint(outcomes: Iterable[LoopOutcome], rt_priority: int = 0) -> str:
     """What to try when a loop missed more than :data:`MISSED_HINT` of its deadlines ('' if
-    none did)."""
+    none did); ``rt_priority``: the loops' SCHED_FIFO priority (0: normal scheduling)."""
     late = [o.service for o in outcomes if o.missed > MISSED_HINT]
     if not late:
         return ""
+    what = f"{', '.join(late)} missed more than {100 * MISSED_HINT:g} % of their deadlines"
+    if rt_priority:
+        return (
+            f"{what} under SCHED_FIFO {rt_priority}: the machine has fewer free cores than "
+            "the loops need (docs/how-to/run-realtime.md; docs/design.md §9)"
+        )
     return (
-        f"{', '.join(late)} missed more than {100 * MISSED_HINT:g} % of their deadlines: on a "
-        "machine with fewer cores than loops, QDD_RT_PRIORITY=50 runs them under SCHED_FIFO "
-        "(docs/how-to/run-realtime.md; docs/design.md §9)"
+        f"{what} at normal scheduling: let the loops run under SCHED_FIFO (the default in "
+        "realtime; it needs CAP_SYS_NICE or an rtprio limit: docs/how-to/run-realtime.md)"
     )

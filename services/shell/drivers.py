@@ -49,7 +49,7 @@ class Driver:
             i.name: bus.inbox(i.key, i.msg_type, i.sources.values(), i.capacity, decode=i.decode)
             for i in node.inputs
         }
-        self.stats = LoopStats(deadline_s=self.period_s * 1.5 if self.realtime else None)
+        self.stats = LoopStats(period_s=self.period_s if self.realtime else None)
         self.inputs = InputStats(clock=bus.stamps.name)
         self.health = HealthReporter(bus, self.stats, inputs=self.inputs)
         self.latest = {i.name: [None] * len(i.fingers) for i in node.inputs}

@@ -33,12 +33,19 @@ def percentiles_us(values_s) -> tuple[float, float, float]:
     return (s[n // 2] * 1e6, s[min(n - 1, int(n * 0.99))] * 1e6, s[-1] * 1e6)
 
 
-class LoopStats:
-    """Period statistics over a sliding window, with deadline misses; time is an input (s)."""
+#: A period longer than this many nominal periods is a deadline miss: the one definition,
+#: in the loops' health (so in ``qddhand run``'s and ``info``'s reports) and in the benches.
+MISS_FACTOR = 1.5
 
-    def __init__(self, window: int = 2000, deadline_s: float | None = None) -> None:
+
+class LoopStats:
+    """Period statistics over a sliding window; time is an input (s). With ``period_s``
+    (a deadline loop's nominal period, s) a period over :data:`MISS_FACTOR` of it, start to
+    start of two iterations, counts as a deadline miss."""
+
+    def __init__(self, window: int = 2000, period_s: float | None = None) -> None:
         self.periods: deque[float] = deque(maxlen=window)
-        self.deadline_s = deadline_s
+        self.deadline_s = None if period_s is None else MISS_FACTOR * period_s
         self.last: float | None = None
         self.count = 0
         self.misses = 0

@@ -12,6 +12,8 @@ fallback when the process is not allowed.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import os
 import threading
 import time
@@ -85,17 +87,54 @@ def process_threads() -> list[int]:
     return sorted(int(t) for t in os.listdir("/proc/self/task"))
 
 
+#: SCHED_FIFO priority of realtime loops unless told otherwise (ros2_control's controller
+#: manager's default; docs/design.md §9).
+DEFAULT_RT_PRIORITY = 50
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
+
+
+def fifo_permitted(priority: int) -> str:
+    """'' if this process may run a thread under SCHED_FIFO at ``priority``, else why not
+    (tried on a short-lived thread, so no thread of the caller changes scheduling)."""
+    why: list[str] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as e:
+            why.append(e.strerror or str(e))
+
+    t = threading.Thread(target=probe, name="fifo-probe")
+    t.start()
+    t.join()
+    return why[0] if why else ""
+
+
+def lock_memory() -> str:
+    """``mlockall`` of the process's current and future pages, each locked when first
+    touched (``MCL_ONFAULT``: a thread's stack is not faulted in whole): no page fault on
+    swap-in in a loop. '' when locked, else why not (RLIMIT_MEMLOCK without CAP_IPC_LOCK)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for flags in (_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT, _MCL_CURRENT | _MCL_FUTURE):
+        if libc.mlockall(flags) == 0:
+            return ""
+        err = ctypes.get_errno()
+        if err != errno.EINVAL:  # EINVAL: a kernel without MCL_ONFAULT (before 4.4)
+            break
+    return os.strerror(err)
+
+
 def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
-    """CPU affinity for every thread of the process, and SCHED_FIFO (``priority`` 0: leave
-    the scheduler alone): the calling loop thread at ``priority``, every other thread at
-    ``priority - 1`` (docs/design.md §9).
+    """CPU affinity for every thread of the process, and SCHED_FIFO with locked memory
+    (``priority`` 0: leave the scheduler and memory alone): the calling loop thread at
+    ``priority``, every other thread at ``priority - 1`` (docs/design.md §9).
 
     The others are Zenoh's runtime threads, which deliver and send the loop's messages, and
     the alarm thread, which shares the loop's GIL. One step below the loop they never preempt
     it, and normal work (the recorder, tools) never preempts them: on this 2-core VM the 1 kHz
     loops missed 0.03-0.11 % of their deadlines so, against 0.06-0.51 % with only the loop
     thread FIFO (bench/realtime_jitter). Threads started later inherit their creator's
-    policy."""
+    policy. Without permission, one log line each and normal scheduling."""
     me = threading.get_native_id()
     others = [t for t in process_threads() if t != me]
     if cpus:
@@ -116,5 +155,10 @@ def apply_realtime_policy(log: ServiceLog, priority: int, cpus: str) -> None:
                 with contextlib.suppress(ProcessLookupError):  # a thread that has ended
                     os.sched_setscheduler(tid, os.SCHED_FIFO, helper)
             log.info("SCHED_FIFO priority set", priority=priority, threads=1 + len(others))
-        except (OSError, PermissionError) as e:
+        except OSError as e:
             log.info("SCHED_FIFO not permitted, normal priority", reason=str(e))
+            return
+        if why := lock_memory():
+            log.info("memory not locked", reason=why)
+        else:
+            log.info("memory locked")

@@ -65,13 +65,17 @@ def test_auto_nice_lowers_only_what_no_loop_waits_for() -> None:
         assert c.resolve(service, env={}).nice == 0
     assert c.resolve("foc", env={}, finger=0).nice == 0
     assert c.resolve("recorder", env={"QDD_NICE": "0"}).nice == 0
+    # realtime loops under FIFO come first anyway: the recorder keeps up at nice 0
+    assert c.resolve("recorder", env={"QDD_CLOCK": "realtime"}).nice == 0
+    realtime_normal = {"QDD_CLOCK": "realtime", "QDD_RT_PRIORITY": "0"}
+    assert c.resolve("recorder", env=realtime_normal).nice == 10
     assert c.resolve("physics", env={"QDD_NICE": "5"}).nice == 5
 
 
 def test_defaults() -> None:
     cfg = c.resolve("physics", env={})
     for o in c.OPTIONS:
-        if o.name not in ("mode", "nice"):  # auto: resolved per service (tests above)
+        if o.name not in ("mode", "nice", "rt_priority"):  # auto: resolved (tests above)
             assert getattr(cfg, o.name) == o.default, o.name
         assert cfg.sources[o.name] == "default"
     assert cfg.name == "physics"
@@ -282,7 +286,10 @@ def test_add_arguments_subset() -> None:
 
 def test_rt_priority_is_a_fifo_priority_or_0() -> None:
     assert c.resolve("foc", env={"QDD_RT_PRIORITY": "50"}, finger=0).rt_priority == 50
-    assert c.resolve("foc", env={}, finger=0).rt_priority == 0  # opt-in (docs/design.md §9)
+    assert c.resolve("foc", env={}, finger=0).rt_priority == 0  # lockstep: normal (§9)
+    realtime = {"QDD_CLOCK": "realtime"}
+    assert c.resolve("foc", env=realtime, finger=0).rt_priority == 50  # ros2_control's
+    assert c.resolve("foc", env={**realtime, "QDD_RT_PRIORITY": "0"}, finger=0).rt_priority == 0
     for bad in ("100", "-1", "high"):
         msg = _error("foc", env={"QDD_RT_PRIORITY": bad}, finger=0)
         assert "rt_priority" in msg or "RT_PRIORITY" in msg, msg

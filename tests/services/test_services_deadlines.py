@@ -39,7 +39,10 @@ def test_the_hint_names_the_loops_over_half_a_percent_only():
     late = d.LoopOutcome("foc1", 1000, 6, 9000.0)
     assert d.hint([ok]) == ""
     tip = d.hint([ok, late])
-    assert tip.startswith("foc1 missed more than 0.5 %") and "QDD_RT_PRIORITY=50" in tip
+    assert tip.startswith("foc1 missed more than 0.5 %") and "at normal scheduling" in tip
+    assert "CAP_SYS_NICE" in tip  # what to grant for the default FIFO
+    tip = d.hint([ok, late], rt_priority=50)
+    assert tip.startswith("foc1 missed more than 0.5 %") and "under SCHED_FIFO 50" in tip
 
 
 def test_boards_sort_by_finger_and_a_loop_before_its_first_step_misses_nothing():

@@ -1,5 +1,5 @@
 """The realtime policy: SCHED_FIFO for the loop thread, one step below for every other thread
-of the process, affinity for all (services.shell.pacer.apply_realtime_policy).
+of the process, affinity for all, memory locked (services.shell.pacer.apply_realtime_policy).
 
 It runs in a child process, so this test process keeps its normal scheduling."""
 
@@ -38,7 +38,8 @@ CHILD = textwrap.dedent(
         for tid in process_threads()
     }
     release.set()
-    print(json.dumps(out))
+    locked = [l for l in open("/proc/self/status") if l.startswith("VmLck:")][0]
+    print(json.dumps({"threads": out, "locked_kb": int(locked.split()[1])}))
     """
 )
 
@@ -53,7 +54,9 @@ def test_the_loop_thread_runs_fifo_and_every_other_thread_one_step_below():
         timeout=30,
         check=True,
     )
-    threads = json.loads(done.stdout)
+    report = json.loads(done.stdout)
+    assert report["locked_kb"] > 0  # mlockall: the pages touched so far are locked
+    threads = report["threads"]
     assert len(threads) >= 4  # the loop thread and the three helpers
     for tid, t in threads.items():
         assert t["fifo"], f"thread {tid} left at normal scheduling"
