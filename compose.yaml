@@ -32,6 +32,8 @@ x-env: &env
   QDD_RECORD: ${QDD_RECORD:-true}
   QDD_RECORD_DIR: /recordings
   QDD_RECORD_PATH: ${QDD_RECORD_PATH:-}
+  QDD_SPLIT_SIZE_MB: ${QDD_SPLIT_SIZE_MB:-0} # > 0: a split recording, a directory of files (recorder)
+  QDD_SPLIT_DURATION_S: ${QDD_SPLIT_DURATION_S:-0} # > 0: a file per this much session time
   QDD_LOG_LEVEL: ${QDD_LOG_LEVEL:-info}
   QDD_VIEW_PORT: ${QDD_VIEW_PORT:-8765}
   QDD_SERIAL_BOARDS: ${QDD_SERIAL_BOARDS:-false}

@@ -96,6 +96,11 @@ def cmd_run(a: argparse.Namespace) -> int:
         raise ServiceError("--serial-boards runs in the open profile (no `board` identity)")
     if not 0 < a.recorder_timeout_s < 1e6:
         raise ServiceError(f"--recorder-timeout-s must be > 0 s (got {a.recorder_timeout_s:g})")
+    for flag, v in (("--split-size", a.split_size), ("--split-duration", a.split_duration)):
+        if v is not None and not 0 < v < 1e6:
+            raise ServiceError(f"{flag} must be > 0 (got {v:g})")
+        if v is not None and a.no_record:
+            raise ServiceError(f"{flag} splits the recording: it needs one (drop --no-record)")
     hands = hand_ids(a)
     if a.view and len(hands) > 1:
         raise ServiceError("--view watches one hand: run without --hands (or `qddhand view`)")
@@ -119,6 +124,8 @@ def cmd_run(a: argparse.Namespace) -> int:
         view_port=a.view_port,
         serial_boards=a.serial_boards,
         recorder_timeout_s=a.recorder_timeout_s,
+        split_size_mb=a.split_size or 0.0,
+        split_duration_s=a.split_duration or 0.0,
     )
     print(f"running scenario {a.scenario} (clock {a.clock}, seed {a.seed})")
     res = scripting.run(opts, on_line=print)
@@ -152,10 +159,10 @@ def cmd_view(a: argparse.Namespace) -> int:
     cfg = cfgmod.resolve("viewer", a, env=env, flags=VIEW_FLAGS)
     if a.scene_from:  # a replay: the recording's own hand and scenario
         from qddhand.recorder.foxglove_export import scene_of
-        from qddhand.recorder.reader import open_recording
+        from qddhand.recorder.split_set import open_recordings
 
         notes: list[str] = []
-        inputs = scene_of(open_recording(a.scene_from), notes)
+        inputs = scene_of(open_recordings(a.scene_from), notes)
         for n in notes:
             print(f"note: {n}", file=sys.stderr)
     else:
@@ -258,6 +265,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--record-path",
         help="MCAP path (default recordings/DATE_SCENARIO_HAND.mcap); with several hands "
         "one per hand: {hand} in it is the hand id, else _ID is added before .mcap",
+    )
+    s.add_argument(
+        "--split-size",
+        type=float,
+        metavar="MB",
+        help="split the recording (as rosbag2's --max-bag-size) into files of about MB "
+        "megabytes (10^6 bytes; a file may pass it by up to one chunk): REC.mcap becomes "
+        "the directory REC/ of REC_0.mcap, REC_1.mcap, ..., each a complete recording; the "
+        "reading commands take the directory as one session",
+    )
+    s.add_argument(
+        "--split-duration",
+        type=float,
+        metavar="S",
+        help="split the recording (as rosbag2's --max-bag-duration) every S seconds of "
+        "session time (control time in lockstep: the same ticks every run); with "
+        "--split-size, at whichever comes first",
     )
     s.add_argument("--log-dir", help="directory for the services' logs (default logs/...)")
     from qddhand.graph_command import add_file_option

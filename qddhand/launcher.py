@@ -38,7 +38,8 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.reader import open_recording
+from qddhand.recorder.split_set import open_recordings
+from qddhand.recorder.splits import set_dir
 from qddhand.recorder.tools import lost, missing_text
 from qddhand.services.errors import ServiceError
 from qddhand.services.shell.bus import open_session, zenoh_config
@@ -86,6 +87,8 @@ class RunOptions:
     sets: tuple[str, ...] = ()
     record: bool = True
     record_path: str = ""
+    split_size_mb: float = 0.0  # > 0: a split recording, files of about this size (splits)
+    split_duration_s: float = 0.0  # > 0: a split recording, a file per this much session time
     log_dir: str = ""
     timeout_s: float = 10.0
     quiet: bool = False
@@ -308,9 +311,17 @@ class Operator:
 def record_paths(opts: RunOptions, hands: Sequence[str], tag: str) -> dict[str, str]:
     """Each hand's recording ("" without one): ``record_path`` (with several hands, its
     ``{hand}`` replaced by the id, or ``_ID`` added before the suffix), else
-    ``recordings/TAG_ID.mcap``."""
+    ``recordings/TAG_ID.mcap``; a split recording's directory (``REC`` for ``REC.mcap``:
+    recorder.splits) when splitting."""
     if not opts.record:
         return {h: "" for h in hands}
+    out = _record_files(opts, hands, tag)
+    if opts.split_size_mb or opts.split_duration_s:
+        return {h: str(set_dir(p)) for h, p in out.items()}
+    return out
+
+
+def _record_files(opts: RunOptions, hands: Sequence[str], tag: str) -> dict[str, str]:
     if not opts.hands:
         return {hands[0]: opts.record_path or f"recordings/{tag}_{hands[0]}.mcap"}
     out = {}
@@ -368,6 +379,8 @@ def stack_env(opts: RunOptions, port: int) -> dict[str, str]:
         "QDD_SET": ";".join(opts.sets),
         "QDD_PORT": str(port),
         "QDD_RECORD": "true" if opts.record else "false",
+        "QDD_SPLIT_SIZE_MB": str(opts.split_size_mb),
+        "QDD_SPLIT_DURATION_S": str(opts.split_duration_s),
         "QDD_EPISODES": "true" if opts.episodes else "false",
         "QDD_TIMEOUT_S": str(opts.timeout_s),
         "QDD_PROFILE": opts.profile,
@@ -606,7 +619,7 @@ def recording_losses(path: str) -> tuple[str, ...]:
     if not path:
         return ()
     try:
-        return tuple(lost(open_recording(path)))
+        return tuple(lost(open_recordings(path)))
     except RecordingError:
         return ()
 
@@ -614,7 +627,7 @@ def recording_losses(path: str) -> tuple[str, ...]:
 def recording_gap(path: str) -> str:
     """What is wrong with the recording of a judged run ('' if it holds the verdict)."""
     try:
-        rec = open_recording(path)
+        rec = open_recordings(path)
     except RecordingError as e:
         return str(e)
     if rec.outcome is None:

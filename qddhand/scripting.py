@@ -39,7 +39,7 @@ from qddhand import launcher
 from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
-from qddhand.recorder.reader import open_recording
+from qddhand.recorder.split_set import open_recordings
 from qddhand.scenario_check import check_scenario
 from qddhand.scenarios.errors import ScenarioError
 from qddhand.scenarios.loader import load_scenario
@@ -142,11 +142,11 @@ def result_of(res: launcher.RunResult) -> Result:
     first = res.hands[0] if res.hands else None
     counts: dict[str, int] = {}
     rec = Path(first.record_path) if first and first.record_path else None
-    if rec is not None and rec.is_file():
+    if rec is not None and rec.exists():
         with contextlib.suppress(Exception):  # a damaged recording: the run says so already
             counts = {
                 keys.split(k)[1]: n
-                for k, n in open_recording(rec).counts.items()
+                for k, n in open_recordings(rec).counts.items()
                 if keys.split(k)[0] == first.hand_id
             }
     v = first.verdict if first else None

@@ -18,9 +18,14 @@ from pathlib import Path
 from qddhand.recorder.errors import RecordingError
 
 _EXIT_BAD = (
-    "Exit 2 with one 'error:' line for a bad file (missing, a directory, empty, not MCAP, "
-    "a truncated one -- salvage it with `qddhand recover` -- or an MCAP written by something "
-    "else) or a bad option."
+    "Exit 2 with one 'error:' line for a bad file (missing, a directory without a split "
+    "recording, empty, not MCAP, a truncated one -- salvage it with `qddhand recover` -- or an "
+    "MCAP written by something else), a split set missing a split, or a bad option."
+)
+_SPLITS = (
+    "A split recording (`qddhand run --split-size/--split-duration`) is read as one "
+    "session: give its directory, or its files. Its counts are the unsplit recording's: the "
+    "latched messages repeated at each split's head count once.\n\n"
 )
 _EPILOG = "exit codes: 0 success, 2 bad input"
 
@@ -123,7 +128,7 @@ def cmd_info(a: argparse.Namespace) -> int:
 def cmd_digest(a: argparse.Namespace) -> int:
     from qddhand.recorder.tools import digest
 
-    _out(f"{digest(a.file)}  {a.file}")
+    _out(f"{digest(a.file)}  {' '.join(a.file)}")
     return 0
 
 
@@ -198,11 +203,11 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 def cmd_plot(a: argparse.Namespace) -> int:
     from qddhand.recorder.plot import plot
-    from qddhand.recorder.reader import open_recording
+    from qddhand.recorder.split_set import open_recordings
 
     dst, panels = plot(a.file, a.output, a.what)
     _out(f"wrote {dst} ({dst.stat().st_size / 1024:.0f} kB; panels {','.join(panels)})")
-    users = open_recording(a.file).user_channels
+    users = open_recordings(a.file).user_channels
     if users:
         _out(f"note: user streams not plotted (no panel of theirs): {', '.join(users)}")
     return 0
@@ -222,6 +227,13 @@ def _parser(sub: argparse._SubParsersAction, name: str, help: str, description: 
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Add info, digest, export, recover, replay, resim and plot to ``sub``."""
     file_help = "recording (.mcap) written by the qddhand recorder"
+    set_help = (
+        "recording (.mcap) written by the qddhand recorder, or a split recording "
+        "(--split-size/--split-duration): its directory, or its files in any order"
+    )
+
+    def session_arg(s: argparse.ArgumentParser) -> None:
+        s.add_argument("file", metavar="FILE", nargs="+", help=set_help)
 
     s = _parser(
         sub,
@@ -231,9 +243,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "(scenario, seed, clock, hand id, start time, git revision), software versions, the "
         "verdict, and every channel (key) with its schema, message count and rate; a user "
         "stream (a key outside the built-in contract, recorded with the JSON Schema its "
-        "publisher served) is listed like any other, marked 'user'.\n\n" + _EXIT_BAD,
+        "publisher served) is listed like any other, marked 'user'.\n\n" + _SPLITS + _EXIT_BAD,
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    session_arg(s)
     s.add_argument(
         "--verify",
         action="store_true",
@@ -249,9 +261,9 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "Print the sha256 of every message except health, in (key, control time, payload) "
         "order, with wall-clock fields removed (user streams included). Two lockstep runs "
         "of the same scenario, seed and code give the same digest, so it checks "
-        "determinism.\n\n" + _EXIT_BAD,
+        "determinism; a split set's digest is the unsplit recording's.\n\n" + _SPLITS + _EXIT_BAD,
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    session_arg(s)
     s.set_defaults(fn=cmd_digest)
 
     s = _parser(
@@ -276,10 +288,13 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "Transitions shows hand/h0/coordinator/state.phase (the task phases); Raw Messages "
         "shows hand/h0/event/* and the health. The scene needs the truth and coordinator "
         "state keys in the selection. A progress line goes to stderr on a terminal (or with "
-        "--progress).\n\n" + _EXIT_BAD + " For --foxglove also an OUT that cannot be written "
+        "--progress).\n\n"
+        + _SPLITS
+        + _EXIT_BAD
+        + " For --foxglove also an OUT that cannot be written "
         "or is FILE.",
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    session_arg(s)
     what = s.add_mutually_exclusive_group(required=True)
     what.add_argument("--csv", metavar="DIR", help="write one CSV per channel into DIR")
     what.add_argument(
@@ -317,12 +332,12 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "while the replay runs, so a recorder or viewer on the other side takes it too. "
         "Connects as a Zenoh client to --connect (a running router). A progress "
         "line goes to stderr when it is a terminal (or with --progress), a summary line to "
-        "stdout. Ctrl-C stops the replay cleanly.\n\nExit 0 when done, 130 on Ctrl-C, 2 for "
-        "a bad file or option, a selection that leaves no channel or no message, or no "
-        "router at --connect.",
+        "stdout. Ctrl-C stops the replay cleanly.\n\n" + _SPLITS + "Exit 0 when done, 130 on "
+        "Ctrl-C, 2 for a bad file (or split set) or option, a selection that leaves no "
+        "channel or no message, or no router at --connect.",
         epilog="exit codes: 0 done, 130 interrupted, 2 bad input",
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    session_arg(s)
     speed = s.add_mutually_exclusive_group()
     speed.add_argument(
         "--rate",
@@ -360,7 +375,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "when they diverge, 2 for a bad file or option.",
         epilog="exit codes: 0 within tolerance, 1 diverged, 2 bad input",
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    s.add_argument("file", metavar="FILE", help=file_help + ", or a split recording's directory")
     s.add_argument(
         "--set",
         action="append",
@@ -388,7 +403,7 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "drawn.\n\nExit 0 when OUT was written; 2 for a bad file, "
         "an unknown panel or one without data, or an OUT that cannot be written.",
     )
-    s.add_argument("file", metavar="FILE", help=file_help)
+    s.add_argument("file", metavar="FILE", help=file_help + ", or a split recording's directory")
     s.add_argument(
         "--what",
         metavar="PANELS",

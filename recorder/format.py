@@ -7,7 +7,9 @@
   form, its schema the one its publisher served (services.shell.schemas);
 - log time = the message's control time ``t_ns``; publish time = wall clock ns (see writer);
 - metadata records map str -> str; every value is JSON text (``"press"``, ``0``, ``{...}``);
-- every per-finger array has one row per finger of the recorded hand (:func:`n_fingers`).
+- every per-finger array has one row per finger of the recorded hand (:func:`n_fingers`);
+- a split recording (recorder.splits) is a directory of such files, each with a ``split``
+  record naming its session and index and the latched messages repeated at its head.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ HAND_PARAMS = "hand_params"
 OUTCOME = "outcome"
 RECEIVE_STATS = "receive_stats"
 RECOVERED = "recovered"
+SPLIT = "split"
 
 
 def schema_name(msg_type: type) -> str:

@@ -28,9 +28,10 @@ from qddhand.recorder import format as fmt
 from qddhand.recorder import progress as prog
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.foxglove_log import FoxgloveLog
-from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.reader import Recording
 from qddhand.recorder.resim import hand_params_of, scenario_of, session_overrides
 from qddhand.recorder.selection import Selection, span_ns
+from qddhand.recorder.split_set import RecordingPath, RecordingSet, open_recordings
 from qddhand.scenarios.errors import ScenarioError
 from qddhand.scenarios.loader import Scenario
 
@@ -70,12 +71,16 @@ def _hand_id(rec: Recording, topics: list[str]) -> str:
 
 
 def _copy_records(rec: Recording, writer: MCAPWriter, res: FoxgloveExport) -> None:
-    """Every metadata record and attachment of ``rec``, verbatim."""
-    with open(rec.path, "rb") as f:
+    """Every metadata record and attachment of ``rec``, verbatim; of a split set, its
+    session's records (recorder.split_set) and its first split's attachments."""
+    with open(rec.files[0], "rb") as f:
         reader = make_reader(f)
-        for r in reader.iter_metadata():
-            writer.write_metadata(r.name, r.metadata)
-            res.metadata.append(r.name)
+        records = [(r.name, r.metadata) for r in reader.iter_metadata()]
+        if isinstance(rec, RecordingSet):
+            records = [(n, fmt.encode_metadata(d)) for n, d in rec.metadata.items()]
+        for name, data in records:
+            writer.write_metadata(name, data)
+            res.metadata.append(name)
         for a in reader.iter_attachments():
             writer.attach(
                 log_time=a.log_time,
@@ -100,7 +105,7 @@ def scene_of(rec: Recording, notes: list[str]) -> tuple[HandParams, Scenario | N
 
 
 def export_foxglove(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     out: str | os.PathLike[str],
     selection: Selection | None = None,
     *,
@@ -114,7 +119,7 @@ def export_foxglove(
     line on ``stream`` (default stderr); None = only if it is a terminal. Bad input raises
     RecordingError before ``out`` is touched."""
     selection = selection or Selection()
-    rec = open_recording(path)
+    rec = open_recordings(path)
     dst = Path(out)
     if dst.exists() and dst.resolve() == rec.path.resolve():
         raise RecordingError(f"export writes a new file: {dst} is the input")

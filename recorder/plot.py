@@ -27,7 +27,8 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.reader import Recording
+from qddhand.recorder.split_set import RecordingPath, open_recordings
 
 PANELS = ("joints", "fingertips", "torques", "currents", "timing", "force")
 FORMATS = (".png", ".svg", ".pdf")
@@ -298,7 +299,7 @@ def _force(ax, s: _Series) -> None:
 
 
 def plot(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     out: str | os.PathLike[str],
     what: str | Sequence[str] | None = None,
     dpi: int = 110,
@@ -310,7 +311,7 @@ def plot(
     """
     panels = parse_what(what)
     dst = check_output(out)
-    fig, panels = figure(open_recording(path), panels)
+    fig, panels = figure(open_recordings(path), panels)
     try:
         fig.savefig(dst, dpi=dpi)
     except OSError as e:

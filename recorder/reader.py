@@ -204,6 +204,11 @@ class Recording:
         self.origin_ns: int = base.get("origin_log_ns", 0 if self.lockstep else self.start_ns)
 
     @property
+    def files(self) -> list[Path]:
+        """The files read: this one (a split set's splits: recorder.split_set)."""
+        return [self.path]
+
+    @property
     def duration_ns(self) -> int:
         return self.end_ns - self.start_ns
 

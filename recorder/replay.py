@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from importlib import resources
@@ -28,8 +27,8 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import progress as prog
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.reader import open_recording
 from qddhand.recorder.selection import Selection, span_ns
+from qddhand.recorder.split_set import RecordingPath, open_recordings
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 #: Gap between the last message of one pass and the first of the next when looping.
@@ -86,7 +85,7 @@ def _detail(res: ReplayResult, elapsed_s: float) -> str:
 
 
 def replay(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     *,
     rate: float | None = 1.0,
     loop: bool = False,
@@ -121,7 +120,7 @@ def replay(
             raise RecordingError(f"--hand-id: {e}") from None
     _check_endpoint(connect)
     selection = selection or Selection()
-    rec = open_recording(path)
+    rec = open_recordings(path)
     wanted = selection.topics(rec)
     start_ns, end_ns = selection.window_ns(rec)
     out_key = {k: keys.rehome(k, hand_id) if hand_id else k for k in wanted}

@@ -25,7 +25,6 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
-import os
 import re
 import tempfile
 import tomllib
@@ -37,7 +36,8 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.reader import Recording
+from qddhand.recorder.split_set import RecordingPath, open_recordings
 
 _FINGER_KEY = re.compile(r"^finger/(\d)/(encoder|command)$")
 
@@ -253,7 +253,7 @@ def _inputs(rec: Recording, fingers: int):
 
 
 def resim(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     sets: Sequence[str] | Mapping[str, str] | None = None,
     tolerance_nm: float = 0.0,
 ) -> ResimResult:
@@ -265,7 +265,7 @@ def resim(
     ):
         raise RecordingError(f"--tolerance must be a finite number >= 0 Nm (got {tolerance_nm})")
     extra = dict(sets) if isinstance(sets, Mapping) else parse_sets(sets)
-    rec = open_recording(path)
+    rec = open_recordings(path)
     own = session_overrides(rec.session)
     notes: list[str] = []
     scenario, source = scenario_of(rec, {**own, **extra}, notes)

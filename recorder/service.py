@@ -1,4 +1,6 @@
-"""recorder service: every message of one hand into one MCAP file (docs/design.md §6).
+"""recorder service: every message of one hand into one MCAP file (docs/design.md §6), or a
+split recording, a directory of them (``split_size_mb``, ``split_duration_s``:
+recorder.splits).
 
 One FIFO subscription on ``hand/{id}/**`` read in the loop thread (no Python callback per
 message: docs/design.md §9); the liveliness token is declared after it, so physics (which
@@ -35,6 +37,7 @@ from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.losses import Gap, LossTracker, gap_event
+from qddhand.recorder.splits import SplitPolicy
 from qddhand.recorder.timebase import TimeBase
 from qddhand.recorder.user_streams import UserStreams
 from qddhand.recorder.writer import SessionWriter
@@ -69,6 +72,13 @@ def output_path(cfg: ServiceConfig, scenario_name: str, now_s: float | None = No
         n += 1
         p = base.parent / f"{base.name}-{n}.mcap"
     return p
+
+
+def split_policy(cfg: ServiceConfig) -> SplitPolicy | None:
+    """How the recording splits (None: one file)."""
+    if not (cfg.split_size_mb or cfg.split_duration_s):
+        return None
+    return SplitPolicy(round(cfg.split_size_mb * 1e6), round(cfg.split_duration_s * 1e9))
 
 
 def watched(graph: Graph) -> frozenset[str]:
@@ -127,9 +137,11 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             session_records(cfg, scenario, params),
             attachments(cfg, scenario),
             time_base(cfg, scenario, bus.stamps),
+            split_policy(cfg),
         )
     except RecordingError as e:
         raise ServiceError(str(e)) from None
+    path = writer.path
     log.info("recording", path=str(path))
     try:
         with writer:
@@ -141,9 +153,11 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
         raise ServiceError(str(e)) from None
     finally:
         sub.undeclare()
-    for key, n in writer.counts().items():
-        log.info("channel", key=keys.split(key)[1], messages=n, rejected=writer.stats[key].rejected)
-    log.info("recording", path=str(path), messages=sum(writer.counts().values()))
+    totals = writer.totals()
+    for key, st in totals.items():
+        log.info("channel", key=keys.split(key)[1], messages=st["count"], rejected=st["rejected"])
+    splits = {} if writer.splitter is None else {"splits": writer.splitter.index + 1}
+    log.info("recording", path=str(path), messages=sum(writer.counts().values()), **splits)
 
 
 def _record(

@@ -1,6 +1,7 @@
 """Inspection tools behind the CLI subcommands: info, digest, export, recover.
 
-Each takes a path, returns data or text and raises :class:`RecordingError` on bad input.
+Each takes a path (a recording, or a split set: a directory or a list of its files,
+recorder.split_set), returns data or text and raises :class:`RecordingError` on bad input.
 """
 
 from __future__ import annotations
@@ -21,9 +22,10 @@ from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.chunks import damage_line, damaged
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.reader import Recording
 from qddhand.recorder.salvage import recover
 from qddhand.recorder.selection import Selection
+from qddhand.recorder.split_set import RecordingPath, open_recordings
 from qddhand.services.errors import ConfigError
 from qddhand.services.shell import deadlines
 from qddhand.services.shell.graph import Graph
@@ -31,9 +33,9 @@ from qddhand.services.shell.graph import Graph
 __all__ = ["canonical_payload", "digest", "export_csv", "flatten", "info", "recover", "verify"]
 
 
-def info(path: str | os.PathLike[str]) -> str:
+def info(path: RecordingPath) -> str:
     """Human-readable summary: duration, session, outcome and channels with counts and rates."""
-    rec = open_recording(path)
+    rec = open_recordings(path)
     s = rec.session
     spans = {k: _span(rec, k) for k in rec.channels}
     run = spans.get(keys.truth(s.get("hand_id", ""))) if "hand_id" in s else None
@@ -41,10 +43,12 @@ def info(path: str | os.PathLike[str]) -> str:
         run_s, what = rec.duration_ns / 1e9, "the whole recording"
     else:
         run_s, what = run[0], f"ground truth {run[1]:.3f} .. {run[2]:.3f} s"
-    size_mib = rec.path.stat().st_size / 2**20
+    size_mib = sum(p.stat().st_size for p in rec.files) / 2**20
     since = "control time" if rec.lockstep else f"since {_utc(rec.origin_ns)}"
+    split = rec.metadata.get(fmt.SPLIT)
     lines = [
         f"recording  {rec.path} ({size_mib:.2f} MiB)",
+        *split_lines(rec.files, split),
         f"duration   {run_s:.3f} s ({what}); the file spans {rec.session_s(rec.start_ns):.3f} "
         f".. {rec.session_s(rec.end_ns):.3f} s session time ({since}), "
         f"{rec.message_count} messages, {rec.chunk_count} chunks",
@@ -77,7 +81,9 @@ def info(path: str | os.PathLike[str]) -> str:
             lines += [f"  {line}" for line in deadlines.describe(outcomes)]
     if "hand_id" in s:
         lines += [f"lost       {gap}" for gap in lost(rec)]
-    if rec.lockstep and "hand_id" in s:
+    if split:
+        lines.append("streams    one split of a session: open the whole set to check its counts")
+    elif rec.lockstep and "hand_id" in s:
         gaps = missing_text(rec)
         lines.append(
             f"streams    short of their senders' counts: {gaps} (a gap in the recording, or a "
@@ -86,6 +92,20 @@ def info(path: str | os.PathLike[str]) -> str:
             else "streams    every message its sender counted"
         )
     return "\n".join(lines)
+
+
+def split_lines(files: list[Path], split: dict[str, Any] | None) -> list[str]:
+    """What ``info`` says of a split set (its ``files``) or of one split alone (its ``split``
+    record); nothing for an unsplit recording."""
+    if len(files) > 1:
+        return [f"splits     {len(files)} files: {files[0].name} .. {files[-1].name}"]
+    if not split:
+        return []
+    n = len(split.get("repeated") or [])
+    return [
+        f"split      {split.get('index')} of a split recording (session "
+        f"{str(split.get('session_id'))[:12]}); its head repeats {n} latched messages"
+    ]
 
 
 def recorded_graph(rec: Recording) -> Graph | None:
@@ -150,13 +170,16 @@ def missing_text(rec: Recording) -> str:
     return "; ".join(f"{k}: {got} of {n} recorded" for k, n, got in gaps)
 
 
-def verify(path: str | os.PathLike[str]) -> str:
-    """The line of ``info --verify``: every chunk read and its CRC checked; RecordingError
-    naming the damaged chunks (recorder.chunks) otherwise."""
-    rec = open_recording(path)
-    n, bad = damaged(rec.path)
-    if bad:
-        raise RecordingError(damage_line(rec.path, rec.session_s, ValueError("CRC")))
+def verify(path: RecordingPath) -> str:
+    """The line of ``info --verify``: every chunk (of every split) read and its CRC checked;
+    RecordingError naming the damaged chunks (recorder.chunks) otherwise."""
+    rec = open_recordings(path)
+    n = 0
+    for f in rec.files:
+        chunks, bad = damaged(f)
+        if bad:
+            raise RecordingError(damage_line(f, rec.session_s, ValueError("CRC")))
+        n += chunks
     return f"verify     {n} chunks read, every CRC matches"
 
 
@@ -200,13 +223,14 @@ def canonical_payload(payload: bytes) -> bytes:
         raise RecordingError(f"payload is not msgpack: {e}") from None
 
 
-def digest(path: str | os.PathLike[str]) -> str:
+def digest(path: RecordingPath) -> str:
     """sha256 (hex) of every non-health message in (key, log time, canonical payload) order.
 
     Two lockstep runs of the same scenario, seed and code give the same digest; wall-clock
-    fields and health messages (wall-timed by nature) do not enter it.
+    fields and health messages (wall-timed by nature) do not enter it; a split set's is the
+    unsplit recording's.
     """
-    rec = open_recording(path)
+    rec = open_recordings(path)
     wanted = [k for k, ch in rec.channels.items() if ch.msg_type is not m.Health]
     items = sorted(
         (key, log_ns, canonical_payload(data)) for key, log_ns, _, data in rec.messages(wanted)
@@ -238,14 +262,14 @@ def csv_name(key: str) -> str:
 
 
 def export_csv(
-    path: str | os.PathLike[str],
+    path: RecordingPath,
     out_dir: str | os.PathLike[str],
     selection: Selection | None = None,
 ) -> list[Path]:
     """One CSV per selected channel in ``out_dir`` (decoded and validated); columns are the
     flattened fields in first-seen order (variable-length fields leave cells empty), then
     ``session_s`` (session time, recorder.selection). Returns the files."""
-    rec: Recording = open_recording(path)
+    rec: Recording = open_recordings(path)
     selection = selection or Selection()
     topics = selection.topics(rec)
     start_ns, end_ns = selection.window_ns(rec)

@@ -24,6 +24,7 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.splits import SplitPolicy, Splitter, merge_stats, set_dir
 from qddhand.recorder.timebase import TimeBase
 
 CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
@@ -45,6 +46,7 @@ class McapOut:
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self.channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
+        self.count = 0  # messages written (repeats aside)
         self.closed = False
 
     def schema(self, name: str, encoding: str, data: bytes) -> int:
@@ -63,9 +65,21 @@ class McapOut:
             self._seq[cid] = 0
         return cid
 
-    def message(self, cid: int, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
-        seq = self._seq[cid] = self._seq[cid] + 1
+    def message(
+        self, cid: int, log_time_ns: int, publish_time_ns: int, data: bytes, repeat: bool = False
+    ) -> None:
+        """Append a message; ``repeat``: a latched message repeated at a split's head
+        (recorder.splits), with sequence 0 (the others count from 1 per channel)."""
+        seq = 0
+        if not repeat:
+            seq = self._seq[cid] = self._seq[cid] + 1
+            self.count += 1
         self._w.add_message(cid, log_time_ns, data, publish_time_ns, seq)
+
+    @property
+    def size(self) -> int:
+        """Bytes in the file so far (it grows a chunk at a time)."""
+        return self._f.tell()
 
     def metadata(self, name: str, d: dict[str, Any]) -> None:
         """A metadata record; values are stored as JSON text (recorder.format)."""
@@ -143,6 +157,8 @@ class SessionWriter:
     the ``session`` record is completed with package versions, git revision, start time and
     ``time_base``. ``time_base`` turns ``t_ns`` into log time and admits stamps
     (recorder.timebase); None: log time = ``t_ns``, every stamp admitted (synthetic files).
+    ``split``: write a split recording into the directory ``splits.set_dir(path)``, each
+    split ending by this policy (recorder.splits); :attr:`stats` are the current file's.
     """
 
     def __init__(
@@ -151,11 +167,16 @@ class SessionWriter:
         metadata: dict[str, dict],
         attachments: list[tuple[str, bytes]] = (),  # type: ignore[assignment]
         time_base: TimeBase | None = None,
+        split: SplitPolicy | None = None,
     ) -> None:
         self.time_base = time_base
         self.n_fingers = fmt.n_fingers(metadata.get(fmt.HAND_PARAMS))
-        self.out = McapOut(path)
-        self.path = self.out.path
+        self.splitter: Splitter | None = None
+        if split is not None:
+            if split.window_ns is None and time_base is not None:
+                split.window_ns = time_base.origin_ns
+            self.splitter = Splitter(set_dir(path), split)
+        self.path = Path(path) if self.splitter is None else self.splitter.dir
         self.stats: dict[str, ChannelStats] = {}
         self._types: dict[str, type | None] = {}
         self._refused: dict[str, str] = {}  # user stream -> why it has no type
@@ -165,13 +186,32 @@ class SessionWriter:
         session = {**metadata.get(fmt.SESSION, {}), **environment()}
         if time_base is not None:
             session["time_base"] = time_base.to_dict()
-        self.out.metadata(fmt.SESSION, session)
-        for name, d in metadata.items():
-            if name != fmt.SESSION:
-                self.out.metadata(name, d)
-        for name, data in attachments:
+        self._records = {fmt.SESSION: session}
+        self._records.update((n, d) for n, d in metadata.items() if n != fmt.SESSION)
+        self._attachments = list(attachments)
+        self._open()
+
+    def _open(self) -> None:
+        """Start the file (the next split): the metadata records and attachments; a split's
+        ``split`` record, every channel so far and the latched messages repeated."""
+        sp = self.splitter
+        self.out = McapOut(self.path if sp is None else sp.path)
+        for name, d in self._records.items():
+            self.out.metadata(name, d)
+        for name, data in self._attachments:
             self.out.attachment(name, data)
+        if sp is not None:
+            self.out.metadata(fmt.SPLIT, sp.record())
+            for key, cls in self._types.items():
+                if cls is not None:
+                    self._channel(key, cls)
+            for key, (log_ns, pub_ns, data) in sp.latest.items():
+                self.out.message(self.out.channels[key], log_ns, pub_ns, data, repeat=True)
         self.out.flush()
+
+    def _channel(self, key: str, cls: type) -> None:
+        sid = self.out.schema(fmt.schema_name(cls), fmt.SCHEMA_ENCODING, fmt.schema_data(cls))
+        self.out.channel(key, sid)
 
     def _stats(self, key: str) -> ChannelStats:
         st = self.stats.get(key)
@@ -189,8 +229,7 @@ class SessionWriter:
         except ProtoError:
             cls = None
         else:
-            sid = self.out.schema(fmt.schema_name(cls), fmt.SCHEMA_ENCODING, fmt.schema_data(cls))
-            self.out.channel(key, sid)
+            self._channel(key, cls)
         self._types[key] = cls
         return cls
 
@@ -203,8 +242,7 @@ class SessionWriter:
             raise RecordingError(f"{key!r} is a stream of the wire contract, not a user stream")
         if self._types.get(key) is not None:
             raise RecordingError(f"user stream {key!r} is registered already")
-        sid = self.out.schema(fmt.schema_name(cls), fmt.SCHEMA_ENCODING, fmt.schema_data(cls))
-        self.out.channel(key, sid)
+        self._channel(key, cls)
         self._types[key] = cls
         self._refused.pop(key, None)
 
@@ -235,6 +273,10 @@ class SessionWriter:
         if self._type(key) is None:
             raise RecordingError(f"no message type is published on {key!r}")
         rx = time.time_ns() if receive_ns is None else receive_ns
+        if (sp := self.splitter) is not None:
+            if sp.policy.due(self.out.size, log_time_ns, self.out.count):
+                self._roll()
+            sp.keep(key, log_time_ns, publish_time_ns, payload)
         self.out.message(self.out.channels[key], log_time_ns, publish_time_ns, payload)
         st = self._stats(key)
         st.count += 1
@@ -295,17 +337,37 @@ class SessionWriter:
         if self.finished:
             return
         self.finished = True
+        self._close(outcome or {})
+
+    def _close(self, outcome: dict | None) -> None:
+        """End the file: ``outcome`` (None: none, a split the session goes on after), the
+        file's ``receive_stats``, summary and footer."""
         try:
-            self.out.metadata(fmt.OUTCOME, outcome or {})
-            self.out.metadata(
-                fmt.RECEIVE_STATS, {k: st.to_dict() for k, st in sorted(self.stats.items())}
-            )
+            if outcome is not None:
+                self.out.metadata(fmt.OUTCOME, outcome)
+            self.out.metadata(fmt.RECEIVE_STATS, self._file_stats())
         finally:
             self.out.close()
 
+    def _roll(self) -> None:
+        """End the current split and start the next one (recorder.splits)."""
+        self._close(None)
+        self.splitter.close(self._file_stats())
+        self.stats = {}
+        self._open()
+
+    def _file_stats(self) -> dict[str, dict[str, Any]]:
+        return {k: st.to_dict() for k, st in sorted(self.stats.items())}
+
+    def totals(self) -> dict[str, dict[str, Any]]:
+        """The session's receive stats per key (every split's, merged)."""
+        if self.splitter is None:
+            return self._file_stats()
+        return merge_stats(self.splitter.closed, self._file_stats())
+
     def counts(self) -> dict[str, int]:
-        """Recorded messages per key."""
-        return {k: st.count for k, st in sorted(self.stats.items())}
+        """Recorded messages per key (the whole session's)."""
+        return {k: st["count"] for k, st in self.totals().items()}
 
     def __enter__(self) -> SessionWriter:
         return self

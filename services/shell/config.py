@@ -110,8 +110,8 @@ def _port(s: str) -> int:
     return v
 
 
-def _rate(s: str) -> float:
-    """A rate in Hz, >= 0 (0: unlimited)."""
+def _limit(s: str) -> float:
+    """A limit (a rate in Hz, a size, a duration), >= 0 (0: none)."""
     v = float(s)
     if not 0 <= v < 1e6:
         raise ValueError("must be >= 0 and finite (0: no limit)")
@@ -195,6 +195,20 @@ OPTIONS: tuple[Option, ...] = (
     ),
     Option("record_dir", str, "recordings", "directory for the recorder's MCAP files"),
     Option("record_path", str, "", "exact MCAP output path (overrides record_dir)"),
+    Option(
+        "split_size_mb",
+        _limit,
+        0.0,
+        "recorder: split the recording into files of about this many MB (10^6 bytes): "
+        "REC.mcap becomes the directory REC/ of REC_0.mcap, REC_1.mcap, ... (0: one file)",
+    ),
+    Option(
+        "split_duration_s",
+        _limit,
+        0.0,
+        "recorder: split the recording every this many seconds of session time (control "
+        "time in lockstep), as split_size_mb (0: one file)",
+    ),
     Option("timeout_s", _positive(float), 10.0, "longest wait for any one message"),
     Option("connect_timeout_s", _positive(float), 10.0, "longest wait for the router to answer"),
     Option("startup_timeout_s", _positive(float), 30.0, "longest wait for every participant"),
@@ -266,7 +280,7 @@ OPTIONS: tuple[Option, ...] = (
     # 100 Hz: the viewer's measured cost (bench/view_cost); Foxglove's plots need no more
     Option(
         "view_max_hz",
-        _rate,
+        _limit,
         100.0,
         "viewer: most messages per second (wall clock) it forwards per periodic stream "
         "(rotor, encoder, command, truth, coordinator state); 0: all",
@@ -309,6 +323,8 @@ class ServiceConfig:
     episodes: bool
     record_dir: str
     record_path: str
+    split_size_mb: float
+    split_duration_s: float
     timeout_s: float
     connect_timeout_s: float
     startup_timeout_s: float
