@@ -404,7 +404,8 @@ def build_parser() -> argparse.ArgumentParser:
         dest="scene_from",
         metavar="REC",
         help="draw the scene from recording REC's hand parameters and scenario (watching "
-        "`qddhand replay REC`) instead of --scenario/--set/--params",
+        "`qddhand replay REC`) instead of --scenario/--set/--params; REC may be a split "
+        "recording's directory",
     )
     cfgmod.add_arguments(s, names=(*TOOL_OPTIONS, "scenario", "set", "params", "log_level"))
     s.set_defaults(fn=cmd_view)
