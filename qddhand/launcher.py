@@ -39,7 +39,7 @@ from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.split_set import open_recordings
-from qddhand.recorder.splits import set_dir
+from qddhand.recorder.splits import check_free, set_dir
 from qddhand.recorder.tools import lost, missing_text
 from qddhand.services.errors import ServiceError
 from qddhand.services.shell.bus import open_session, zenoh_config
@@ -321,6 +321,17 @@ def record_paths(opts: RunOptions, hands: Sequence[str], tag: str) -> dict[str, 
     return out
 
 
+def _check_splits_free(opts: RunOptions, paths: Mapping[str, str]) -> None:
+    """ServiceError before anything starts when a split recording's directory holds
+    recordings already (the recorder would refuse it)."""
+    if opts.split_size_mb or opts.split_duration_s:
+        for p in paths.values():
+            try:
+                check_free(Path(p))
+            except RecordingError as e:
+                raise ServiceError(str(e)) from None
+
+
 def _record_files(opts: RunOptions, hands: Sequence[str], tag: str) -> dict[str, str]:
     if not opts.hands:
         return {hands[0]: opts.record_path or f"recordings/{tag}_{hands[0]}.mcap"}
@@ -403,9 +414,10 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
     port = opts.port or free_port()
     stamp = time.strftime("%Y%m%d-%H%M%S")
     tag = f"{stamp}_{Path(opts.scenario).stem}"
+    paths = record_paths(opts, hands, tag)
+    _check_splits_free(opts, paths)
     log_dir = Path(opts.log_dir or f"logs/{tag}_{'_'.join(hands)}")
     log_dir.mkdir(parents=True, exist_ok=True)
-    paths = record_paths(opts, hands, tag)
     env = stack_env(opts, port)
     for h, path in paths.items():
         env[_var(opts, "QDD_RECORD_PATH", h)] = str(Path(path).resolve()) if path else ""

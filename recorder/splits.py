@@ -53,6 +53,17 @@ def set_dir(path: str | os.PathLike[str]) -> Path:
     return p.with_suffix("") if p.suffix == ".mcap" else p
 
 
+def check_free(directory: Path) -> Path:
+    """``directory``, unless it holds recordings already (RecordingError: nothing is
+    overwritten)."""
+    if directory.is_dir() and any(directory.glob("*.mcap")):
+        raise RecordingError(
+            f"{directory} holds recordings already: remove them or record elsewhere "
+            "(a split recording is a directory of its own)"
+        )
+    return directory
+
+
 def split_path(directory: Path, index: int) -> Path:
     """Split ``index`` of the set in ``directory``: ``REC/REC_3.mcap``."""
     return directory / f"{directory.name}_{index}.mcap"
@@ -81,16 +92,10 @@ class SplitPolicy:
 class Splitter:
     """The splits of a session being written: where the current one goes, when it ends,
     the latched messages to repeat at the next one's head, the receive stats of those
-    closed. RecordingError if ``directory`` holds recordings already (nothing is
-    overwritten)."""
+    closed; ``directory``: as :func:`check_free`."""
 
     def __init__(self, directory: Path, policy: SplitPolicy) -> None:
-        if directory.is_dir() and any(directory.glob("*.mcap")):
-            raise RecordingError(
-                f"{directory} holds recordings already: remove them or record elsewhere "
-                "(a split recording is a directory of its own)"
-            )
-        self.dir = directory
+        self.dir = check_free(directory)
         self.policy = policy
         self.session_id = uuid.uuid4().hex
         self.index = 0

@@ -13,6 +13,8 @@ from mcap.reader import make_reader
 
 from qddhand.cli import main
 from qddhand.proto import keys
+from qddhand.proto.fields import Float
+from qddhand.proto.message import T_NS, TICK, field, message
 from qddhand.recorder import format as fmt
 from qddhand.recorder import synthetic
 from qddhand.recorder.errors import RecordingError
@@ -22,6 +24,7 @@ from qddhand.recorder.split_set import merge_in_time, open_recordings
 from qddhand.recorder.splits import SplitPolicy, merge_stats, split_path
 from qddhand.recorder.tools import digest, export_csv, info
 from qddhand.recorder.writer import SessionWriter
+from qddhand.services.shell.schemas import parse_reply, schema_reply
 
 TICKS = 300
 MSGS = [(k, msg.encode()) for k, msg in synthetic.messages("h0", TICKS)]  # health's wall_ns once
@@ -127,6 +130,31 @@ def test_info_export_and_replay_take_the_set(pair, tmp_path, capsys):
     assert res.messages == len(want) and got == want
 
 
+@message("probe", version=1)
+class Probe:
+    """A user's message type."""
+
+    tick: int = field(TICK)
+    t_ns: int = field(T_NS)
+    x_m: float = field(Float())
+
+
+def test_a_user_streams_channel_and_schema_are_in_every_split_after_it(tmp_path):
+    key = keys.user_stream("h0", "probe/x")
+    cls = parse_reply(schema_reply(Probe, "probe/x"), "probe/x")
+    w = SessionWriter(tmp_path / "u.mcap", META, split=SplitPolicy(duration_ns=10_000_000))
+    w.register(key, cls)
+    for k in range(40):
+        assert w.record(key, Probe(k, k * 1_000_000, 0.1 * k).encode(), 10**18 + k, None) == ""
+    w.finish({})
+    files = files_of(w.path)
+    assert len(files) == 4
+    assert all(open_recording(f).channels[key].user for f in files)
+    rec = open_recordings(w.path)
+    assert rec.user_channels == [key] and rec.counts == {key: 40}
+    assert [msg.x_m for _, _, msg in rec.decoded()] == [0.1 * k for k in range(40)]
+
+
 def test_a_size_limit_splits_at_chunks(tmp_path):
     limit = 20_000
     whole = write(tmp_path / "w.mcap", flush_every=40).path
@@ -225,3 +253,12 @@ def test_merge_in_time_orders_across_sources_and_opens_them_lazily():
 def test_run_refuses_a_bad_split_option_before_starting(argv, why, capsys):
     assert main(["run", "press", *argv]) == 2
     assert why in capsys.readouterr().err
+
+
+def test_run_refuses_a_split_directory_holding_recordings_before_starting(tmp_path, capsys):
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "old.mcap").write_bytes(b"")
+    argv = ["run", "press", "--split-duration", "1", "--record-path", str(tmp_path / "r.mcap")]
+    assert main([*argv, "--log-dir", str(tmp_path / "logs")]) == 2
+    assert "holds recordings already" in capsys.readouterr().err
+    assert not (tmp_path / "logs").exists()
