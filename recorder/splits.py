@@ -72,7 +72,8 @@ def split_path(directory: Path, index: int) -> Path:
 @dataclasses.dataclass
 class SplitPolicy:
     """When a split ends (module docstring); a limit of 0 is none. ``window_ns``: the log
-    time the current split's duration window starts at (None: at the first message)."""
+    time the current split's duration window starts at (None: the session's origin when the
+    writer has a time base, else the first message's log time)."""
 
     size_bytes: int = 0
     duration_ns: int = 0
