@@ -82,6 +82,8 @@ def test_info_export_digest_and_view_take_the_directory_or_the_files(press, tmp_
     assert capsys.readouterr().out.startswith(PRESS_DIGEST)
     assert run_cli(["export", *files, "--csv", tmp_path / "csv", "--keys", "*/verdict"]) == 0
     assert len((tmp_path / "csv" / "verdict.csv").read_text().splitlines()) == 2
+    assert run_cli(["export", d, "--foxglove", "-o", tmp_path / "fox.mcap"]) == 0
+    assert "outcome" in capsys.readouterr().out  # the verdict of the last split
     notes: list[str] = []
     params, scenario = scene_of(open_recordings(d), notes)  # what `qddhand view --from` draws
     assert params.n_fingers == 2 and scenario.name == "press" and notes == []
