@@ -128,6 +128,18 @@ def cmd_digest(a: argparse.Namespace) -> int:
 
 
 def cmd_export(a: argparse.Namespace) -> int:
+    if a.ros2:
+        from qddhand.recorder.ros2_export import export_ros2
+        from qddhand.recorder.ros2_messages import Ros2Unavailable
+
+        if not a.output:
+            raise RecordingError("--ros2 writes one file: give it with -o OUT.mcap")
+        dst = _new_output(a.output, "-o")
+        try:
+            _out(export_ros2(a.file, dst, selection_from_args(a)).summary())
+        except Ros2Unavailable as e:
+            raise RecordingError(str(e)) from None
+        return 0
     if a.foxglove:
         from qddhand.recorder.foxglove_export import export_foxglove
 
@@ -140,7 +152,7 @@ def cmd_export(a: argparse.Namespace) -> int:
     from qddhand.recorder.tools import export_csv
 
     if a.output:
-        raise RecordingError("-o is the file of --foxglove; --csv writes into its DIR")
+        raise RecordingError("-o is the file of --foxglove and --ros2; --csv writes into its DIR")
     out = Path(a.csv)
     if out.exists() and not out.is_dir():
         raise RecordingError(f"--csv {out} exists and is not a directory")
@@ -276,8 +288,14 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
         "Transitions shows hand/h0/coordinator/state.phase (the task phases); Raw Messages "
         "shows hand/h0/event/* and the health. The scene needs the truth and coordinator "
         "state keys in the selection. A progress line goes to stderr on a terminal (or with "
-        "--progress).\n\n" + _EXIT_BAD + " For --foxglove also an OUT that cannot be written "
-        "or is FILE.",
+        "--progress).\n\n"
+        "--ros2 -o OUT.mcap: a ROS 2 bag in one MCAP file (ros2msg schemas, CDR messages): "
+        "/hand/ID/joint_states (sensor_msgs/JointState from the encoders), /tf and /tf_static "
+        "(the finger links), /hand/ID/fingerN/tip and /hand/ID/truth/fingerN/tip "
+        "(geometry_msgs/PointStamped) and every key as std_msgs/String JSON on its ROS name "
+        "(docs/how-to/use-with-ros2.md). Needs the ros2 extra.\n\n"
+        + _EXIT_BAD
+        + " For --foxglove and --ros2 also an OUT that cannot be written or is FILE.",
     )
     s.add_argument("file", metavar="FILE", help=file_help)
     what = s.add_mutually_exclusive_group(required=True)
@@ -285,7 +303,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     what.add_argument(
         "--foxglove", action="store_true", help="write one Foxglove-ready MCAP file (-o)"
     )
-    s.add_argument("-o", "--output", metavar="OUT", help="the file of --foxglove (.mcap)")
+    what.add_argument("--ros2", action="store_true", help="write one ROS 2 bag MCAP file (-o)")
+    s.add_argument("-o", "--output", metavar="OUT", help="the file of --foxglove or --ros2")
     s.add_argument("--progress", action="store_true", help="show progress even if not a tty")
     add_selection_options(s)
     s.set_defaults(fn=cmd_export)
