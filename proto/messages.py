@@ -211,12 +211,14 @@ class ControlRequest:
 
     ``op``: ``set_task`` (task = name, params = task parameters; an empty name restarts the
     scenario's own task, params overriding its numbers), ``set_gains`` (finger,
-    params with k_x/k_y/b_x/b_y or k1/k2/b1/b2) or ``stop`` (zero torque on every finger).
+    params with k_x/k_y/b_x/b_y or k1/k2/b1/b2), ``set_target`` (finger, params x_m/y_m: a
+    Cartesian hold task's fingertip target in the finger's plane, reached by its ramp) or
+    ``stop`` (zero torque on every finger).
     """
 
     tick: int = field(TICK, "0: as soon as possible")
     t_ns: int = field(T_NS)
-    op: str = field(Str(16, ("set_task", "set_gains", "stop")))
+    op: str = field(Str(16, ("set_task", "set_gains", "stop", "set_target")))
     task: str = field(NAME)
     finger: int = field(FINGER_OR_NONE, "-1: every finger")
     params: dict = field(StrMap(Float(PHYS)))

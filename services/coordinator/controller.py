@@ -8,6 +8,7 @@ runs this same step on recorded encoders.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -105,6 +106,23 @@ class Coordinator:
         )
         return StepOutput(commands, state, events)
 
+    def _target(self, req: m.ControlRequest) -> tuple[float, float]:
+        """A set_target request's point (x_m, y_m); ValueError: no such finger, other
+        parameters, a point beyond the finger's reach."""
+        if not 0 <= req.finger < self.n_fingers:
+            raise ValueError(f"set_target needs a finger 0 to {self.n_fingers - 1}")
+        if set(req.params) != {"x_m", "y_m"}:
+            raise ValueError(f"set_target takes x_m and y_m (got {sorted(req.params)})")
+        xy = (req.params["x_m"], req.params["y_m"])
+        finger = self.core.params.fingers[req.finger]
+        reach = finger.link1_m + finger.link2_m
+        if math.dist(xy, finger.base_xy_m) > reach:
+            raise ValueError(
+                f"target {xy} is beyond finger {req.finger}'s reach ({reach * 1000:.1f} mm "
+                f"from its joint at {tuple(finger.base_xy_m)})"
+            )
+        return xy
+
     def halt(
         self,
         tick: int,
@@ -132,6 +150,10 @@ class Coordinator:
                 self.started = False
                 self.stopped = False
                 detail = f"task {new.name}"
+            elif req.op == "set_target":  # a Cartesian hold task's fingertip target
+                xy = self._target(req)
+                self.task.set_target(req.finger, xy, tick * self.dt_s)
+                detail = f"target finger {req.finger} x_m={xy[0]:.4f} y_m={xy[1]:.4f}"
             else:  # stop: zero torque on every finger (the backdrivable hand's safe state)
                 self.stopped = True
                 detail = "stop: zero torque until a new task is set"

@@ -163,6 +163,7 @@ def test_schema_details() -> None:
         "set_task",
         "set_gains",
         "stop",
+        "set_target",
     ]
     fp = m.GroundTruth.json_schema()["properties"]["fingertip_m"]
     assert fp["items"]["minItems"] == fp["items"]["maxItems"] == 2

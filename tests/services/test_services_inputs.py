@@ -12,6 +12,8 @@ from service_cores import DT, encoder_readings, hold_coordinator
 
 from qddhand.hand_model.params import DEFAULT_PARAMS as P
 from qddhand.proto import messages as m
+from qddhand.scenarios.loader import load_scenario
+from qddhand.services.coordinator.controller import Coordinator
 from qddhand.services.foc.board import FocBoard
 from qddhand.services.shell.health import InputStats, admit_input, percentiles_us
 from qddhand.status import StackView
@@ -86,3 +88,37 @@ def test_set_task_without_a_name_restarts_the_scenarios_own_task():
     assert all(cmd.arm for cmd in out.commands)  # the boards' watchdogs are re-armed
     assert out.state.k[0] == (200.0, 300.0)  # the scenario's gains, not the defaults
     assert [e.kind for e in out.events] == [m.EventKind.CONTROL, m.EventKind.TASK_START]
+
+
+def test_set_target_moves_one_fingertip_target_by_the_ramp_and_refuses_bad_ones():
+    """The ROS 2 bridge's path (recorder.ros2_bridge): a Cartesian hold task's fingertip
+    target, live; the other finger keeps its own; the wrong finger, parameters, a point out
+    of reach and a task that is not a hold are refused with the reason."""
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b in boards:
+        b.read_encoders((0.5, 0.6), DT)
+    c = hold_coordinator(ramp_s=0.1)
+    for k in range(0, 200, 5):
+        out = c.step(k, encoder_readings(boards, k))
+    assert out.state.x_d_m == ((-0.0104, -0.0989), (0.0104, -0.0989))
+
+    def target(finger=0, **params):
+        req = m.ControlRequest(
+            tick=0, t_ns=0, op="set_target", task="", finger=finger, params=params
+        )
+        return c.request(200, req)
+
+    assert target(x_m=-0.02, y_m=-0.09).accepted
+    mid = c.step(250, encoder_readings(boards, 250)).state.x_d_m[0]
+    assert -0.02 < mid[0] < -0.0104 and -0.0989 < mid[1] < -0.09
+    for k in range(255, 400, 5):
+        out = c.step(k, encoder_readings(boards, k))
+    assert out.state.x_d_m == ((-0.02, -0.09), (0.0104, -0.0989))
+    assert "finger" in target(finger=-1, x_m=0.0, y_m=-0.09).reason
+    assert "x_m and y_m" in target(x_m=0.0).reason
+    assert "reach" in target(x_m=0.0, y_m=-0.5).reason
+    press = Coordinator(P, load_scenario("press").task, DT)
+    req = m.ControlRequest(
+        tick=0, t_ns=0, op="set_target", finger=0, task="", params={"x_m": 0.0, "y_m": -0.09}
+    )
+    assert "set_task hold" in press.request(0, req).reason

@@ -119,6 +119,14 @@ class Task:
                 b[i] = params.get(n, b[i])
             self.k[f], self.b[f] = (k[0], k[1]), (b[0], b[1])
 
+    def set_target(self, finger: int, xy: tuple[float, float], t_s: float) -> None:
+        """A live fingertip target (the ``set_target`` control request); only a Cartesian
+        hold task takes one."""
+        raise ValueError(
+            f"task {self.name} takes no live fingertip target: start a Cartesian hold task "
+            "first (set_task hold)"
+        )
+
     def goal(self, f: int, target: tuple[float, float]) -> FingerGoal:
         return FingerGoal(self.space, target, self.k[f], self.b[f])
 

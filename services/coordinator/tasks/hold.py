@@ -47,8 +47,18 @@ class HoldTask(Task):
                 )
             )
         self.steps.sort()
+        # finger -> (from, to, t_s): live targets (set_target), each by its own ramp
+        self.live: dict[int, tuple[tuple[float, float] | None, tuple[float, float], float]] = {}
+        self.last: dict[int, tuple[float, float]] = {}  # each finger's latest target
         self.pregrasp = self.per_finger(spec, "task", "pregrasp_theta_rad")
         self.pregrasp_s = entry(spec, "task", "pregrasp_s", 0.4, minimum=0.0)
+
+    def set_target(self, finger: int, xy: tuple[float, float], t_s: float) -> None:
+        """Finger ``finger``'s fingertip target from now on: ``xy`` (hand frame, m), reached
+        by a smoothstep over ``ramp_s`` from its current target (Cartesian space only)."""
+        if self.space != "cartesian":
+            raise ValueError("set_target moves a Cartesian hold task; this one is joint-space")
+        self.live[finger] = (self.last.get(finger), (float(xy[0]), float(xy[1])), t_s)
 
     def begin(self, t_s: float, est: Sequence[FingerEstimate]) -> None:
         if self.pregrasp is None:
@@ -81,6 +91,15 @@ class HoldTask(Task):
             for _, finger, tgt in stepped:
                 if finger == f:
                     target = tgt
+            if f in self.live:
+                frm, to, t0 = self.live[f]
+                if frm is None:  # set before the first step: from where it was headed
+                    frm = target
+                    self.live[f] = (frm, to, t_s)
+                    t0 = t_s
+                s = smoothstep((t_s - t0) / self.ramp_s) if self.ramp_s > 0 else 1.0
+                target = lerp(frm, to, s)
+            self.last[f] = target
             out.append(self.goal(f, target))
         if t_s - self.t0 >= self.ramp_s:
             self.phase = "step" if stepped else "hold"
