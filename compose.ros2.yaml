@@ -10,6 +10,5 @@ services:
     healthcheck: { test: [CMD, qddhand, health, ros2_bridge] }
     x-qddhand: !override
       barrier: true
-      sched: background # no loop waits for it: nice 10, no deadlines
       inputs: { finger/*/encoder: encoder }
       params: { domain_id: 0, node_name: qddhand_bridge }

@@ -55,6 +55,7 @@ nav:
       - Secure the bus: how-to/secure-profile.md
       - Several computers: how-to/several-hosts.md
       - Recordings: how-to/recordings-replay-export.md
+      - Use with ROS 2: how-to/use-with-ros2.md
       - Batch studies: how-to/batch-studies.md
       - The real hand: how-to/the-real-hand.md
       - Reproduce the paper: how-to/reproduce-the-paper.md

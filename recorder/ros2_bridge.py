@@ -1,7 +1,7 @@
 """The live ROS 2 bridge: a node of the graph (``compose.ros2.yaml``, run as ``qddhand node
 qddhand.recorder.ros2_bridge:Ros2Bridge``) that speaks rmw_zenoh's wire format
 (recorder.ros2_wire) on the stack's own router, so ROS 2 nodes with ``rmw_zenoh_cpp`` see
-the hand as a ROS 2 node (docs/how-to/use-with-ros2.md, docs/design.md §6.3).
+the hand as a ROS 2 node (docs/how-to/use-with-ros2.md, docs/design.md §6.1).
 
 Node ``qddhand_bridge`` in namespace ``/hand/<id>`` (recorder.ros2_messages):
 
@@ -74,6 +74,9 @@ class Ros2Bridge(Node):
             ctx.input("enc", "finger/*/encoder", m.EncoderReading, every=self.period_ticks),
         )
         self.hand = rm.HandMapping(ctx.params)  # needs the ros2 extra: fails here without
+        for t in (rm.JOINT_STATE, rm.TF_MESSAGE, rm.POINT_STAMPED):  # rosbags' codegen, now
+            rm.type_hash(t)
+            rm.typestore().get_msgdef(t)
         self.ns = rm.namespace(ctx.hand_id)
         self.domain = int(ctx.param("domain_id", int(os.environ.get("ROS_DOMAIN_ID", "0"))))
         self.node_name = ctx.param("node_name", "qddhand_bridge")

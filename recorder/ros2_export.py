@@ -1,6 +1,6 @@
 """``qddhand export REC --ros2 -o OUT.mcap``: a recording as a ROS 2 bag in one MCAP file
 (profile ``ros2``, schema encoding ``ros2msg``, message encoding ``cdr``), which
-``ros2 bag play``/``info``, rosbags, Foxglove and PlotJuggler read (docs/design.md §6.3).
+``ros2 bag play``/``info``, rosbags, Foxglove and PlotJuggler read (docs/design.md §6.1).
 
 Channels (recorder.ros2_messages for the typed ones; ``{ns}`` is ``/hand/<id>``):
 

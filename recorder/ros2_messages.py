@@ -1,5 +1,5 @@
 """qddhand messages as ROS 2 messages: the one mapping the ROS 2 export and the live ROS 2
-bridge share (docs/how-to/use-with-ros2.md, docs/design.md §6.3).
+bridge share (docs/how-to/use-with-ros2.md, docs/design.md §6.1).
 
 Types come from rosbags' typestore of ROS 2 Jazzy (its message definitions, CDR
 serialisation and RIHS01 type hashes); rosbags is the optional extra ``qddhand[ros2]``,

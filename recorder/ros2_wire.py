@@ -1,5 +1,5 @@
 """rmw_zenoh's wire format (ROS 2 Jazzy and later, ``rmw_zenoh_cpp``), what the ROS 2 bridge
-speaks so that ROS 2 nodes on the same Zenoh router see its topics (docs/design.md §6.3).
+speaks so that ROS 2 nodes on the same Zenoh router see its topics (docs/design.md §6.1).
 
 - data key expression ``<domain>/<topic>/<dds type>/<type hash>``: the topic's fully
   qualified name without its leading ``/`` (``0/hand/h0/joint_states/...``), the type
