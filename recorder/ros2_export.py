@@ -34,9 +34,10 @@ from qddhand.recorder import ros2_messages as rm
 from qddhand.recorder import scene
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.foxglove_export import EXPORTED
-from qddhand.recorder.reader import Recording, open_recording
+from qddhand.recorder.reader import Recording
 from qddhand.recorder.resim import hand_params_of
 from qddhand.recorder.selection import Selection
+from qddhand.recorder.split_set import RecordingPath, open_recordings
 
 PROFILE = "ros2"
 
@@ -94,13 +95,14 @@ def _copy_records(rec: Recording, w: Writer) -> None:
 
 
 def export_ros2(
-    path: str | os.PathLike[str], out: str | os.PathLike[str], selection: Selection | None = None
+    path: RecordingPath, out: str | os.PathLike[str], selection: Selection | None = None
 ) -> Ros2Export:
-    """Write the ROS 2 export of ``path`` (see the module docstring) to ``out``. Bad input
+    """Write the ROS 2 export of ``path`` (a recording or a split set: see the module
+    docstring) to ``out``. Bad input
     raises RecordingError before ``out`` is touched; no rosbags: Ros2Unavailable."""
     rm.typestore()  # the ros2 extra, before anything is read or written
     selection = selection or Selection()
-    rec = open_recording(path)
+    rec = open_recordings(path)
     dst = Path(out)
     if dst.exists() and dst.resolve() == rec.path.resolve():
         raise RecordingError(f"export writes a new file: {dst} is the input")
