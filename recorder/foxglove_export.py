@@ -26,6 +26,7 @@ from qddhand.hand_model.params import HandParams
 from qddhand.proto import keys
 from qddhand.recorder import format as fmt
 from qddhand.recorder import progress as prog
+from qddhand.recorder.chunks import open_sized
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.foxglove_log import FoxgloveLog
 from qddhand.recorder.reader import Recording, open_recording
@@ -71,7 +72,7 @@ def _hand_id(rec: Recording, topics: list[str]) -> str:
 
 def _copy_records(rec: Recording, writer: MCAPWriter, res: FoxgloveExport) -> None:
     """Every metadata record and attachment of ``rec``, verbatim."""
-    with open(rec.path, "rb") as f:
+    with open_sized(rec.path) as f:
         reader = make_reader(f)
         for r in reader.iter_metadata():
             writer.write_metadata(r.name, r.metadata)

@@ -6,7 +6,9 @@ with the generic type its recorded ``qddhand.<name>`` JSON Schema describes
 
 Only complete files are opened (``make_reader``, which raises at once on a truncated file:
 docs/design.md §9); a truncated one raises :class:`RecordingError` pointing to
-``qddhand recover``, which salvages its complete chunks (recorder.salvage).
+``qddhand recover``, which salvages its complete chunks (recorder.salvage). Messages are
+read with each chunk's CRC checked: a damaged chunk, or a damaged summary, is a
+RecordingError naming it and pointing to ``recover`` too (recorder.chunks).
 """
 
 from __future__ import annotations
@@ -14,19 +16,17 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import READ_ERRORS, damage_line
+from qddhand.recorder.chunks import READ_ERRORS, damage_line, open_sized
 from qddhand.recorder.errors import RecordingError
 from qddhand.services.shell.schemas import user_type
 
@@ -168,7 +168,7 @@ class Recording:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        with open(path, "rb") as f:
+        with open_sized(path) as f:
             reader = make_reader(f)
             summary = reader.get_summary()
             if summary is None or summary.statistics is None:
@@ -258,7 +258,7 @@ class Recording:
         """(key, log_time_ns, publish_time_ns, payload) in log-time order (default: every
         channel read, the skipped ones left out), log time in [``start_ns``, ``end_ns``)."""
         wanted = list(self.channels if topics is None else topics)
-        with open(self.path, "rb") as f:
+        with open_sized(self.path) as f:
             try:
                 for _, ch, msg in make_reader(f, validate_crcs=True).iter_messages(
                     wanted, starting_at=start_ns, ending_before=end_ns, log_time_order=True
@@ -293,6 +293,9 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
         rec = Recording(p)
     except RecordingError as e:
         raise RecordingError(f"{p} is not a qddhand recording: {e}") from None
-    except (McapError, ValueError, struct.error, EOFError, KeyError) as e:
-        raise _truncated(p, f", unreadable summary: {type(e).__name__}: {e}") from None
+    except READ_ERRORS as e:  # it has its footer: bytes changed since
+        raise RecordingError(
+            f"{p} is damaged: its summary or metadata does not read ({type(e).__name__}: "
+            f"{e}). Salvage its intact chunks with `qddhand recover {p} -o OUT.mcap`"
+        ) from None
     return rec

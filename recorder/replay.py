@@ -27,6 +27,7 @@ from typing import TextIO
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import progress as prog
+from qddhand.recorder.chunks import check_chunks
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import open_recording
 from qddhand.recorder.selection import Selection, span_ns
@@ -124,6 +125,7 @@ def replay(
     rec = open_recording(path)
     wanted = selection.topics(rec)
     start_ns, end_ns = selection.window_ns(rec)
+    check_chunks(rec.path, rec.session_s, start_ns, end_ns)  # a damaged one before any put
     out_key = {k: keys.rehome(k, hand_id) if hand_id else k for k in wanted}
     span0_ns, span_len_ns = span_ns(rec, start_ns, end_ns)
     stream = sys.stderr if stream is None else stream

@@ -26,7 +26,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import READ_ERRORS
+from qddhand.recorder.chunks import READ_ERRORS, open_sized
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import MAGIC, check_file
 from qddhand.recorder.writer import McapOut
@@ -103,7 +103,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
         raise RecordingError(f"recover writes a new file: {dst} is the input")
     size = src.stat().st_size
     chunks = 0
-    with open(src, "rb") as f:
+    with open_sized(src) as f:
         keep = complete_prefix(f, size)
         w = McapOut(dst)
         copier = _Copier(w)

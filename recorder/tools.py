@@ -19,7 +19,7 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import damage_line, damaged
+from qddhand.recorder.chunks import check_chunks
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import Recording, open_recording
 from qddhand.recorder.salvage import recover
@@ -154,9 +154,7 @@ def verify(path: str | os.PathLike[str]) -> str:
     """The line of ``info --verify``: every chunk read and its CRC checked; RecordingError
     naming the damaged chunks (recorder.chunks) otherwise."""
     rec = open_recording(path)
-    n, bad = damaged(rec.path)
-    if bad:
-        raise RecordingError(damage_line(rec.path, rec.session_s, ValueError("CRC")))
+    n = check_chunks(rec.path, rec.session_s)
     return f"verify     {n} chunks read, every CRC matches"
 
 

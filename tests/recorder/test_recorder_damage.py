@@ -1,23 +1,48 @@
-"""A damaged recording: every reading command ends in one error line (RecordingError) that,
-for a damaged chunk, names it, its time range and `qddhand recover`; none prints a
-traceback, and none reads damaged data as if it were intact (a digest is the original's or
-an error). Flipped bytes anywhere in the file and cuts anywhere, from a fixed seed."""
+"""A damaged recording, met as a new user meets it: every CLI subcommand that reads a
+recording (qddhand.cli.main, in-process) either succeeds or ends with exit 2 and one
+``error:`` line, never a traceback, and never reads damaged data as intact (a digest is the
+original's or an error). A damaged chunk is named with its number, byte offset and time
+range, pointing to ``qddhand recover``, which salvages the others. Fuzzed (hypothesis) over
+bytes flipped anywhere, bytes flipped in one chunk's compressed data, and cuts."""
 
 from __future__ import annotations
 
 import contextlib
-import random
+import io
+import socket
+import tempfile
+from pathlib import Path
 
 import pytest
-from helpers import run_cli
+from helpers import standalone_router
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
 
+from qddhand.cli import main
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import open_recording
 from qddhand.recorder.salvage import recover
 from qddhand.recorder.tools import digest
 
-N_FLIPS, N_CUTS = 18, 6
-HEAVY = {"export --foxglove", "plot"}  # on every third copy: they cost a second each
+#: every reading subcommand -> (argv of file F into out dir O, examples); {R}: the router,
+#: {P}: a port taken (view reads the file, then fails to serve: one line either way)
+READERS = {
+    "info": (["info", "F"], 10),
+    "info --verify": (["info", "--verify", "F"], 10),
+    "digest": (["digest", "F"], 10),
+    "export --csv": (["export", "--csv", "O/csv", "F"], 6),
+    "export --foxglove": (["export", "--foxglove", "F", "-o", "O/fox.mcap"], 5),
+    "plot": (["plot", "F", "-o", "O/plot.png", "--what", "joints"], 5),
+    "resim": (["resim", "F"], 8),
+    "recover": (["recover", "F", "-o", "O/rec.mcap"], 8),
+    "replay": (["replay", "F", "--max", "--connect", "{R}", "--keys", "*/truth"], 5),
+    "view --from": (["view", "--from", "F", "--connect", "{R}", "--port", "{P}"], 5),
+}
+#: the commands that read the messages: a damaged chunk is their error
+READ_MESSAGES = set(READERS) - {"recover", "view --from"}
+#: the chunk record's fields before its compressed records (opcode .. records length)
+CHUNK_HEAD = 1 + 8 + 8 + 8 + 8 + 4 + 4 + len("zstd") + 8
 
 
 @pytest.fixture(scope="module")
@@ -31,78 +56,114 @@ def recording(tmp_path_factory):
     return path
 
 
-def commands(src, out):
-    """Every reading command of FILE, as `qddhand ARGS` (in-process, recorder.cli)."""
-    return {
-        "info": ["info", src],
-        "info --verify": ["info", "--verify", src],
-        "digest": ["digest", src],
-        "export --csv": ["export", "--csv", out / "csv", src],
-        "export --foxglove": ["export", "--foxglove", src, "-o", out / "fox.mcap"],
-        "plot": ["plot", src, "-o", out / "plot.png", "--what", "joints"],
-    }
-
-
-def damaged_copies(src, tmp_path):
-    data = src.read_bytes()
-    rng = random.Random(27)
-    for _ in range(N_FLIPS):
-        b = bytearray(data)
-        at = rng.randrange(8, len(b) - 3)
-        for j in range(3):
-            b[at + j] ^= rng.randrange(1, 256)
-        yield f"flip@{at}", bytes(b)
-    for i in range(N_CUTS):
-        yield f"cut@{i}", data[: rng.randrange(0, len(data))]
-
-
-def test_every_reading_command_ends_in_one_line_on_a_damaged_file(recording, tmp_path):
-    clean = digest(recording)
-    seen = {"error": 0, "ok": 0, "chunk named": 0}
-    for i, (name, data) in enumerate(damaged_copies(recording, tmp_path)):
-        bad = tmp_path / f"{name}.mcap"
-        bad.write_bytes(data)
-        for cmd, argv in commands(bad, tmp_path / name).items():
-            if cmd in HEAVY and i % 3:
-                continue
-            (tmp_path / name).mkdir(exist_ok=True)
-            try:
-                code = run_cli(argv)
-            except RecordingError as e:  # the CLI prints it as one `error:` line, exit 2
-                line = str(e)
-                assert "\n" not in line and "Traceback" not in line, (name, cmd, line)
-                if "damaged" in line:
-                    assert "chunk" in line and f"qddhand recover {bad}" in line, line
-                    seen["chunk named"] += 1
-                seen["error"] += 1
-                continue
-            assert code == 0, (name, cmd, code)
-            seen["ok"] += 1
-        # never damaged data read as intact: the digest is the original's, or an error
-        with contextlib.suppress(RecordingError):
-            assert digest(bad) == clean, name
-    assert seen["error"] and seen["chunk named"], seen
-
-
-def test_recover_skips_a_damaged_chunk_and_keeps_the_others(recording, tmp_path):
-    data = bytearray(recording.read_bytes())
-    from mcap.reader import make_reader
-
+@pytest.fixture(scope="module")
+def chunks(recording):
+    """The recording's chunk indexes in file order."""
     with open(recording, "rb") as f:
-        chunks = sorted(
-            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        out = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(out) >= 2
+    return out
+
+
+@pytest.fixture(scope="module")
+def clean(recording) -> str:
+    return digest(recording)
+
+
+@pytest.fixture(scope="module")
+def places(tmp_path_factory):
+    """{R}: a router's endpoint, {P}: a port something listens on (for replay and view)."""
+    with (
+        standalone_router(tmp_path_factory.mktemp("router") / "router.log") as port,
+        socket.socket() as taken,
+    ):
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        yield {"{R}": f"tcp/127.0.0.1:{port}", "{P}": str(taken.getsockname()[1])}
+
+
+def qddhand(argv) -> tuple[int, str, str]:
+    """``qddhand ARGV`` in-process: (exit code, stdout, stderr); an exception escapes."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main([str(a) for a in argv])
+    return code, out.getvalue(), err.getvalue()
+
+
+def damage(data: bytes, chunks, draw) -> tuple[str, bytes, int | None]:
+    """(what, damaged bytes, index of the chunk whose compressed data changed or None)."""
+    kind = draw(st.sampled_from(["flip", "chunk", "cut"]))
+    if kind == "cut":
+        n = draw(st.integers(0, len(data) - 1))
+        return f"cut@{n}", data[:n], None
+    hit = None
+    if kind == "chunk":
+        hit = draw(st.integers(0, len(chunks) - 1))
+        c = chunks[hit]
+        at = draw(
+            st.integers(
+                c.chunk_start_offset + CHUNK_HEAD, c.chunk_start_offset + c.chunk_length - 3
+            )
         )
-    assert len(chunks) >= 3
-    mid = chunks[len(chunks) // 2]
+    else:
+        at = draw(st.integers(8, len(data) - 3))
+    b = bytearray(data)
+    for j, x in enumerate(draw(st.lists(st.integers(1, 255), min_size=3, max_size=3))):
+        b[at + j] ^= x
+    return f"{kind}@{at}", bytes(b), hit
+
+
+@pytest.mark.parametrize("cmd", list(READERS))
+def test_a_reading_command_on_a_damaged_file_ends_in_one_line(
+    cmd, recording, chunks, places, clean
+):
+    argv, examples = READERS[cmd]
+    data = recording.read_bytes()
+
+    @settings(max_examples=examples, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])  # fmt: skip
+    @given(st.data())
+    def check(d):
+        what, bad_bytes, hit = damage(data, chunks, d.draw)
+        with tempfile.TemporaryDirectory() as tmp:
+            bad = Path(tmp) / "bad.mcap"
+            bad.write_bytes(bad_bytes)
+            args = [str(bad) if a == "F" else a.replace("O/", f"{tmp}/") for a in argv]
+            code, out, err = qddhand([places.get(a, a) for a in args])
+        if code == 0:
+            assert hit is None or cmd not in READ_MESSAGES, (what, out)
+            if cmd == "digest":  # never damaged data read as intact
+                assert out.startswith(clean), what
+            return
+        assert code == 2 and err.startswith("error: ") and err.count("\n") == 1, (what, err)
+        assert "Traceback" not in err, (what, err)
+        if hit is not None and cmd in READ_MESSAGES:
+            c = chunks[hit]
+            assert f"chunk {hit + 1} (byte {c.chunk_start_offset}, " in err, (what, err)
+            assert f"`qddhand recover {bad} -o OUT.mcap`" in err, (what, err)
+
+    check()
+
+
+def test_recover_skips_a_damaged_chunk_and_keeps_the_others(recording, chunks, tmp_path):
+    data = bytearray(recording.read_bytes())
+    k = len(chunks) // 2
+    mid = chunks[k]
     at = mid.chunk_start_offset + mid.chunk_length // 2
     data[at : at + 3] = bytes(x ^ 0xA5 for x in data[at : at + 3])
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
-    with pytest.raises(RecordingError, match=rf"chunk {len(chunks) // 2 + 1} \("):
+    n = len(chunks)
+    with pytest.raises(RecordingError, match=rf"chunk {k + 1} \(byte {mid.chunk_start_offset}, "):
         digest(bad)
-    n, kept = recover(bad, tmp_path / "r.mcap")
-    assert kept == len(chunks) - 1
+    code, _, err = qddhand(["info", "--verify", bad])
+    assert code == 2 and f"of {n} damaged" in err and f"salvages the {n - 1} intact" in err, err
+    assert qddhand(["info", "--verify", recording])[1].endswith(
+        f"verify     {n} chunks read, every CRC matches\n"
+    )
+    messages, kept = recover(bad, tmp_path / "r.mcap")
+    assert kept == n - 1
     r = open_recording(tmp_path / "r.mcap")
     assert r.metadata["recovered"]["damaged_chunks"] == 1
-    assert 0 < n < open_recording(recording).message_count
+    assert 0 < messages < open_recording(recording).message_count
     digest(tmp_path / "r.mcap")  # reads whole
