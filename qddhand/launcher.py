@@ -39,7 +39,7 @@ from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import open_recording
-from qddhand.recorder.tools import lost, missing_text
+from qddhand.recorder.tools import lost, missing_text, stopped_text
 from qddhand.services.errors import ServiceError
 from qddhand.services.shell.bus import open_session, zenoh_config
 from qddhand.services.shell.config import ServiceConfig, resolve
@@ -602,13 +602,16 @@ class RecorderWait:
 
 
 def recording_losses(path: str) -> tuple[str, ...]:
-    """The recorder's gap events in a judged run's recording (none without one)."""
+    """The recorder's gap events in a judged run's recording (none without one), and its
+    early stop (a full disk) last."""
     if not path:
         return ()
     try:
-        return tuple(lost(open_recording(path)))
+        rec = open_recording(path)
     except RecordingError:
         return ()
+    stop = stopped_text(rec)
+    return (*lost(rec), stop) if stop else tuple(lost(rec))
 
 
 def recording_gap(path: str) -> str:
@@ -617,6 +620,8 @@ def recording_gap(path: str) -> str:
         rec = open_recording(path)
     except RecordingError as e:
         return str(e)
+    if stop := stopped_text(rec):  # realtime: judged on the hand, the stop a warning
+        return f"{path}: {stop}" if rec.lockstep else ""
     if rec.outcome is None:
         return (
             f"{path} lacks the session's end and its verdict: the recorder did not receive "

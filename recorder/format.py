@@ -30,6 +30,8 @@ HAND_PARAMS = "hand_params"
 OUTCOME = "outcome"
 RECEIVE_STATS = "receive_stats"
 RECOVERED = "recovered"
+#: a recording finished early because it could not be written (a full disk: recorder.sink)
+STOPPED = "stopped"
 
 
 def schema_name(msg_type: type) -> str:

@@ -140,6 +140,8 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
             )
         finally:
             w.close()
+    if w.stopped:
+        raise RecordingError(f"cannot write {dst}: {w.stopped} (it holds what came before)")
     return copier.messages, chunks
 
 

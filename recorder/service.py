@@ -12,6 +12,11 @@ in realtime); a stamp outside the session is refused like a malformed message. E
 sender's health is checked against what was received, and each loss filed as a ``gap``
 event (recorder.losses). Publishes nothing but its health and token.
 
+A file that cannot be written (a full disk) is finished at its last flush, valid
+(recorder.sink): one error line says so, and the recorder goes on reading (its health in
+state ``fault``) to the session's end, so that no sender waits on it; the launcher judges
+the run from the file's ``stopped`` record.
+
 User streams (keys outside the built-in contract, recorder.user_streams): the first sample
 of one asks its publisher's schema (services.shell.schemas, a query answered in the loop's
 own polls: the loop never waits for it) and parks the key's samples until the schema
@@ -184,11 +189,12 @@ def _record(
 
     def write(key: str, payload: bytes, rx_ns: int, pub_ns: int | None) -> None:
         nonlocal verdict
-        why = w.record(key, payload, rx_ns, pub_ns)
-        if why:
-            bus.reject(key, RecordingError(why))
-            return
-        recorded[0] += 1
+        if not w.stopped:  # else the file is finished: only the verdict still matters
+            why = w.record(key, payload, rx_ns, pub_ns)
+            if why:
+                bus.reject(key, RecordingError(why))
+                return
+            recorded[0] += 1
         if key == verdict_key and verdict is None:
             try:
                 verdict = m.Verdict.decode(payload)
@@ -230,6 +236,7 @@ def _record(
     bus.declare_token()
     try_recv = sub.try_recv
     gone_since: float | None = None
+    told = False  # the stop's error line logged
     next_flush = time.monotonic() + FLUSH_S
 
     def handle(s: zenoh.Sample) -> None:
@@ -254,7 +261,8 @@ def _record(
             w.flush()
             next_flush = now + FLUSH_S
         stats.mark(now)
-        health.poll(w.last_tick, w.last_t_ns)
+        told = told or _tell_stop(w, log)
+        health.poll(w.last_tick, w.last_t_ns, state="fault" if w.stopped else "running")
         if bus.stop.is_set():
             log.info("stopping", reason=bus.stop_reason or "stop requested")
             break
@@ -285,9 +293,32 @@ def _record(
 
         users.settle(write, wait)
     file_gaps(losses.finish())
+    if not told:
+        _tell_stop(w, log)
     health.poll(w.last_tick, w.last_t_ns, state="done", force=True)
     if losses.lost:
         log.warning("messages lost in all", lost=losses.lost)
     if verdict is None:
         log.warning("no verdict received")
     return verdict.to_dict() if verdict is not None else None
+
+
+def _tell_stop(w: SessionWriter, log: ServiceLog) -> bool:
+    """Log the one error line of a file finished early (:attr:`SessionWriter.stopped`);
+    whether it was."""
+    if not w.stopped:
+        return False
+    kept = w.out.kept
+    n = kept.message_count if kept is not None else 0
+    base = w.time_base
+    origin = base.log_ns(base.origin_ns) if base is not None else 0
+    end_s = (kept.message_end_time - origin) * 1e-9 if n else 0.0
+    log.error(
+        "recording stopped: the file is finished at its last flush, valid; the rest of the "
+        "session is not recorded",
+        path=str(w.path),
+        error=w.stopped,
+        messages=n,
+        up_to_s=f"{end_s:.3f}",
+    )
+    return True

@@ -57,6 +57,8 @@ def info(path: str | os.PathLike[str]) -> str:
         "versions   " + " ".join(f"{k}={v}" for k, v in (s.get("versions") or {}).items()),
         "outcome    " + _outcome_line(rec.outcome),
     ]
+    if stop := stopped_text(rec):
+        lines.append(f"stopped    {stop}")
     if "recovered" in rec.metadata:
         r = rec.metadata["recovered"]
         lines.append(f"recovered  from {r.get('source')} ({r.get('chunks')} chunks salvaged)")
@@ -142,6 +144,21 @@ def lost(rec: Recording) -> list[str]:
     if not events:
         return []
     return [e.detail for _, _, e in rec.decoded(events) if e.kind == m.EventKind.GAP]
+
+
+def stopped_text(rec: Recording) -> str:
+    """Why and where the recorder finished the file early (a full disk: its ``stopped``
+    record, recorder.sink), in words; '' for a file finished at the session's end."""
+    st = rec.metadata.get(fmt.STOPPED)
+    if not st:
+        return ""
+    end = st.get("end_log_ns")
+    at = f"{rec.session_s(end):.3f} s" if isinstance(end, int) else "its start"
+    return (
+        f"the recorder stopped writing at {at} (session time): {st.get('reason')}; the file "
+        f"is valid up to there ({st.get('messages')} messages), the rest of the session is "
+        "not recorded"
+    )
 
 
 def missing_text(rec: Recording) -> str:

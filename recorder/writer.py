@@ -3,7 +3,9 @@
 Durability: :meth:`McapOut.flush` closes the chunk in progress, writes it with its message
 indexes and ``fsync``s the file. Everything written before a flush survives a kill or a
 crash and is salvaged by ``qddhand recover``; what a killed recorder loses is bounded by the
-flush period (the recorder flushes every 0.5 s) plus its receive queue.
+flush period (the recorder flushes every 0.5 s) plus its receive queue. A write that fails
+(a full disk) finishes the file at the last flush, summary and index written
+(recorder.sink): :attr:`McapOut.stopped` says why, and the file stays valid.
 
 Publish time of a message (wall ns): the Zenoh sample's timestamp when the session adds one,
 else the payload's ``wall_ns`` field (health messages), else the receive wall time.
@@ -18,12 +20,14 @@ from importlib import metadata as pkg_metadata
 from pathlib import Path
 from typing import Any
 
+from mcap.records import Statistics
 from mcap.writer import CompressionType, Writer
 
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.sink import Sink, summary_bytes, why
 from qddhand.recorder.timebase import TimeBase
 
 CHUNK_SIZE = 1 << 20  # bytes of uncompressed chunk data before a chunk is closed
@@ -31,41 +35,86 @@ PACKAGES = ("qddhand", "eclipse-zenoh", "mcap", "pybullet", "numpy", "msgpack")
 
 
 class McapOut:
-    """One MCAP file being written: chunked, zstd, one channel per topic, durable flushes."""
+    """One MCAP file being written: chunked, zstd, one channel per topic, durable flushes.
+
+    A failed write finishes the file at the last flush (:meth:`_stop`): :attr:`stopped`
+    says why ('' while it records), :attr:`kept` what the file holds; later writes are
+    dropped."""
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._f = open(self.path, "wb")  # noqa: SIM115 -- closed in close()
+            self._sink = Sink(self.path)
         except OSError as e:
             raise RecordingError(f"cannot create recording {self.path}: {e}") from None
-        self._w = Writer(self._f, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
-        self._w.start(profile=fmt.PROFILE, library=f"qddhand {_version('qddhand')}")
+        self._w = Writer(self._sink, chunk_size=CHUNK_SIZE, compression=CompressionType.ZSTD)
         self._schemas: dict[tuple[str, str, bytes], int] = {}
         self.channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self.closed = False
+        self.stopped = ""
+        self.kept: Statistics | None = None
+        try:
+            self._w.start(profile=fmt.PROFILE, library=f"qddhand {_version('qddhand')}")
+            self._sink.checkpoint(self._w, summary_bytes(self._w))
+        except OSError as e:
+            self._sink.close()
+            raise RecordingError(f"cannot create recording {self.path}: {e}") from None
+
+    def _write(self, fn, *args):
+        """``fn(*args)`` of the writer; a failed write stops the file (:meth:`_stop`) and
+        ``fn`` runs again on the stopped file, whose writes go nowhere (a registration still
+        returns its id)."""
+        try:
+            return fn(*args)
+        except OSError as e:
+            self._stop(e)
+            return fn(*args)
+
+    def _stop(self, e: OSError) -> None:
+        """Finish the file at the last flush after the failed write ``e``: cut back to it,
+        a ``stopped`` metadata record, the summary and footer (into the space the sink
+        reserved); without even that room, the file is left at the flush, for ``recover``."""
+        self.stopped, self.closed = why(e), True
+        try:
+            self.kept = kept = self._sink.rewind(self._w)
+            record = {
+                "reason": self.stopped,
+                "messages": kept.message_count,
+                "end_log_ns": kept.message_end_time if kept.message_count else None,
+            }
+            self._w.add_metadata(fmt.STOPPED, fmt.encode_metadata(record))
+            self._w.finish()
+            self._sink.fsync()
+        except OSError as e2:
+            self._sink.discard()
+            self.stopped += f"; its summary could not be written either ({why(e2)})"
+        finally:
+            self._sink.close()
 
     def schema(self, name: str, encoding: str, data: bytes) -> int:
         """The id of this schema, registered on first use."""
         k = (name, encoding, data)
         sid = self._schemas.get(k)
         if sid is None:
-            sid = self._schemas[k] = self._w.register_schema(name, encoding, data)
+            sid = self._schemas[k] = self._write(self._w.register_schema, name, encoding, data)
         return sid
 
     def channel(self, topic: str, schema_id: int, encoding: str = fmt.MESSAGE_ENCODING) -> int:
         """Register the channel of ``topic`` (once) and return its id."""
         cid = self.channels.get(topic)
         if cid is None:
-            cid = self.channels[topic] = self._w.register_channel(topic, encoding, schema_id)
+            cid = self._write(self._w.register_channel, topic, encoding, schema_id)
+            self.channels[topic] = cid
             self._seq[cid] = 0
         return cid
 
     def message(self, cid: int, log_time_ns: int, publish_time_ns: int, data: bytes) -> None:
+        if self.stopped:
+            return
         seq = self._seq[cid] = self._seq[cid] + 1
-        self._w.add_message(cid, log_time_ns, data, publish_time_ns, seq)
+        self._write(self._w.add_message, cid, log_time_ns, data, publish_time_ns, seq)
 
     def metadata(self, name: str, d: dict[str, Any]) -> None:
         """A metadata record; values are stored as JSON text (recorder.format)."""
@@ -73,33 +122,39 @@ class McapOut:
 
     def metadata_raw(self, name: str, m: dict[str, str]) -> None:
         """A metadata record copied verbatim (str -> str)."""
-        self._w.add_metadata(name, m)
+        if not self.stopped:
+            self._write(self._w.add_metadata, name, m)
 
     def attachment(self, name: str, data: bytes, media_type: str = "", log_time_ns: int = 0):
         media_type = media_type or _media_type(name)
-        self._w.add_attachment(time.time_ns(), log_time_ns, name, media_type, data)
+        if not self.stopped:
+            args = (time.time_ns(), log_time_ns, name, media_type, data)
+            self._write(self._w.add_attachment, *args)
 
     def flush(self) -> None:
-        """Close the current chunk and fsync: everything so far is on disk and salvageable."""
+        """Close the current chunk and fsync: everything so far is on disk and salvageable
+        (the point a failed write later cuts the file back to)."""
+        if self.stopped:
+            return
         try:
             self._w.flush()
-            os.fsync(self._f.fileno())
+            self._sink.fsync()
+            self._sink.checkpoint(self._w, summary_bytes(self._w))
         except OSError as e:
-            raise RecordingError(f"cannot write recording {self.path}: {e}") from None
+            self._stop(e)
 
     def close(self) -> None:
-        """Write the summary and footer, fsync and close (idempotent)."""
+        """Write the summary and footer, fsync and close (idempotent); when that fails,
+        finish at the last flush (:attr:`stopped`)."""
         if self.closed:
             return
-        self.closed = True
         try:
             self._w.finish()
-            self._f.flush()
-            os.fsync(self._f.fileno())
+            self._sink.fsync()
         except OSError as e:
-            raise RecordingError(f"cannot finish recording {self.path}: {e}") from None
-        finally:
-            self._f.close()
+            self._stop(e)
+        self.closed = True
+        self._sink.close()
 
 
 class ChannelStats:
@@ -172,6 +227,13 @@ class SessionWriter:
         for name, data in attachments:
             self.out.attachment(name, data)
         self.out.flush()
+        if self.out.stopped:
+            raise RecordingError(f"cannot record into {self.path}: {self.out.stopped}")
+
+    @property
+    def stopped(self) -> str:
+        """Why the file was finished early ('' while it records): :attr:`McapOut.stopped`."""
+        return self.out.stopped
 
     def _stats(self, key: str) -> ChannelStats:
         st = self.stats.get(key)
