@@ -40,7 +40,7 @@ from qddhand.proto.errors import ProtoError
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.split_set import open_recordings
 from qddhand.recorder.splits import check_free, set_dir
-from qddhand.recorder.tools import lost, missing_text
+from qddhand.recorder.tools import lost, missing_text, stopped_text
 from qddhand.services.errors import ServiceError
 from qddhand.services.shell.bus import open_session, zenoh_config
 from qddhand.services.shell.config import ServiceConfig, resolve
@@ -644,13 +644,16 @@ class RecorderWait:
 
 
 def recording_losses(path: str) -> tuple[str, ...]:
-    """The recorder's gap events in a judged run's recording (none without one)."""
+    """The recorder's gap events in a judged run's recording (none without one), and its
+    early stop (a full disk) last."""
     if not path:
         return ()
     try:
-        return tuple(lost(open_recordings(path)))
+        rec = open_recordings(path)
     except RecordingError:
         return ()
+    stop = stopped_text(rec)
+    return (*lost(rec), stop) if stop else tuple(lost(rec))
 
 
 def recording_gap(path: str) -> str:
@@ -659,6 +662,8 @@ def recording_gap(path: str) -> str:
         rec = open_recordings(path)
     except RecordingError as e:
         return str(e)
+    if stop := stopped_text(rec):  # realtime: judged on the hand, the stop a warning
+        return f"{path}: {stop}" if rec.lockstep else ""
     if rec.outcome is None:
         return (
             f"{path} lacks the session's end and its verdict: the recorder did not receive "

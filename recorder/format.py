@@ -33,6 +33,8 @@ OUTCOME = "outcome"
 RECEIVE_STATS = "receive_stats"
 RECOVERED = "recovered"
 SPLIT = "split"
+#: a recording finished early because it could not be written (a full disk: recorder.sink)
+STOPPED = "stopped"
 
 
 def schema_name(msg_type: type) -> str:

@@ -26,6 +26,7 @@ from qddhand.hand_model.params import HandParams
 from qddhand.proto import keys
 from qddhand.recorder import format as fmt
 from qddhand.recorder import progress as prog
+from qddhand.recorder.chunks import open_sized
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.foxglove_log import FoxgloveLog
 from qddhand.recorder.reader import Recording
@@ -73,7 +74,7 @@ def _hand_id(rec: Recording, topics: list[str]) -> str:
 def _copy_records(rec: Recording, writer: MCAPWriter, res: FoxgloveExport) -> None:
     """Every metadata record and attachment of ``rec``, verbatim; of a split set, its
     session's records (recorder.split_set) and its first split's attachments."""
-    with open(rec.files[0], "rb") as f:
+    with open_sized(rec.files[0]) as f:
         reader = make_reader(f)
         records = [(r.name, r.metadata) for r in reader.iter_metadata()]
         if isinstance(rec, RecordingSet):

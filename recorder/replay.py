@@ -26,6 +26,7 @@ from typing import TextIO
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import progress as prog
+from qddhand.recorder.chunks import check_chunks
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.selection import Selection, span_ns
 from qddhand.recorder.split_set import RecordingPath, open_recordings
@@ -123,6 +124,8 @@ def replay(
     rec = open_recordings(path)
     wanted = selection.topics(rec)
     start_ns, end_ns = selection.window_ns(rec)
+    for f in rec.files:  # a damaged chunk of the window (of any split) before any put
+        check_chunks(f, rec.session_s, start_ns, end_ns)
     out_key = {k: keys.rehome(k, hand_id) if hand_id else k for k in wanted}
     span0_ns, span_len_ns = span_ns(rec, start_ns, end_ns)
     stream = sys.stderr if stream is None else stream

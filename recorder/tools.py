@@ -20,7 +20,7 @@ from qddhand.proto import keys
 from qddhand.proto import messages as m
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import damage_line, damaged
+from qddhand.recorder.chunks import check_chunks
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import Recording
 from qddhand.recorder.salvage import recover
@@ -61,6 +61,8 @@ def info(path: RecordingPath) -> str:
         "versions   " + " ".join(f"{k}={v}" for k, v in (s.get("versions") or {}).items()),
         "outcome    " + _outcome_line(rec.outcome),
     ]
+    if stop := stopped_text(rec):
+        lines.append(f"stopped    {stop}")
     if "recovered" in rec.metadata:
         r = rec.metadata["recovered"]
         lines.append(f"recovered  from {r.get('source')} ({r.get('chunks')} chunks salvaged)")
@@ -164,6 +166,21 @@ def lost(rec: Recording) -> list[str]:
     return [e.detail for _, _, e in rec.decoded(events) if e.kind == m.EventKind.GAP]
 
 
+def stopped_text(rec: Recording) -> str:
+    """Why and where the recorder finished the file early (a full disk: its ``stopped``
+    record, recorder.sink), in words; '' for a file finished at the session's end."""
+    st = rec.metadata.get(fmt.STOPPED)
+    if not st:
+        return ""
+    end = st.get("end_log_ns")
+    at = f"{rec.session_s(end):.3f} s" if isinstance(end, int) else "its start"
+    return (
+        f"the recorder stopped writing at {at} (session time): {st.get('reason')}; the file "
+        f"is valid up to there ({st.get('messages')} messages), the rest of the session is "
+        "not recorded"
+    )
+
+
 def missing_text(rec: Recording) -> str:
     """:func:`missing` in words ('' when nothing is missing)."""
     gaps = missing(rec)
@@ -174,12 +191,7 @@ def verify(path: RecordingPath) -> str:
     """The line of ``info --verify``: every chunk (of every split) read and its CRC checked;
     RecordingError naming the damaged chunks (recorder.chunks) otherwise."""
     rec = open_recordings(path)
-    n = 0
-    for f in rec.files:
-        chunks, bad = damaged(f)
-        if bad:
-            raise RecordingError(damage_line(f, rec.session_s, ValueError("CRC")))
-        n += chunks
+    n = sum(check_chunks(f, rec.session_s) for f in rec.files)
     return f"verify     {n} chunks read, every CRC matches"
 
 
