@@ -107,6 +107,10 @@ def event(hand_id: str, service: str) -> str:
     return f"{hand(hand_id)}/event/{_service(service)}"
 
 
+def event_all(hand_id: str) -> str:
+    return f"{hand(hand_id)}/event/*"
+
+
 def health(hand_id: str, service: str) -> str:
     return f"{hand(hand_id)}/health/{_service(service)}"
 

@@ -270,9 +270,7 @@ class Operator:
         self._judged = threading.Condition(self._lock)
         for h in hands:
             self.session.declare_subscriber(keys.verdict(h), lambda s, h=h: self._verdict(h, s))
-            self.session.declare_subscriber(
-                f"{keys.hand(h)}/event/*", lambda s, h=h: self._event(h, s)
-            )
+            self.session.declare_subscriber(keys.event_all(h), lambda s, h=h: self._event(h, s))
             if deadlines:
                 self.session.declare_subscriber(
                     keys.health_all(h), lambda s, h=h: self._health(h, s)

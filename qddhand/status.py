@@ -125,7 +125,7 @@ def status(
     h = cfg.hand_id
     with open_session(cfg) as session:
         session.declare_subscriber(keys.health_all(h), view.on_health)
-        session.declare_subscriber(f"{keys.hand(h)}/event/*", view.on_event)
+        session.declare_subscriber(keys.event_all(h), view.on_event)
         session.liveliness().declare_subscriber(keys.alive_all(h), view.on_alive, history=True)
         if once:
             time.sleep(max(1.5, interval_s))

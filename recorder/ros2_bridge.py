@@ -9,19 +9,28 @@ Node ``qddhand_bridge`` in namespace ``/hand/<id>`` (recorder.ros2_messages):
   ``period_ticks`` = the impedance period: 200 Hz): ``{ns}/joint_states``, ``/tf``,
   ``{ns}/fingerN/tip``, and ``/tf_static`` once a second (volatile, republished: a late
   subscriber has it within a second);
-- subscribes ``{ns}/fingerN/target`` (``geometry_msgs/msg/PointStamped`` in frame ``palm``):
-  each target becomes a ``set_target`` ControlRequest checked by the contract's decoder and
+- publishes the hand's verdict and events, as they come, on ``{ns}/verdict`` and
+  ``{ns}/event/<source>`` (``std_msgs/msg/String``: the message's wire map in JSON, as the
+  export writes them: ros2_messages.as_json); an event topic appears with its source's
+  first event; after the last step it waits up to ``verdict_wait_s`` for the verdict
+  (physics judges after its last tick);
+- subscribes ``{ns}/fingerN/target`` (``geometry_msgs/msg/PointStamped`` in frame ``palm``)
+  with any type and hash (rmw_zenoh's key ``<domain>/<topic>/<type>/<hash>``, the last two
+  chunks wildcarded), so a sample of another type is seen, not silently missed: each
+  target becomes a ``set_target`` ControlRequest checked by the contract's decoder and
   sent to the coordinator's control queryable, as ``qddhand control`` sends one; the
-  coordinator's reply is logged. A message that does not decode as CDR, a point not in the
+  coordinator's reply is logged. Another type (known to ROS 2 or not), PointStamped of
+  another definition (type hash), a payload that does not decode as CDR, a point not in the
   finger's plane or not finite, a frame other than ``palm``, or a request the coordinator
   refuses: refused, counted in the health's ``rejected``, one log line each.
 
 Parameters (``x-qddhand params`` / ``--param``): ``domain_id`` (ROS_DOMAIN_ID, default 0),
-``node_name`` (``qddhand_bridge``), ``control_timeout_s`` (3).
+``node_name`` (``qddhand_bridge``), ``control_timeout_s`` (3), ``verdict_wait_s`` (2).
 """
 
 from __future__ import annotations
 
+import itertools
 import os
 import time
 from typing import Any
@@ -74,13 +83,15 @@ class Ros2Bridge(Node):
             ctx.input("enc", "finger/*/encoder", m.EncoderReading, every=self.period_ticks),
         )
         self.hand = rm.HandMapping(ctx.params)  # needs the ros2 extra: fails here without
-        for t in (rm.JOINT_STATE, rm.TF_MESSAGE, rm.POINT_STAMPED):  # rosbags' codegen, now
+        for t in (rm.JOINT_STATE, rm.TF_MESSAGE, rm.POINT_STAMPED, rm.STRING):  # codegen, now
             rm.type_hash(t)
             rm.typestore().get_msgdef(t)
         self.ns = rm.namespace(ctx.hand_id)
         self.domain = int(ctx.param("domain_id", int(os.environ.get("ROS_DOMAIN_ID", "0"))))
         self.node_name = ctx.param("node_name", "qddhand_bridge")
         self.timeout_s = ctx.param("control_timeout_s", 3.0)
+        self.verdict_wait_s = ctx.param("verdict_wait_s", 2.0)
+        self.judged = False  # the verdict relayed
         self.refused = 0
         self.pending: list[tuple[str, Any]] = []  # (what, reply handler) of sent requests
         self.session = ctx.bus.session  # None: a dry build (node_runner.check_node)
@@ -89,30 +100,50 @@ class Ros2Bridge(Node):
             self._declare(self.session)
 
     def _declare(self, session: zenoh.Session) -> None:
-        node = rw.RosNode(self.domain, str(session.zid()), self.ns, self.node_name)
-        self._tokens = [session.liveliness().declare_token(node.token())]
-        entity = iter(range(1, 1000))
-        pub = lambda topic, typename: _RosPublisher(  # noqa: E731
-            session, node, next(entity), topic, typename
-        )
-        self.joint_states = pub(f"{self.ns}/joint_states", rm.JOINT_STATE)
-        self.tf = pub(rm.TF_TOPIC, rm.TF_MESSAGE)
-        self.tf_static = pub(rm.TF_STATIC_TOPIC, rm.TF_MESSAGE)
-        self.tips = [pub(f"{self.ns}/finger{f}/tip", rm.POINT_STAMPED) for f in self.ctx.fingers]
+        self._node = rw.RosNode(self.domain, str(session.zid()), self.ns, self.node_name)
+        self._entity = itertools.count(1)
+        self._owned: list[Any] = [session.liveliness().declare_token(self._node.token())]
+        self._pubs: dict[str, _RosPublisher] = {}
+        self.joint_states = self._publisher(f"{self.ns}/joint_states", rm.JOINT_STATE)
+        self.tf = self._publisher(rm.TF_TOPIC, rm.TF_MESSAGE)
+        self.tf_static = self._publisher(rm.TF_STATIC_TOPIC, rm.TF_MESSAGE)
+        self.tips = [
+            self._publisher(f"{self.ns}/finger{f}/tip", rm.POINT_STAMPED) for f in self.ctx.fingers
+        ]
         self.targets = []
         h = rm.type_hash(rm.POINT_STAMPED)
         for f in self.ctx.fingers:
             topic = f"{self.ns}/finger{f}/target"
-            e = next(entity)
             sub = session.declare_subscriber(
-                rw.topic_key(self.domain, topic, rm.POINT_STAMPED, h),
-                zenoh.handlers.RingChannel(64),
+                rw.any_type_key(self.domain, topic), zenoh.handlers.RingChannel(64)
             )
-            tok = session.liveliness().declare_token(
-                node.endpoint_token(e, rw.SUBSCRIPTION, topic, rm.POINT_STAMPED, h)
+            self._owned.append(sub)
+            self._owned.append(
+                session.liveliness().declare_token(
+                    self._node.endpoint_token(
+                        next(self._entity), rw.SUBSCRIPTION, topic, rm.POINT_STAMPED, h
+                    )
+                )
             )
-            self.targets.append((f, topic, sub, tok))
+            self.targets.append((f, topic, sub))
+        hid = self.ctx.hand_id
+        self._publisher(rm.ros_name(keys.verdict(hid)), rm.STRING)  # listed from the start
+        self.hand_streams = [
+            session.declare_subscriber(k, zenoh.handlers.RingChannel(256))
+            for k in (keys.verdict(hid), keys.event_all(hid))
+        ]
+        self._owned += self.hand_streams
         self.log.info("ROS 2 node up", node=f"{self.ns}/{self.node_name}", domain=self.domain)
+
+    def _publisher(self, topic: str, typename: str) -> _RosPublisher:
+        """The bridge's ROS publisher of ``topic`` (declared on first use)."""
+        pub = self._pubs.get(topic)
+        if pub is None:
+            pub = self._pubs[topic] = _RosPublisher(
+                self.session, self._node, next(self._entity), topic, typename
+            )
+            self._owned += [pub.pub, pub.token]
+        return pub
 
     # -- the loop -------------------------------------------------------------------------
     def step(self, tick: Tick) -> str:
@@ -130,11 +161,26 @@ class Ros2Bridge(Node):
         if now >= self._static_due:
             self._static_due = now + STATIC_EVERY_S
             self.tf_static.put(self.hand.static_tf())
-        for f, topic, sub, _ in self.targets:
+        for f, topic, sub in self.targets:
             while (sample := sub.try_recv()) is not None:
                 self._target(f, topic, sample)
         self._replies()
+        self._relay()
         return "running"
+
+    def _relay(self) -> None:
+        """The verdict and events received so far as ROS messages (never blocks)."""
+        for sub in self.hand_streams:
+            while (sample := sub.try_recv()) is not None:
+                key = str(sample.key_expr)
+                try:
+                    msg = keys.message_type(key).decode(sample.payload.to_bytes())
+                except ProtoError as e:
+                    self.ctx.bus.reject(key, e)
+                    continue
+                topic, text = rm.as_json(key, msg)
+                self._publisher(topic, rm.STRING).put(text)
+                self.judged = self.judged or isinstance(msg, m.Verdict)
 
     def _refuse(self, topic: str, why: str) -> None:
         self.refused += 1
@@ -143,6 +189,7 @@ class Ros2Bridge(Node):
 
     def _target(self, finger: int, topic: str, sample: Any) -> None:
         try:
+            rm.check_type(*rw.key_type(str(sample.key_expr)), rm.POINT_STAMPED)
             msg = rm.deserialize(sample.payload.to_bytes(), rm.POINT_STAMPED)
             x, y = self.hand.target_in_plane(finger, msg)
             req = m.ControlRequest(
@@ -189,6 +236,12 @@ class Ros2Bridge(Node):
         self.pending = left
 
     def finish(self, tick: Tick) -> None:
-        for _, _, sub, tok in getattr(self, "targets", ()):
-            sub.undeclare()
-            tok.undeclare()
+        if self.session is None:
+            return
+        deadline = time.monotonic() + self.verdict_wait_s * bool(self.ctx.graph.clock)
+        self._relay()
+        while not self.judged and time.monotonic() < deadline:  # physics judges last
+            time.sleep(0.01)
+            self._relay()
+        for entity in reversed(self._owned):
+            entity.undeclare()

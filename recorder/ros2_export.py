@@ -10,7 +10,9 @@ Channels (recorder.ros2_messages for the typed ones; ``{ns}`` is ``/hand/<id>``)
   ``{ns}/truth/fingerN/tip`` (``geometry_msgs/msg/PointStamped``, frame ``palm``) the
   ground-truth fingertip;
 - every recorded key as ``std_msgs/msg/String`` on its ROS name (``hand/h0/finger/0/encoder``
-  -> ``/hand/h0/finger0/encoder``): the message's wire map as JSON, nothing lost.
+  -> ``/hand/h0/finger0/encoder``): the message's wire map as JSON, nothing lost; for the
+  verdict and the events (``{ns}/verdict``, ``{ns}/event/<source>``) what the bridge
+  publishes live (ros2_messages.as_json).
 
 Log and header times are the recorded log times (lockstep: control time from 0). The
 metadata records and attachments are copied verbatim, plus ``exported``; the file is written
@@ -129,7 +131,8 @@ def export_ros2(
             ch = _Channels(w, res)
             ch.write(rm.TF_STATIC_TOPIC, rm.TF_MESSAGE, hand.static_tf(), max(start_ns or 0, 0))
             for key, log_ns, msg in rec.decoded(topics, start_ns=start_ns, end_ns=end_ns):
-                ch.write(rm.ros_name(key), rm.STRING, rm.json_string(msg), log_ns)
+                topic, text = rm.as_json(key, msg)
+                ch.write(topic, rm.STRING, text, log_ns)
                 if isinstance(msg, m.EncoderReading) and msg.finger < params.n_fingers:
                     ch.write(
                         f"{ns}/joint_states", rm.JOINT_STATE, hand.joint_state(msg, log_ns), log_ns

@@ -17,8 +17,12 @@ Topics (``{ns}`` is :func:`namespace` of the hand id: ``/hand/h0``):
   fingerN/link2 -> fingerN/tip; per reading: fingerN -> link1 -> link2 from its joint angles;
 - ``{ns}/fingerN/tip`` (``geometry_msgs/msg/PointStamped``, frame ``palm``): the fingertip
   FK(theta) of each reading, in the palm frame;
+- ``{ns}/verdict`` and ``{ns}/event/<source>`` (``std_msgs/msg/String``, :func:`as_json`):
+  the verdict and the events as their wire map in JSON (``{"passed": true, "reason": ...,
+  "metrics": {...}, ...}``), as the export writes every key;
 - the bridge's input ``{ns}/fingerN/target`` (``geometry_msgs/msg/PointStamped``, frame
-  ``palm`` or empty): a fingertip target (:func:`target_in_plane`).
+  ``palm`` or empty): a fingertip target (:func:`target_in_plane`); a sample of another
+  type or type hash is refused (:func:`check_type`).
 
 A key's ROS name (:func:`ros_name`) keeps its chunks, ``-`` as ``_`` and a chunk that is a
 number joined to the one before it: ``hand/h0/finger/0/encoder`` -> ``/hand/h0/finger0/encoder``
@@ -78,6 +82,20 @@ def msgdef(typename: str) -> str:
 def type_hash(typename: str) -> str:
     """``RIHS01_<sha256>``: the type's ROS 2 type description hash (rmw_zenoh's key)."""
     return typestore().hash_rihs01(typename)
+
+
+def check_type(typename: str, announced_hash: str, want: str) -> None:
+    """ValueError unless a sample announced as ``typename`` with ``announced_hash`` is a
+    ``want``: another type (known to ROS 2 Jazzy or not) or ``want`` of another definition
+    (another hash) is refused."""
+    if typename != want:
+        known = "type" if typename in typestore().types else "unknown type"
+        raise ValueError(f"{known} {typename}: the topic takes {want}")
+    if announced_hash != type_hash(want):
+        raise ValueError(
+            f"type hash {announced_hash}: not the definition of {want} in ROS 2 Jazzy"
+            f" ({type_hash(want)})"
+        )
 
 
 def serialize(msg: Any, typename: str) -> bytes:
@@ -233,3 +251,10 @@ def point_stamped(p: Sequence[float], t_ns: int, frame: str = scene.PALM) -> Any
 def json_string(msg: Any) -> Any:
     """A qddhand message as ``std_msgs/msg/String``: its wire map as JSON (``v`` included)."""
     return _t(STRING)(data=json.dumps(msg.to_wire(), sort_keys=True, separators=(",", ":")))
+
+
+def as_json(key: str, msg: Any) -> tuple[str, Any]:
+    """(topic, ``std_msgs/msg/String``) of a recorded key's message: the export's view of
+    every key and the bridge's of the verdict and the events, so a bag and the live
+    topics agree."""
+    return ros_name(key), json_string(msg)

@@ -2,8 +2,10 @@
 speaks so that ROS 2 nodes on the same Zenoh router see its topics (docs/design.md §6.1).
 
 - data key expression ``<domain>/<topic>/<dds type>/<type hash>``: the topic's fully
-  qualified name without its leading ``/`` (``0/hand/h0/joint_states/...``), the type
-  DDS-mangled (``sensor_msgs::msg::dds_::JointState_``), the hash ``RIHS01_<sha256>``;
+  qualified name without its leading ``/`` (``0/hand/h0/joint_states/...``: its ``/`` stay
+  chunk separators), the type DDS-mangled (``sensor_msgs::msg::dds_::JointState_``), the
+  hash ``RIHS01_<sha256>``; so the last two chunks of a key are always type and hash
+  (:func:`any_type_key`, :func:`key_type`);
 - payload: the message in CDR with its 4-byte encapsulation header;
 - attachment of every sample: int64 sequence number, int64 source timestamp (ns, wall
   clock), the 16-byte source GID as a sequence (length 16 as one byte, then the bytes), all
@@ -39,8 +41,29 @@ def mangle(name: str) -> str:
     return name.replace("/", "%") or "%"
 
 
+def ros_type(dds: str) -> str:
+    """``sensor_msgs::msg::dds_::JointState_`` -> ``sensor_msgs/msg/JointState``; ValueError
+    for a chunk that is not a DDS-mangled type name."""
+    parts = dds.split("::")
+    if len(parts) != 4 or parts[2] != "dds_" or not parts[3].endswith("_") or "" in parts:
+        raise ValueError(f"{dds!r} is not a DDS type name (pkg::msg::dds_::Name_)")
+    return f"{parts[0]}/{parts[1]}/{parts[3][:-1]}"
+
+
 def topic_key(domain: int, topic: str, typename: str, type_hash: str) -> str:
     return f"{domain}/{topic.strip('/')}/{dds_type(typename)}/{type_hash}"
+
+
+def any_type_key(domain: int, topic: str) -> str:
+    """The key expression of every sample on ``topic``, whatever its type and hash."""
+    return f"{domain}/{topic.strip('/')}/*/*"
+
+
+def key_type(key: str) -> tuple[str, str]:
+    """(ROS type name, type hash) a data key announces; ValueError for a type chunk that is
+    not a DDS type name."""
+    *_, dds, type_hash = key.split("/")
+    return ros_type(dds), type_hash
 
 
 def gid(zid: str, entity: int) -> bytes:
