@@ -117,14 +117,10 @@ class Ros2Bridge(Node):
             sub = session.declare_subscriber(
                 rw.any_type_key(self.domain, topic), zenoh.handlers.RingChannel(64)
             )
-            self._owned.append(sub)
-            self._owned.append(
-                session.liveliness().declare_token(
-                    self._node.endpoint_token(
-                        next(self._entity), rw.SUBSCRIPTION, topic, rm.POINT_STAMPED, h
-                    )
-                )
+            token = self._node.endpoint_token(
+                next(self._entity), rw.SUBSCRIPTION, topic, rm.POINT_STAMPED, h
             )
+            self._owned += [sub, session.liveliness().declare_token(token)]
             self.targets.append((f, topic, sub))
         hid = self.ctx.hand_id
         self._publisher(rm.ros_name(keys.verdict(hid)), rm.STRING)  # listed from the start

@@ -48,6 +48,8 @@ def test_every_key_is_json_on_its_ros_name_equal_to_the_recording(press_recordin
     for key, log_ns, msg in rec.decoded():
         src[ros_name(key)].append((log_ns, msg.to_wire()))
     assert ros_name("hand/h0/finger/0/encoder") == "/hand/h0/finger0/encoder"
+    hid = rec.session["hand_id"]  # the verdict and events: what the live bridge publishes
+    assert {f"/hand/{hid}/verdict", f"/hand/{hid}/event/coordinator"} <= set(src)
     for topic, want in src.items():
         assert types[topic] == "std_msgs/msg/String"
         got = [(t, json.loads(x.data)) for t, x in msgs[topic]]
