@@ -109,7 +109,11 @@ def test_lockstep_run_on_a_full_disk_ends_in_one_error_line(small_disk, tmp_path
 
 
 def test_realtime_run_on_a_full_disk_is_judged_on_the_hand(small_disk, tmp_path, hand_id):
-    code, out, rec, size = run_filling(small_disk, tmp_path, hand_id, "--clock", "realtime")
+    # 6 s: the disk fills mid-session even when a loaded machine's recorder lags (a 2 s
+    # press could end, verdict written, before its file reached FILL_AT)
+    code, out, rec, size = run_filling(
+        small_disk, tmp_path, hand_id, "--clock", "realtime", "--set", "duration_s=6"
+    )
     assert code in (0, 1) and "error:" not in out, out  # judged, pass or fail
     assert "verdict: " in out and "exited with code" not in out, out
     warnings = [line for line in out.splitlines() if "the recorder stopped writing" in line]
