@@ -56,11 +56,9 @@ x-service: &service
   init: true # tini as PID 1 forwards SIGTERM; every service stops cleanly within 1 s
   environment: *env
   stop_grace_period: 3s
-  # what a realtime loop (and a router, which carries its messages) needs to run SCHED_FIFO
-  # with its memory locked (docs/how-to/run-realtime.md); without it: one log line each,
-  # normal scheduling
-  cap_add: [SYS_NICE, IPC_LOCK]
-  ulimits: { rtprio: 99, memlock: -1 }
+  # Realtime loops ask for SCHED_FIFO; the image's user may not by default (one log line
+  # each, normal scheduling). To grant it, merge an override that sets, per loop service,
+  # `ulimits: { rtprio: 99, memlock: -1 }` (docs/how-to/run-realtime.md).
   # A lockstep run cannot resume with one participant restarted: a failed service stays
   # failed (the others end on its lost liveliness), and the run is started again as a whole.
   restart: "no"

@@ -72,6 +72,8 @@ def free_port() -> int:
 RECORDER_TIMEOUT_S = 60.0
 #: When the launcher says it is still waiting for a recorder, s after the loops ended.
 RECORDER_NOTICE_S = 5.0
+#: Messages the launcher's session holds per followed key between two polls (50 ms apart).
+OPERATOR_QUEUE = 4096
 
 
 @dataclasses.dataclass
@@ -251,7 +253,12 @@ def _wait_file(stack: Stack, name: str, path: Path, timeout_s: float) -> None:
 
 class Operator:
     """The launcher's own Zenoh session (the operator identity): follows the verdict and
-    events of each hand of ``hands`` and, with ``deadlines`` (realtime), its loops' health."""
+    events of each hand of ``hands`` and, with ``deadlines`` (realtime), its loops' health.
+
+    Its subscriptions are FIFO channels the launcher's thread drains (:meth:`poll`), not
+    Python callbacks on Zenoh's threads: a callback (or the drop of one) that reaches the
+    interpreter as it exits aborts the process (``FATAL: exception not rethrown``, seen
+    after a script's ``qddhand.Stack`` in CI)."""
 
     def __init__(
         self,
@@ -266,47 +273,50 @@ class Operator:
         self.events: dict[str, list[m.Event]] = {h: [] for h in hands}
         self.deadlines = {h: DeadlineTally(loops) for h in hands}
         self._on_event = on_event
-        self._lock = threading.Lock()
-        self._judged = threading.Condition(self._lock)
+        self._subs: list[tuple[Callable[[str, bytes], None], str, zenoh.Subscriber]] = []
         for h in hands:
-            self.session.declare_subscriber(keys.verdict(h), lambda s, h=h: self._verdict(h, s))
-            self.session.declare_subscriber(keys.event_all(h), lambda s, h=h: self._event(h, s))
+            self._follow(keys.verdict(h), self._verdict, h)
+            self._follow(keys.event_all(h), self._event, h)
             if deadlines:
-                self.session.declare_subscriber(
-                    keys.health_all(h), lambda s, h=h: self._health(h, s)
-                )
+                self._follow(keys.health_all(h), self._health, h)
 
-    def _verdict(self, hand_id: str, s: zenoh.Sample) -> None:
-        with contextlib.suppress(ProtoError):
-            v = m.Verdict.decode(s.payload.to_bytes())
-            with self._judged:
-                self.verdicts[hand_id] = v
-                self._judged.notify_all()
+    def _follow(self, key: str, fn: Callable[[str, bytes], None], hand_id: str) -> None:
+        handler = zenoh.handlers.FifoChannel(OPERATOR_QUEUE)
+        self._subs.append((fn, hand_id, self.session.declare_subscriber(key, handler)))
 
-    def _event(self, hand_id: str, s: zenoh.Sample) -> None:
-        with contextlib.suppress(ProtoError):
-            e = m.Event.decode(s.payload.to_bytes())
-            self.events[hand_id].append(e)
-            self._on_event(hand_id, e)
+    def poll(self) -> None:
+        """Handle every verdict, event and health message received so far."""
+        for fn, hand_id, sub in self._subs:
+            while (s := sub.try_recv()) is not None:
+                with contextlib.suppress(ProtoError):
+                    fn(hand_id, s.payload.to_bytes())
 
-    def _health(self, hand_id: str, s: zenoh.Sample) -> None:
-        with contextlib.suppress(ProtoError):
-            h = m.Health.decode(s.payload.to_bytes())
-            with self._lock:
-                self.deadlines[hand_id].add(h)
+    def _verdict(self, hand_id: str, payload: bytes) -> None:
+        self.verdicts[hand_id] = m.Verdict.decode(payload)
+
+    def _event(self, hand_id: str, payload: bytes) -> None:
+        e = m.Event.decode(payload)
+        self.events[hand_id].append(e)
+        self._on_event(hand_id, e)
+
+    def _health(self, hand_id: str, payload: bytes) -> None:
+        self.deadlines[hand_id].add(m.Health.decode(payload))
 
     def loops(self, hand_id: str) -> tuple[LoopOutcome, ...]:
         """How the hand's loops kept their deadlines (none without ``deadlines``)."""
-        with self._lock:
-            return self.deadlines[hand_id].outcomes()
+        return self.deadlines[hand_id].outcomes()
 
     def wait_verdicts(self, hands: Iterable[str], timeout_s: float) -> None:
         """Until every hand of ``hands`` has its verdict, or ``timeout_s``."""
-        want = set(hands)
-        with self._judged:
-            self._judged.wait_for(lambda: want <= set(self.verdicts), timeout_s)
+        want, end = set(hands), time.monotonic() + timeout_s
+        while True:
+            self.poll()
+            if want <= set(self.verdicts) or time.monotonic() >= end:
+                return
+            time.sleep(0.02)
 
     def close(self) -> None:
+        self.poll()
         self.session.close()
 
 
@@ -527,6 +537,7 @@ def run(opts: RunOptions, out: Callable[[str], None] = print) -> RunResult:
                     say(f"  service {bad[0]} exited with code {codes[bad[0]]}; the others go on")
                 if all(c is not None for c in codes.values()):
                     running.discard(h)
+            operator.poll()
             time.sleep(0.05)
         if not interrupted:  # the verdicts may still be in flight
             operator.wait_verdicts([h for h in hands if h not in failed], 2.0)

@@ -58,11 +58,6 @@ from qddhand.services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
 from qddhand.services.shell.stamps import StampClock
 
 QUEUE = 65536  # samples; a full FIFO blocks the network thread (nothing is dropped)
-#: Realtime: a queued Zenoh sample keeps its whole receive buffer alive (9-37 KiB each
-#: measured: a starved recorder's 65536 held 2.4 GiB), and a full queue there makes
-#: publishers drop (counted, recorder.losses), not wait: 8192, some 2.5 s of a realtime
-#: press's streams, at most a few hundred MiB (docs/design.md §9)
-REALTIME_QUEUE = 8192
 FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder loses
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone, queue empty
 DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
@@ -138,9 +133,8 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     params = hand_params(cfg, scenario)
     path = output_path(cfg, scenario.name)
-    size = REALTIME_QUEUE if cfg.clock == "realtime" else QUEUE
     sub = bus.session.declare_subscriber(
-        keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(size)
+        keys.everything(cfg.hand_id), zenoh.handlers.FifoChannel(QUEUE)
     )
     try:
         writer = SessionWriter(

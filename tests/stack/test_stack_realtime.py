@@ -626,7 +626,9 @@ def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, p
             start = time.monotonic_ns()
             pubs = [(k, s.declare_publisher(k)) for k in targets]
             sent = 0
-            while time.monotonic_ns() < start + 1_000_000_000:
+            # 200 rounds (about 1 s), counted, not timed: this process runs at normal
+            # priority beside the FIFO loops, and its own sleeps may stretch
+            while sent < 200 and time.monotonic_ns() < start + 10_000_000_000:
                 now = time.monotonic_ns()
                 for k, pub in pubs:
                     pub.put(
@@ -639,7 +641,7 @@ def test_well_formed_stale_or_future_messages_are_refused_and_counted(hand_id, p
             live.wait_truth_s(0.2, "the loops to drain the forgeries")
             assert live.grasped()
         stop_run(p)
-    assert sent > 100
+    assert sent == 200
     r = open_recording(rec)
     assert not [
         e
