@@ -21,7 +21,8 @@ jitter to the bare loop's.
 service (QDD_SPIN_US; auto: none on a machine with fewer cores than busy loops).
 ``--rt-priority N`` runs the bare loop and every service's loop thread under SCHED_FIFO at N,
 the services' other threads (Zenoh's, the alarm) at N - 1 (QDD_RT_PRIORITY; default: what
-``qddhand run --clock realtime`` uses, 50 where permitted; 0: normal scheduling).
+``qddhand run --clock realtime`` uses, 50 with more cores than the stack's busy loops where
+permitted, else 0: normal scheduling).
 """
 
 from __future__ import annotations
@@ -46,9 +47,9 @@ from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 from qddhand.services.shell.health import LoopStats  # noqa: E402
 from qddhand.services.shell.log import service_log  # noqa: E402
 from qddhand.services.shell.pacer import (  # noqa: E402
-    DEFAULT_RT_PRIORITY,
     Pacer,
     apply_realtime_policy,
+    auto_rt_priority,
     fifo_permitted,
     spin_s,
 )
@@ -131,13 +132,14 @@ def main() -> None:
     ap.add_argument(
         "--rt-priority",
         type=fifo_priority_arg,
-        help="SCHED_FIFO priority (0: off; default: qddhand run's, 50 where permitted)",
+        help="SCHED_FIFO priority (0: off; default: qddhand run's)",
     )
     ap.add_argument("--spin-us", default="auto", help="pacer busy-wait, µs (default auto)")
     add_save_option(ap)
     a = ap.parse_args()
     if a.rt_priority is None:  # what a realtime run uses by default (launcher.run)
-        a.rt_priority = 0 if fifo_permitted(DEFAULT_RT_PRIORITY) else DEFAULT_RT_PRIORITY
+        auto = auto_rt_priority("realtime")
+        a.rt_priority = 0 if auto and fifo_permitted(auto) else auto
     os.environ["QDD_RT_PRIORITY"] = str(a.rt_priority)
     os.environ["QDD_SPIN_US"] = a.spin_us
     print(

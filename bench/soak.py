@@ -1,11 +1,11 @@
 """Benchmark: a long realtime session, held for ``--minutes`` (30 by default).
 
 A realtime ``hold_ball`` (``--scenario``) runs for N minutes through the scripting API
-(``qddhand.Stack``, recorded), at the run's default scheduling (SCHED_FIFO 50 where
-permitted). Every ``--interval`` s (10) it samples each process of the stack: resident
-memory, CPU and open file descriptors, and the recording's size. Afterwards, from the
+(``qddhand.Stack``, recorded), at the run's default scheduling or ``--rt-priority N``.
+Every ``--interval`` s (10) it samples each process of the stack: resident memory, CPU and
+open file descriptors, and the recording's size. Afterwards, from the
 recording's health messages (the same figures ``qddhand info`` reads): messages the senders
-counted against what the recorder recorded and lost, and each loop's deadline misses, per
+counted against what the recorder found lost, and each loop's deadline misses, per
 sample. Prints a table per sample and a summary, and writes a PNG (``--png``).
 
 Targets: after the first minute (the baseline, measured in this run) no process grows by
@@ -36,6 +36,7 @@ import qddhand  # noqa: E402
 from qddhand.proto import keys  # noqa: E402
 from qddhand.recorder.reader import open_recording  # noqa: E402
 from qddhand.recorder.tools import lost  # noqa: E402
+from qddhand.services.shell.config import fifo_priority_arg  # noqa: E402
 from qddhand.services.shell.deadlines import loops_of  # noqa: E402
 
 MIB = 1 << 20
@@ -182,6 +183,11 @@ def main() -> int:
     ap.add_argument(
         "--keep-recording", action="store_true", help="keep the MCAP (default: deleted)"
     )
+    ap.add_argument(
+        "--rt-priority",
+        type=fifo_priority_arg,
+        help="the loops' SCHED_FIFO priority (0: normal scheduling; default: qddhand run's)",
+    )
     add_save_option(ap)
     a = ap.parse_args()
     if a.minutes <= 0 or a.interval <= 0:
@@ -202,8 +208,9 @@ def main() -> int:
             record=record,
             hand_id="soak",
             log_dir=str(tmp / "logs"),
+            rt_priority=a.rt_priority,
         ) as stack:
-            print(f"stack up (SCHED_FIFO where permitted; logs {stack.log_dir})", flush=True)
+            print(f"stack up (logs {stack.log_dir})", flush=True)
             while stack.alive:
                 row = sampler.sample(record)
                 rss = sum(v[0] for v in row["procs"].values())
@@ -257,6 +264,7 @@ def report(rows, health, res, gaps, *, png: Path, a) -> None:
     print(f"lost: {len(gaps)} gap(s)" + "".join(f"\n  {g}" for g in gaps))
     verdict = "PASS" if res.passed else f"FAIL ({res.reason or res.failed})"
     print(f"verdict: {verdict}")
+    print(f"scheduling: {f'SCHED_FIFO {res.rt_priority}' if res.rt_priority else 'normal'}")
     ok_mem = worst <= GROWTH_LIMIT
     print(
         f"targets: growth <= {100 * GROWTH_LIMIT:g} %/30 min: "

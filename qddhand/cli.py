@@ -327,8 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=cfgmod.fifo_priority_arg,
         metavar="N",
         help="SCHED_FIFO priority of the loops (physics, boards, coordinator), 1-99, with "
-        "their memory locked; 0: normal scheduling (default: QDD_RT_PRIORITY, else 50 in "
-        "realtime where permitted, with one warning line where not; 0 in lockstep)",
+        "their memory locked; 0: normal scheduling; one warning line where not permitted "
+        "(default: QDD_RT_PRIORITY, else 50 in realtime on a machine with more cores than "
+        "the stack's 4 busy loops, 0 on fewer and in lockstep: docs/how-to/run-realtime.md)",
     )
     s.add_argument(
         "--view-port", type=int, default=8765, help="--view: the viewer's port (default 8765)"

@@ -22,7 +22,7 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.proto.keys import check_hand_id
 from qddhand.services.errors import ConfigError
-from qddhand.services.shell.pacer import DEFAULT_RT_PRIORITY
+from qddhand.services.shell.pacer import auto_rt_priority
 from qddhand.services.shell.stamps import STAMP_CLOCKS
 from qddhand.services.shell.topology import service_graph
 
@@ -239,9 +239,9 @@ OPTIONS: tuple[Option, ...] = (
         _rt_priority,
         "auto",
         "SCHED_FIFO priority of a loop service's loop thread, 1-99, its other threads one "
-        "below, and its memory locked (auto: 50 in realtime, 0 in lockstep; 0: normal "
-        "scheduling); without permission (CAP_SYS_NICE or an rtprio limit) one log line and "
-        "normal scheduling",
+        "below, and its memory locked (auto: 50 in realtime on a machine with more cores than "
+        "the stack's 4 busy loops, else 0; 0: normal scheduling); without permission "
+        "(CAP_SYS_NICE or an rtprio limit) one log line and normal scheduling",
     ),
     Option("cpus", str, "", "a loop service's CPU affinity, comma-separated CPU numbers"),
     Option(
@@ -450,8 +450,8 @@ def resolve(
     # background: no loop waits for it) gets nice 10 (docs/design.md §3)
     name = f"{service}{finger}" if finger is not None else service
     node = service_graph(values["graph"], None, MAX_FINGERS).nodes.get(name)
-    if values["rt_priority"] == "auto":  # realtime loops under FIFO, as ros2_control's (§9)
-        values["rt_priority"] = DEFAULT_RT_PRIORITY if values["clock"] == "realtime" else 0
+    if values["rt_priority"] == "auto":  # realtime loops under FIFO where they fit (§9)
+        values["rt_priority"] = auto_rt_priority(values["clock"])
     values["rt_priority"] = int(values["rt_priority"])
     if values["nice"] == "auto":  # FIFO loops come first anyway: a niced recorder would only
         # yield to unrelated work, and fall behind on a busy machine (docs/design.md §9)

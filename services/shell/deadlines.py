@@ -106,6 +106,7 @@ def hint(outcomes: Iterable[LoopOutcome], rt_priority: int = 0) -> str:
             "the loops need (docs/how-to/run-realtime.md; docs/design.md §9)"
         )
     return (
-        f"{what} at normal scheduling: let the loops run under SCHED_FIFO (the default in "
-        "realtime; it needs CAP_SYS_NICE or an rtprio limit: docs/how-to/run-realtime.md)"
+        f"{what} at normal scheduling: --rt-priority 50 runs the loops under SCHED_FIFO (the "
+        "default with more cores than loops; it needs CAP_SYS_NICE or an rtprio limit, and on "
+        "fewer cores it starves the rest: docs/how-to/run-realtime.md)"
     )

@@ -90,6 +90,20 @@ def process_threads() -> list[int]:
 #: SCHED_FIFO priority of realtime loops unless told otherwise (ros2_control's controller
 #: manager's default; docs/design.md §9).
 DEFAULT_RT_PRIORITY = 50
+
+
+def auto_rt_priority(clock: str, cpus: int | None = None) -> int:
+    """``rt_priority`` ``auto``: :data:`DEFAULT_RT_PRIORITY` in realtime on a machine with
+    more cores than the stack's busy loops (``cpus``: default, the CPUs this process may run
+    on), else 0. With fewer, FIFO loops leave the routers, the recorder and every
+    normal-priority thread only what they do not use, and on 2 cores 7 of the 39 serial
+    tests fail so (a service's liveliness lost, boards' watchdogs, a node's schema
+    unanswered: docs/design.md §9); ``--rt-priority 50`` asks for it there."""
+    if clock != "realtime":
+        return 0
+    return DEFAULT_RT_PRIORITY if (cpus or len(os.sched_getaffinity(0))) > BUSY_LOOPS else 0
+
+
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 

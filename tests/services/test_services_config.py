@@ -10,6 +10,7 @@ import pytest
 from qddhand.hand_model.params import MAX_FINGERS
 from qddhand.services.errors import ConfigError, ServiceError
 from qddhand.services.shell import config as c
+from qddhand.services.shell import pacer
 from qddhand.services.shell.topology import service_graph
 
 
@@ -66,7 +67,7 @@ def test_auto_nice_lowers_only_what_no_loop_waits_for() -> None:
     assert c.resolve("foc", env={}, finger=0).nice == 0
     assert c.resolve("recorder", env={"QDD_NICE": "0"}).nice == 0
     # realtime loops under FIFO come first anyway: the recorder keeps up at nice 0
-    assert c.resolve("recorder", env={"QDD_CLOCK": "realtime"}).nice == 0
+    assert c.resolve("recorder", env={"QDD_CLOCK": "realtime", "QDD_RT_PRIORITY": "50"}).nice == 0
     realtime_normal = {"QDD_CLOCK": "realtime", "QDD_RT_PRIORITY": "0"}
     assert c.resolve("recorder", env=realtime_normal).nice == 10
     assert c.resolve("physics", env={"QDD_NICE": "5"}).nice == 5
@@ -288,7 +289,11 @@ def test_rt_priority_is_a_fifo_priority_or_0() -> None:
     assert c.resolve("foc", env={"QDD_RT_PRIORITY": "50"}, finger=0).rt_priority == 50
     assert c.resolve("foc", env={}, finger=0).rt_priority == 0  # lockstep: normal (§9)
     realtime = {"QDD_CLOCK": "realtime"}
-    assert c.resolve("foc", env=realtime, finger=0).rt_priority == 50  # ros2_control's
+    auto = c.resolve("foc", env=realtime, finger=0).rt_priority
+    assert auto == pacer.auto_rt_priority("realtime")  # 50 where the loops fit, else 0
+    assert pacer.auto_rt_priority("realtime", cpus=8) == 50  # ros2_control's default
+    assert pacer.auto_rt_priority("realtime", cpus=2) == 0  # 4 busy loops on 2 cores
+    assert pacer.auto_rt_priority("lockstep", cpus=8) == 0
     assert c.resolve("foc", env={**realtime, "QDD_RT_PRIORITY": "0"}, finger=0).rt_priority == 0
     for bad in ("100", "-1", "high"):
         msg = _error("foc", env={"QDD_RT_PRIORITY": bad}, finger=0)
