@@ -28,11 +28,12 @@ from qddhand.recorder import format as fmt
 from qddhand.recorder import progress as prog
 from qddhand.recorder.chunks import open_sized
 from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.export_target import export_input, partial_file
 from qddhand.recorder.foxglove_log import FoxgloveLog
 from qddhand.recorder.reader import Recording
 from qddhand.recorder.resim import hand_params_of, scenario_of, session_overrides
 from qddhand.recorder.selection import Selection, span_ns
-from qddhand.recorder.split_set import RecordingPath, RecordingSet, open_recordings
+from qddhand.recorder.split_set import RecordingPath, RecordingSet
 from qddhand.scenarios.errors import ScenarioError
 from qddhand.scenarios.loader import Scenario
 
@@ -120,12 +121,8 @@ def export_foxglove(
     line on ``stream`` (default stderr); None = only if it is a terminal. Bad input raises
     RecordingError before ``out`` is touched."""
     selection = selection or Selection()
-    rec = open_recordings(path)
-    dst = Path(out)
-    if dst.exists() and dst.resolve() == rec.path.resolve():
-        raise RecordingError(f"export writes a new file: {dst} is the input")
-    topics = selection.topics(rec)
-    start_ns, end_ns = selection.window_ns(rec)
+    src = export_input(path, out, selection)
+    rec, dst, topics, start_ns, end_ns = src.rec, src.dst, src.topics, src.start_ns, src.end_ns
     res = FoxgloveExport(rec.path, dst)
     params, scenario = scene_of(rec, res.notes)
     ctx = foxglove.Context()
@@ -139,13 +136,11 @@ def export_foxglove(
     stream = sys.stderr if stream is None else stream
     bar = prog.Progress(stream if prog.wanted(progress, stream) else None, "export")
     first_ns, length_ns = span_ns(rec, start_ns, end_ns)
-    partial = dst.with_name(dst.name + ".partial")
     try:
-        writer = foxglove.open_mcap(partial, allow_overwrite=True, context=ctx)
-    except OSError as e:
-        raise RecordingError(f"cannot write {partial}: {e}") from None
-    try:
-        with writer:
+        with (
+            partial_file(dst) as partial,
+            foxglove.open_mcap(partial, allow_overwrite=True, context=ctx) as writer,
+        ):
             _copy_records(rec, writer, res)
             writer.write_metadata(
                 EXPORTED,
@@ -165,13 +160,6 @@ def export_foxglove(
                 res.messages += 1
                 bar.update((log_ns - first_ns) / length_ns, f"{res.messages} msgs")
             bar.update(1.0, f"{res.messages} msgs", force=True)
-        os.replace(partial, dst)
-    except OSError as e:
-        partial.unlink(missing_ok=True)
-        raise RecordingError(f"cannot write {dst}: {e}") from None
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
     finally:
         bar.end()
     res.topics = sorted(flog.channels)

@@ -34,12 +34,12 @@ from qddhand.proto import messages as m
 from qddhand.recorder import format as fmt
 from qddhand.recorder import ros2_messages as rm
 from qddhand.recorder import scene
-from qddhand.recorder.errors import RecordingError
+from qddhand.recorder.export_target import export_input, partial_file
 from qddhand.recorder.foxglove_export import EXPORTED
 from qddhand.recorder.reader import Recording
 from qddhand.recorder.resim import hand_params_of
 from qddhand.recorder.selection import Selection
-from qddhand.recorder.split_set import RecordingPath, open_recordings
+from qddhand.recorder.split_set import RecordingPath
 
 PROFILE = "ros2"
 
@@ -104,56 +104,43 @@ def export_ros2(
     raises RecordingError before ``out`` is touched; no rosbags: Ros2Unavailable."""
     rm.typestore()  # the ros2 extra, before anything is read or written
     selection = selection or Selection()
-    rec = open_recordings(path)
-    dst = Path(out)
-    if dst.exists() and dst.resolve() == rec.path.resolve():
-        raise RecordingError(f"export writes a new file: {dst} is the input")
-    topics = selection.topics(rec)
-    start_ns, end_ns = selection.window_ns(rec)
+    src = export_input(path, out, selection)
+    rec, dst, topics, start_ns, end_ns = src.rec, src.dst, src.topics, src.start_ns, src.end_ns
     res = Ros2Export(rec.path, dst)
     params = hand_params_of(rec, res.notes)
     hand = rm.HandMapping(params)
     hand_id = str(rec.session.get("hand_id") or keys.split(topics[0])[0])
     ns = rm.namespace(hand_id)
     truth_key = keys.truth(hand_id)
-    partial = dst.with_name(dst.name + ".partial")
-    try:
-        with open(partial, "wb") as f:
-            w = Writer(f, compression=CompressionType.ZSTD)
-            w.start(profile=PROFILE, library="qddhand")
-            _copy_records(rec, w)
-            w.add_metadata(
-                EXPORTED,
-                fmt.encode_metadata(
-                    {"source": str(rec.path), "format": "ros2", **dataclasses.asdict(selection)}
-                ),
-            )
-            ch = _Channels(w, res)
-            ch.write(rm.TF_STATIC_TOPIC, rm.TF_MESSAGE, hand.static_tf(), max(start_ns or 0, 0))
-            for key, log_ns, msg in rec.decoded(topics, start_ns=start_ns, end_ns=end_ns):
-                topic, text = rm.as_json(key, msg)
-                ch.write(topic, rm.STRING, text, log_ns)
-                if isinstance(msg, m.EncoderReading) and msg.finger < params.n_fingers:
-                    ch.write(
-                        f"{ns}/joint_states", rm.JOINT_STATE, hand.joint_state(msg, log_ns), log_ns
-                    )
-                    ch.write(rm.TF_TOPIC, rm.TF_MESSAGE, hand.tf(msg, log_ns), log_ns)
-                    ch.write(
-                        f"{ns}/finger{msg.finger}/tip",
-                        rm.POINT_STAMPED,
-                        hand.tip(msg, log_ns),
-                        log_ns,
-                    )
-                elif key == truth_key:
-                    _truth(ch, hand, ns, msg, log_ns)
-            w.finish()
-        os.replace(partial, dst)
-    except OSError as e:
-        partial.unlink(missing_ok=True)
-        raise RecordingError(f"cannot write {dst}: {e}") from None
-    except BaseException:
-        partial.unlink(missing_ok=True)
-        raise
+    with partial_file(dst) as partial, open(partial, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start(profile=PROFILE, library="qddhand")
+        _copy_records(rec, w)
+        w.add_metadata(
+            EXPORTED,
+            fmt.encode_metadata(
+                {"source": str(rec.path), "format": "ros2", **dataclasses.asdict(selection)}
+            ),
+        )
+        ch = _Channels(w, res)
+        ch.write(rm.TF_STATIC_TOPIC, rm.TF_MESSAGE, hand.static_tf(), max(start_ns or 0, 0))
+        for key, log_ns, msg in rec.decoded(topics, start_ns=start_ns, end_ns=end_ns):
+            topic, text = rm.as_json(key, msg)
+            ch.write(topic, rm.STRING, text, log_ns)
+            if isinstance(msg, m.EncoderReading) and msg.finger < params.n_fingers:
+                ch.write(
+                    f"{ns}/joint_states", rm.JOINT_STATE, hand.joint_state(msg, log_ns), log_ns
+                )
+                ch.write(rm.TF_TOPIC, rm.TF_MESSAGE, hand.tf(msg, log_ns), log_ns)
+                ch.write(
+                    f"{ns}/finger{msg.finger}/tip",
+                    rm.POINT_STAMPED,
+                    hand.tip(msg, log_ns),
+                    log_ns,
+                )
+            elif key == truth_key:
+                _truth(ch, hand, ns, msg, log_ns)
+        w.finish()
     return res
 
 
