@@ -113,6 +113,31 @@ def damage(data: bytes, chunks, draw) -> tuple[str, bytes, int | None]:
     return f"{kind}@{at}", bytes(b), hit
 
 
+def run_reader(argv, bad: Path, tmp: str, places) -> tuple[int, str, str]:
+    """A READERS command line run on file ``bad`` with its outputs in ``tmp``."""
+    args = [str(bad) if a == "F" else a.replace("O/", f"{tmp}/") for a in argv]
+    return qddhand([places.get(a, a) for a in args])
+
+
+@pytest.mark.parametrize("cmd", sorted(READ_MESSAGES))
+def test_a_damaged_chunk_is_named_by_every_command_that_reads_the_messages(
+    cmd, recording, chunks, places, tmp_path
+):
+    """The fuzz's claim on one sure case (its draws may flip no chunk for some command):
+    3 bytes flipped mid-chunk make the command exit 2 with one line naming that chunk."""
+    data = bytearray(recording.read_bytes())
+    k = len(chunks) // 2
+    c = chunks[k]
+    at = c.chunk_start_offset + c.chunk_length // 2
+    data[at : at + 3] = bytes(x ^ 0xA5 for x in data[at : at + 3])
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    code, _, err = run_reader(READERS[cmd][0], bad, str(tmp_path), places)
+    assert code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+    assert f"chunk {k + 1} (byte {c.chunk_start_offset}, " in err, err
+    assert f"`qddhand recover {bad} -o OUT.mcap`" in err, err
+
+
 @pytest.mark.parametrize("cmd", list(READERS))
 def test_a_reading_command_on_a_damaged_file_ends_in_one_line(
     cmd, recording, chunks, places, clean
@@ -128,8 +153,7 @@ def test_a_reading_command_on_a_damaged_file_ends_in_one_line(
         with tempfile.TemporaryDirectory() as tmp:
             bad = Path(tmp) / "bad.mcap"
             bad.write_bytes(bad_bytes)
-            args = [str(bad) if a == "F" else a.replace("O/", f"{tmp}/") for a in argv]
-            code, out, err = qddhand([places.get(a, a) for a in args])
+            code, out, err = run_reader(argv, bad, tmp, places)
         if code == 0:
             assert hit is None or cmd not in READ_MESSAGES, (what, out)
             if cmd == "digest":  # never damaged data read as intact
