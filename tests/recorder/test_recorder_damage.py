@@ -155,7 +155,10 @@ def test_a_reading_command_on_a_damaged_file_ends_in_one_line(
             bad.write_bytes(bad_bytes)
             code, out, err = run_reader(argv, bad, tmp, places)
         if code == 0:
-            assert hit is None or cmd not in READ_MESSAGES, (what, out)
+            # a command reads only the chunks holding its keys (digest: no health; resim: the
+            # encoders), so it may succeed past a damaged chunk it never reads (CI: the last
+            # chunk of health alone); reading it, it fails (the test above); verify reads all
+            assert hit is None or cmd != "info --verify", (what, out)
             if cmd == "digest":  # never damaged data read as intact
                 assert out.startswith(clean), what
             return
