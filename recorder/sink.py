@@ -164,6 +164,11 @@ class Sink:
             os.close(fd)
 
 
+def chunks_written(writer: Writer) -> int:
+    """How many chunks ``writer`` has written (it closes one whenever it is full)."""
+    return len(_get(writer, "chunk_indices"))
+
+
 def _get(writer: Writer, name: str):
     return getattr(writer, f"_Writer__{name}")
 

@@ -1,10 +1,11 @@
 """Writing recordings: a durable chunked MCAP file and the session writer of the recorder.
 
 Durability: :meth:`McapOut.flush` closes the chunk in progress, writes it with its message
-indexes and ``fsync``s the file. Everything written before a flush survives a kill or a
+indexes and ``fsync``s the file; so does every chunk the writer closes when it is full (a
+backlog drained in a burst). Everything written before a flush survives a kill or a
 crash and is salvaged by ``qddhand recover``; what a killed recorder loses is bounded by the
-flush period (the recorder flushes every 0.5 s) plus its receive queue. A write that fails
-(a full disk) finishes the file at the last flush, summary and index written
+flush period (the recorder flushes every 0.5 s) or one chunk, plus its receive queue. A
+write that fails (a full disk) finishes the file at the last flush, summary and index written
 (recorder.sink): :attr:`McapOut.stopped` says why, and the file stays valid.
 
 Publish time of a message (wall ns): the Zenoh sample's timestamp when the session adds one,
@@ -27,7 +28,7 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.sink import Sink, summary_bytes, why
+from qddhand.recorder.sink import Sink, chunks_written, summary_bytes, why
 from qddhand.recorder.splits import SplitPolicy, Splitter, merge_stats, set_dir
 from qddhand.recorder.timebase import TimeBase
 
@@ -57,6 +58,7 @@ class McapOut:
         self.closed = False
         self.stopped = ""
         self.kept: Statistics | None = None
+        self._chunks = 0  # chunks written at the last checkpoint
         try:
             self._w.start(profile=fmt.PROFILE, library=f"qddhand {_version('qddhand')}")
             self._sink.checkpoint(self._w, summary_bytes(self._w))
@@ -124,6 +126,8 @@ class McapOut:
             seq = self._seq[cid] = self._seq[cid] + 1
             self.count += 1
         self._write(self._w.add_message, cid, log_time_ns, data, publish_time_ns, seq)
+        if self._chunks != chunks_written(self._w) and not self.stopped:
+            self._durable()  # the writer closed a full chunk: a disk full later keeps it
 
     @property
     def size(self) -> int:
@@ -152,10 +156,19 @@ class McapOut:
             return
         try:
             self._w.flush()
+        except OSError as e:
+            self._stop(e)
+            return
+        self._durable()
+
+    def _durable(self) -> None:
+        """fsync, then note the point a failed write later cuts the file back to."""
+        try:
             self._sink.fsync()
             self._sink.checkpoint(self._w, summary_bytes(self._w))
         except OSError as e:
             self._stop(e)
+        self._chunks = chunks_written(self._w)
 
     def close(self) -> None:
         """Write the summary and footer, fsync and close (idempotent); when that fails,

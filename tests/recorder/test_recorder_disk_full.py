@@ -137,6 +137,28 @@ def test_a_writer_that_cannot_finish_keeps_its_last_flush(small_disk):
     assert r.message_count == r.metadata[fmt.STOPPED]["messages"] == 1000 and r.outcome is None
 
 
+def test_a_chunk_the_writer_closed_when_full_is_kept(small_disk):
+    """A backlog drained in a burst fills chunks between two flushes: each is kept (CI: a
+    realtime run's first chunk, written so before the first flush after the header, was
+    lost to the disk filling)."""
+    path = small_disk / "s.mcap"
+    w = SessionWriter(path, META)
+    header = w.out.size
+    n = 0
+    for key, msg in synthetic.messages(ticks=5000):
+        w.record(key, msg.encode(), time.time_ns(), None)
+        n += 1
+        if w.out.size > header:  # the writer closed a chunk: no flush was asked for
+            break
+    fill(small_disk)
+    for key, msg in synthetic.messages(ticks=50):  # into the next chunk: never written
+        w.record(key, msg.encode(), time.time_ns(), None)
+    w.finish({"passed": True})
+    assert w.stopped.startswith("disk full")
+    r = open_recording(path)
+    assert r.message_count == r.metadata[fmt.STOPPED]["messages"] == n > 1000
+
+
 def test_no_recording_starts_on_a_full_disk(small_disk):
     fill(small_disk)
     with pytest.raises(RecordingError, match=r"cannot create recording .*No space left on device"):

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -40,10 +40,49 @@ def _yaw_deg(q: tuple[float, float, float, float]) -> float:
     return math.degrees(math.atan2(2 * (w * y - z * x), 1 - 2 * (x * x + y * y)))
 
 
-def _spread(rel: list[tuple[float, float, float, float]]) -> float:
+def _spread(rel: Iterable[tuple[float, float, float, float]]) -> float:
     """The largest range of the relative position along one axis (x, z, then y), m."""
-    xs, ys, zs = ([r[i] for r in rel] for i in (1, 2, 3))
+    xs, ys, zs = zip(*((r[1], r[2], r[3]) for r in rel), strict=True)
     return max(max(xs) - min(xs), max(zs) - min(zs), max(ys) - min(ys))
+
+
+class Unwrapped:
+    """``numpy.unwrap`` (period 2 pi) of a growing sequence, one value at a time, rad: the
+    same float operations in the same order, so its values are bit-equal to unwrapping the
+    whole sequence at the end (which kept every tick of an hour-long hold in memory)."""
+
+    def __init__(self) -> None:
+        self.prev: np.float64 | None = None
+        self.correction = -0.0  # the cumulative sum of corrections; -0.0 + x is x, exactly
+
+    def __call__(self, p: float) -> float:
+        p = np.float64(p)
+        if self.prev is None:
+            self.prev = p
+            return float(p)
+        dd = p - self.prev
+        self.prev = p
+        ddmod = np.mod(dd - (-np.pi), 2 * np.pi) + (-np.pi)
+        if ddmod == -np.pi and dd > 0:
+            ddmod = np.float64(np.pi)
+        self.correction += 0.0 if abs(dd) < np.pi else float(ddmod - dd)
+        return float(p + self.correction)
+
+
+class Range:
+    """The running minimum and maximum of a sequence."""
+
+    def __init__(self) -> None:
+        self.lo = math.inf
+        self.hi = -math.inf
+
+    def add(self, v: float) -> None:
+        self.lo = min(self.lo, v)
+        self.hi = max(self.hi, v)
+
+    @property
+    def span(self) -> float:
+        return self.hi - self.lo
 
 
 class GraspJudge(Judge):
@@ -71,9 +110,20 @@ class GraspJudge(Judge):
         self.peak_contact_window = 0.0
         self.z0: float | None = None
         self.ref: tuple[float, float, float] | None = None
-        # (t, x, y, z) relative to the wrist (world axes) after t_ref
-        self.rel: list[tuple[float, float, float, float]] = []
-        self.yaw: list[float] = []
+        # folded tick by tick after t_ref (an hour's hold keeps no per-tick list): the drift
+        # from the reference (m), the hand-frame position's range per axis, the unwrapped yaw
+        # (rad) and its range, the last settle_s of positions, the disturbance window's figures
+        self.drift_max = -math.inf
+        self.drift_last = 0.0
+        self.axes = (Range(), Range(), Range())
+        self.unwrap = Unwrapped()
+        self.yaw = Range()
+        self.yaw0_deg: float | None = None
+        n_settle = max(1, round(self.settle_s / dt_s)) if self.settle_s is not None else 1
+        self.settle: deque[tuple[float, float, float, float]] = deque(maxlen=n_settle)
+        self.before_pulse = 0.0  # the drift at the last tick before the window
+        self.pulse_drift = -math.inf
+        self.pulse_rot = -math.inf
         self.peak_contact = 0.0
         self.last = None
 
@@ -95,20 +145,38 @@ class GraspJudge(Judge):
             self.peak_contact_window = max(self.peak_contact_window, mean)
         self.last = (o.position_m, w)
         if t >= self.t_ref:
-            rel = tuple(o.position_m[i] - w[i] for i in range(3))
-            if self.ref is None:
-                self.ref = rel
-            self.rel.append((t, *rel))
-            self.yaw.append(_yaw_deg(o.orientation_xyzw))
+            self._fold(t, tuple(o.position_m[i] - w[i] for i in range(3)), o.orientation_xyzw)
+
+    def _fold(self, t: float, rel: tuple[float, ...], q: tuple[float, ...]) -> None:
+        if self.ref is None:
+            self.ref = rel
+        rx0, ry0, rz0 = self.ref
+        x, y, z = rel
+        d = math.hypot(x - rx0, y - ry0, z - rz0)
+        self.drift_max = max(self.drift_max, d)
+        self.drift_last = d
+        for r, v in zip(self.axes, rel, strict=True):
+            r.add(v)
+        self.settle.append((t, x, y, z))
+        yaw = self.unwrap(np.radians(_yaw_deg(q)))
+        self.yaw.add(yaw)
+        yaw_deg = float(np.degrees(yaw))
+        if self.yaw0_deg is None:
+            self.yaw0_deg = yaw_deg
+        if self.peak_window is not None:
+            a, b = self.peak_window
+            if t < a:
+                self.before_pulse = d
+            elif t < b:
+                self.pulse_drift = max(self.pulse_drift, d)
+                self.pulse_rot = max(self.pulse_rot, abs(yaw_deg - self.yaw0_deg))
 
     def evaluate(self) -> tuple[bool, str, dict[str, float]]:
         if self.last is None or self.ref is None:
             return False, f"object {self.obj!r} not observed after t_ref", {}
-        rx0, ry0, rz0 = self.ref
-        drift = [math.hypot(x - rx0, y - ry0, z - rz0) for _, x, y, z in self.rel]
         metrics = {
-            "max_drift_mm": max(drift) * 1e3,
-            "final_drift_mm": drift[-1] * 1e3,
+            "max_drift_mm": self.drift_max * 1e3,
+            "final_drift_mm": self.drift_last * 1e3,
             "lift_mm": (self.last[0][2] - self.z0) * 1e3,
             "peak_contact_force_n": self.peak_contact,
         }
@@ -118,10 +186,9 @@ class GraspJudge(Judge):
             if not cond:
                 fails.append(name)
 
-        check("dropped/slipped (drift)", max(drift) <= self.max_drift)
-        why = [
-            f"{self.obj}: max drift {max(drift) * 1e3:.1f} mm (limit {self.max_drift * 1e3:.0f})"
-        ]
+        check("dropped/slipped (drift)", self.drift_max <= self.max_drift)
+        drift_mm = self.drift_max * 1e3
+        why = [f"{self.obj}: max drift {drift_mm:.1f} mm (limit {self.max_drift * 1e3:.0f})"]
         if self.min_lift is not None:
             check("not lifted", metrics["lift_mm"] >= self.min_lift * 1e3)
             why.append(f"lifted {metrics['lift_mm']:.1f} mm (min {self.min_lift * 1e3:.0f})")
@@ -136,34 +203,27 @@ class GraspJudge(Judge):
                 f"one-step peak {self.peak_contact:.0f} N)"
             )
         if self.min_rot is not None:
-            yaw = np.unwrap(np.radians(self.yaw))
-            rot = math.degrees(float(yaw.max() - yaw.min()))
+            rot = math.degrees(float(self.yaw.span))
             metrics["rotation_deg"] = rot
             check("rotation too small", rot >= self.min_rot)
             why.append(f"rotation range {rot:.0f} deg (min {self.min_rot:.0f})")
         if self.min_trans is not None:
-            tr = _spread(self.rel)
+            x, y, z = (r.span for r in self.axes)
+            tr = max(x, z, y)
             metrics["translation_mm"] = tr * 1e3
             check("translation too small", tr >= self.min_trans)
             why.append(f"translation range {tr * 1e3:.1f} mm (min {self.min_trans * 1e3:.0f})")
         if self.peak_window is not None:
-            a, b = self.peak_window
-            inside = [d for (t, *_), d in zip(self.rel, drift, strict=True) if a <= t < b]
-            before = [d for (t, *_), d in zip(self.rel, drift, strict=True) if t < a]
-            base = before[-1] if before else 0.0
-            metrics["pulse_peak_displacement_mm"] = (max(inside) - base) * 1e3 if inside else 0.0
-            yaw = np.degrees(np.unwrap(np.radians(self.yaw)))
-            rot_in = [
-                abs(y - yaw[0]) for (t, *_), y in zip(self.rel, yaw, strict=True) if a <= t < b
-            ]
-            metrics["pulse_peak_rotation_deg"] = float(max(rot_in)) if rot_in else 0.0
+            inside = self.pulse_drift > -math.inf
+            peak = (self.pulse_drift - self.before_pulse) * 1e3 if inside else 0.0
+            metrics["pulse_peak_displacement_mm"] = peak
+            metrics["pulse_peak_rotation_deg"] = self.pulse_rot if inside else 0.0
             why.append(
                 f"peak displacement during the pulse {metrics['pulse_peak_displacement_mm']:.1f} mm"
                 f", rotation {metrics['pulse_peak_rotation_deg']:.1f} deg"
             )
         if self.settle_s is not None:
-            n = max(1, round(self.settle_s / self.dt_s))
-            spread = _spread(self.rel[-n:])
+            spread = _spread(self.settle)
             metrics["settle_spread_mm"] = spread * 1e3
             check("not settled", spread <= self.settle_tol)
             why.append(f"settled within {spread * 1e3:.2f} mm over the last {self.settle_s} s")
