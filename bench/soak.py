@@ -1,6 +1,6 @@
 """Benchmark: a long realtime session, held for ``--minutes`` (30 by default).
 
-A realtime ``hold_ball`` (``--scenario``) runs for N minutes through the scripting API
+A realtime ``form_closure_box`` (``--scenario``) runs for N minutes through the scripting API
 (``qddhand.Stack``, recorded), at the run's default scheduling or ``--rt-priority N``.
 Every ``--interval`` s (10) it samples each process of the stack: resident memory, CPU and
 open file descriptors, and the recording's size. Afterwards, from the
@@ -10,7 +10,15 @@ sample. Prints a table per sample and a summary, and writes a PNG (``--png``).
 
 Targets: after the first minute (the baseline, measured in this run) no process grows by
 more than 5 % of its RSS per 30 min (a least-squares slope over the samples after it);
-zero messages lost; the ball held throughout (the scenario's verdict).
+zero messages lost; the object held throughout (the scenario's verdict: the box within
+5 mm of its place in the hand from 1.3 s to the end).
+
+Why a form-closure grasp and not ``hold_ball``: the ball of ``hold_ball`` sits 7.7 mm above
+the line of the squeezing fingertips, so the squeeze pushes it up (0.8 N against its 0.3 N
+weight) and only friction keeps it in; PyBullet's friction lets it creep (rolling up at
+about 0.05 mm/s after some 25 s, measured in lockstep), past the 2 mm limit in under two
+minutes. A box wedged by the links against the palm needs no friction to stay: in a 60 s
+lockstep run it settles 0.11 mm from its place and stays there (docs/design.md §5).
 
     ./dev bench soak --minutes 3            # a quick look
     ./dev bench soak [--minutes 30] [--png soak.png] [--keep-recording]
@@ -177,7 +185,11 @@ def main() -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--minutes", type=float, default=30.0, help="session length (default 30)")
-    ap.add_argument("--scenario", default="hold_ball", help="scenario held (default hold_ball)")
+    ap.add_argument(
+        "--scenario",
+        default="form_closure_box",
+        help="scenario held (default form_closure_box; see above for hold_ball)",
+    )
     ap.add_argument("--interval", type=float, default=10.0, help="seconds between samples")
     ap.add_argument("--png", default="soak.png", help="the figure's path (default soak.png)")
     ap.add_argument(
@@ -269,14 +281,14 @@ def report(rows, health, res, gaps, *, png: Path, a) -> None:
     print(
         f"targets: growth <= {100 * GROWTH_LIMIT:g} %/30 min: "
         f"{'met' if ok_mem else 'NOT met'} (worst {100 * worst:.2f} %); zero lost: "
-        f"{'met' if not gaps else 'NOT met'}; ball held: {'met' if res.passed else 'NOT met'}"
+        f"{'met' if not gaps else 'NOT met'}; object held: {'met' if res.passed else 'NOT met'}"
     )
     plot(rows, health, png, f"soak: realtime {a.scenario}, {total_min:.1f} min")
     print(f"figure: {png}")
     if a.save:
         keep(
             "soak",
-            "a long realtime hold_ball: the worst process's RSS growth after the first minute",
+            f"a long realtime {a.scenario}: the worst process's RSS growth after the first minute",
             figure=f"{100 * worst:.2f} % RSS growth per 30 min (worst process)",
             baseline="RSS at the end of the first minute (this run)",
             ratio=worst,

@@ -14,6 +14,7 @@ A page listed here that also exists as a file in docs/ is an error: it would hid
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import shutil
@@ -30,17 +31,22 @@ API_TREE = ROOT / "build" / "api-tree"
 
 
 def layout_api_tree() -> None:
-    """build/api-tree/qddhand: the package as pyproject's package-dir installs it."""
+    """build/api-tree/qddhand: the package as pyproject's package-dir installs it. Made in
+    place, link by link (two builds at once, as the test workers run them, both succeed)."""
     dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    want = {e.name: e for e in (ROOT / dirs["qddhand"]).iterdir() if e.suffix == ".py"}
+    want |= {n.removeprefix("qddhand."): ROOT / d for n, d in dirs.items() if n != "qddhand"}
     top = API_TREE / "qddhand"
-    shutil.rmtree(API_TREE, ignore_errors=True)
-    top.mkdir(parents=True)
-    for entry in (ROOT / dirs["qddhand"]).iterdir():
-        if entry.suffix == ".py":
-            (top / entry.name).symlink_to(entry)
-    for name, d in dirs.items():
-        if name != "qddhand":
-            (top / name.removeprefix("qddhand.")).symlink_to(ROOT / d, target_is_directory=True)
+    top.mkdir(parents=True, exist_ok=True)
+    for link in top.iterdir():
+        if link.name not in want or not link.is_symlink() or link.readlink() != want[link.name]:
+            if link.is_dir() and not link.is_symlink():
+                shutil.rmtree(link, ignore_errors=True)
+            else:
+                link.unlink(missing_ok=True)
+    for name, target in want.items():
+        with contextlib.suppress(FileExistsError):
+            (top / name).symlink_to(target, target_is_directory=target.is_dir())
 
 
 def _help(p: argparse.ArgumentParser) -> str:

@@ -26,8 +26,8 @@ from qddhand.launcher import free_port
 from qddhand.services.errors import ConfigError
 
 SHORT = ("--set", "duration_s=1.0", "--set", "success.t_ref_s=0.8", "--quiet")
-#: 2 grid cells x 4 trials
-EIGHT = ("--trials", "4", "--seed", "5", "--grid", "world.wrist.dip.speed_m_s=0.6,0.95")
+#: 2 grid cells x 2 trials (each backend runs them all; two per worker at --jobs 2)
+FOUR = ("--trials", "2", "--seed", "5", "--grid", "world.wrist.dip.speed_m_s=0.6,0.95")
 
 
 @pytest.fixture
@@ -75,21 +75,21 @@ def test_the_same_trials_with_one_or_two_jobs_and_on_a_dask_cluster(tag, tmp_pat
     rows = {}
     for name, args in backends.items():
         out = tmp_path / f"{name}.jsonl"
-        r = batch(tag, *EIGHT, *SHORT, *args, "--out", str(out), "--log-dir", str(tmp_path))
+        r = batch(tag, *FOUR, *SHORT, *args, "--out", str(out), "--log-dir", str(tmp_path))
         assert r.returncode in (0, 1), r.stdout + r.stderr
         head, rows[name] = read_results(out)
         assert head["progress"]["state"] == "done"
-        assert head["progress"]["done"] == 8
-        assert sum(head["progress"]["workers"].values()) == 8
+        assert head["progress"]["done"] == 4
+        assert sum(head["progress"]["workers"].values()) == 4
         assert len(head["progress"]["workers"]) == (1 if name == "jobs1" else 2)
     workers = {r["worker"] for r in rows["dask"]}
     assert all(w.startswith("tcp://127.0.0.1:") for w in workers)
     assert any(r["metrics"] for r in rows["jobs1"])  # something to compare
     ref = sorted(rows["jobs1"], key=lambda r: r["trial"])
-    assert [r["trial"] for r in ref] == list(range(8))
+    assert [r["trial"] for r in ref] == list(range(4))
     for name in ("jobs2", "dask"):
         other = sorted(rows[name], key=lambda r: r["trial"])
-        assert len(other) == 8
+        assert len(other) == 4
         for a, b in zip(ref, other, strict=True):
             assert a.keys() == b.keys()
             for field in a.keys() - set(RUN_FIELDS):

@@ -10,6 +10,7 @@ import math
 from pathlib import Path
 
 import pytest
+from helpers import qddhand
 
 from qddhand import cli
 
@@ -226,3 +227,14 @@ def test_scenarios_lists_press_and_hold(capsys: pytest.CaptureFixture[str]) -> N
     assert {"press", "hold"} <= names
     for line in out.splitlines():
         assert len(line.split(maxsplit=1)) == 2  # name and description
+
+
+def test_status_without_a_stack_says_so(port: int) -> None:
+    # a 2 s connect timeout instead of the 10 s default: the same error, sooner
+    p = qddhand(
+        "status", "--once", "--connect", f"tcp/127.0.0.1:{port}",
+        env={"QDD_CONNECT_TIMEOUT_S": "2"},
+    )  # fmt: skip
+    out, _ = p.communicate(timeout=30)
+    assert p.returncode == 2
+    assert out.startswith("error: cannot reach a Zenoh router at") and "Traceback" not in out

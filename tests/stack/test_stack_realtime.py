@@ -257,13 +257,6 @@ def test_status_shows_every_service_of_a_running_stack(hand_id, port, tmp_path):
     assert float(rows["foc0"][3]) > 100  # loop Hz
 
 
-def test_status_without_a_stack_says_so(port):
-    p = qddhand("status", "--once", "--connect", f"tcp/127.0.0.1:{port}")
-    out, _ = p.communicate(timeout=30)
-    assert p.returncode == 2
-    assert out.startswith("error:") and "Traceback" not in out
-
-
 # ------------------------------------------------------------- SIGKILL during a ball grasp
 
 BALL = "hold_ball"

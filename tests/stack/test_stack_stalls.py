@@ -16,7 +16,7 @@ from qddhand.proto import keys
 from qddhand.recorder.reader import open_recording
 from qddhand.recorder.tools import lost, missing
 
-pytestmark = [pytest.mark.stack, pytest.mark.serial]
+pytestmark = pytest.mark.stack
 STALL_S = 10.0
 
 
@@ -36,6 +36,7 @@ def run_with_stalled_recorder(hand_id, port, d, *args: str) -> tuple[int, str]:
     return run_and_act(hand_id, port, d, act, *args)
 
 
+@pytest.mark.serial  # realtime timing: nothing beside it (the lockstep one may share)
 def test_a_stalled_recorder_holds_back_no_realtime_loop_and_its_loss_is_counted(
     hand_id, port, tmp_path
 ):
