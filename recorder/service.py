@@ -53,6 +53,7 @@ from qddhand.services.shell.config import ServiceConfig
 from qddhand.services.shell.graph import Graph
 from qddhand.services.shell.health import HealthReporter, LoopStats
 from qddhand.services.shell.log import ServiceLog
+from qddhand.services.shell.memory import release_free_memory
 from qddhand.services.shell.params import hand_params, hand_source, node_graph
 from qddhand.services.shell.schemas import SCHEMA_TIMEOUT_S, SchemaClient
 from qddhand.services.shell.stamps import StampClock
@@ -252,6 +253,7 @@ def _record(
     gone_since: float | None = None
     told = False  # the stop's error line logged
     next_flush = time.monotonic() + FLUSH_S
+    backlog = False  # the last pass took a whole BATCH: samples were queued
 
     def handle(s: zenoh.Sample) -> None:
         att = s.attachment
@@ -269,6 +271,11 @@ def _record(
         while n < BATCH and (s := try_recv()) is not None:
             handle(s)
             n += 1
+        if n == BATCH:
+            backlog = True
+        elif backlog:  # drained: give back what the queued samples' buffers held
+            backlog = False
+            release_free_memory()
         users.poll(write)
         now = time.monotonic()
         if now >= next_flush:

@@ -27,7 +27,7 @@ import os
 from pathlib import Path
 
 from mcap.data_stream import RecordBuilder
-from mcap.records import Statistics
+from mcap.records import ChunkIndex, Statistics
 from mcap.writer import Writer
 
 #: bytes the reserve holds over the estimated summary (the stop's metadata record, a few
@@ -162,6 +162,34 @@ class Sink:
         if self._fd is not None:
             fd, self._fd = self._fd, None
             os.close(fd)
+
+
+class PackedChunkIndex:
+    """A written chunk's index record, serialized: what the writer keeps of each chunk until
+    its summary, in about 0.5 KiB instead of a ``ChunkIndex`` and its dict of per-channel
+    offsets (2.3 KiB with 25 channels, measured: tests/recorder/test_recorder_index.py; the
+    recorder closes a chunk at every 0.5 s flush, so a long session's index grew its RSS
+    about 0.27 MiB a minute, now 0.06). Written as is."""
+
+    __slots__ = ("data",)
+
+    def __init__(self, index: ChunkIndex) -> None:
+        b = RecordBuilder()
+        index.write(b)
+        self.data = b.end()
+
+    def write(self, stream: RecordBuilder) -> None:
+        stream.write(self.data)
+
+
+def pack_chunk_indexes(writer: Writer) -> None:
+    """Replace the writer's chunk indexes written since the last call by
+    :class:`PackedChunkIndex` (the summary's bytes are the same)."""
+    indexes = _get(writer, "chunk_indices")
+    for i in range(len(indexes) - 1, -1, -1):
+        if isinstance(indexes[i], PackedChunkIndex):
+            break
+        indexes[i] = PackedChunkIndex(indexes[i])
 
 
 def chunks_written(writer: Writer) -> int:

@@ -28,7 +28,7 @@ from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
 from qddhand.recorder.errors import RecordingError
-from qddhand.recorder.sink import Sink, chunks_written, summary_bytes, why
+from qddhand.recorder.sink import Sink, chunks_written, pack_chunk_indexes, summary_bytes, why
 from qddhand.recorder.splits import SplitPolicy, Splitter, merge_stats, set_dir
 from qddhand.recorder.timebase import TimeBase
 
@@ -162,7 +162,9 @@ class McapOut:
         self._durable()
 
     def _durable(self) -> None:
-        """fsync, then note the point a failed write later cuts the file back to."""
+        """fsync, then note the point a failed write later cuts the file back to (the new
+        chunks' indexes packed first)."""
+        pack_chunk_indexes(self._w)
         try:
             self._sink.fsync()
             self._sink.checkpoint(self._w, summary_bytes(self._w))

@@ -507,3 +507,12 @@ def node_tick(node, k: int, now_s: float, fresh: dict, latest: dict, *, received
 def fifo_permitted() -> bool:
     """Whether this process may use SCHED_FIFO (the launcher's probe, on a passing thread)."""
     return not pacer.fifo_permitted(1)
+
+
+def rss_kib(pid: int) -> int:
+    """Resident memory of process ``pid``, KiB (0 once it has ended)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return 0
+    return int(re.search(r"^VmRSS:\s+(\d+) kB", status, re.M).group(1))

@@ -16,6 +16,7 @@ from helpers import (
     holds_ball,
     qddhand,
     realtime_run,
+    rss_kib,
     run_cli,
     run_scenario,
     service_pid,
@@ -530,9 +531,17 @@ def test_a_service_stopped_for_2s_leaves_a_defined_state(hand_id, port, tmp_path
     with realtime_run(hand_id, port, tmp_path, 7, "stop.mcap") as (p, rec):
         time.sleep(1.5)
         pid = service_pid(hand_id, f"service {victim}")
+        before_kib = rss_kib(pid)
         os.kill(pid, signal.SIGSTOP)
         time.sleep(2.0)
         os.kill(pid, signal.SIGCONT)
+        if victim == "recorder":
+            # the 2 s of messages arrive at once and queue; once drained (well within
+            # 2.5 s), the recorder gives their buffers back (malloc_trim): without, its RSS
+            # stayed about 110 MiB up for the rest of the session
+            time.sleep(2.5)
+            grown_mib = (rss_kib(pid) - before_kib) / 1024
+            assert grown_mib < 40, f"the recorder kept {grown_mib:.0f} MiB after its backlog"
         out, _ = p.communicate(timeout=90)
     assert p.returncode == (1 if victim.startswith("foc") else 0), out
     r = open_recording(rec)

@@ -10,7 +10,7 @@ import signal
 import time
 
 import pytest
-from helpers import run_and_act, service_pid
+from helpers import run_and_act, service_pid, wait_for
 
 from qddhand.proto import keys
 from qddhand.recorder.reader import open_recording
@@ -21,11 +21,12 @@ STALL_S = 10.0
 
 
 def run_with_stalled_recorder(hand_id, port, d, *args: str) -> tuple[int, str]:
-    """``qddhand run press ARGS`` with its recorder stopped for STALL_S from 2 s into the
-    run: (exit code, stdout)."""
+    """``qddhand run press ARGS`` with its recorder stopped for STALL_S from 1 s after the
+    stack is up: (exit code, stdout)."""
 
-    def act(_lines: list[str]) -> None:
-        time.sleep(2.0)
+    def act(lines: list[str]) -> None:
+        wait_for(lambda: any(ln.startswith("stack up") for ln in lines), 60, "the stack up")
+        time.sleep(1.0)
         pid = service_pid(hand_id, "service recorder")
         os.kill(pid, signal.SIGSTOP)
         try:
@@ -71,7 +72,7 @@ def test_a_stalled_recorder_in_lockstep_waits_or_fails_saying_what_it_lacks(
     a pass with a gap."""
     path = tmp_path / "stall.mcap"
     code, out = run_with_stalled_recorder(
-        hand_id, port, tmp_path, "--set", "duration_s=30", "--record-path", str(path)
+        hand_id, port, tmp_path, "--set", "duration_s=6", "--record-path", str(path)
     )
     if code == 0:
         rec = open_recording(path)
