@@ -271,7 +271,8 @@ def resim(
     scenario, source = scenario_of(rec, {**own, **extra}, notes)
     params = hand_params_of(rec, notes)
     try:
-        coordinator = Coordinator(params, scenario.task, scenario.dt_s)
+        first_s = scenario.impedance_every * scenario.dt_s
+        coordinator = Coordinator(params, scenario.task, scenario.dt_s, first_step_s=first_s)
     except (ValueError, TypeError, KeyError) as e:
         raise RecordingError(f"scenario {scenario.name} [task]: {e}") from None
     res = ResimResult(

@@ -32,9 +32,16 @@ class Coordinator:
         task_spec: Mapping[str, Any],
         dt_s: float,
         source: str = "coordinator",
+        first_step_s: float | None = None,
     ) -> None:
-        """``source``: the node name its events carry."""
+        """``source``: the node name its events carry; ``first_step_s``: the session time of
+        the first step (``impedance_every`` ticks), where the scenario's own task begins
+        even when this coordinator first steps later (realtime on a loaded machine: 70 and
+        315 ms late, measured), so that its schedule runs on the session's timeline, which
+        the judge measures on; None: where it first steps. A task set later begins where
+        it is set."""
         self.source = source
+        self._first_s = first_step_s
         self.core = ImpedanceCore(params)
         self.n_fingers = params.n_fingers
         self.fingers = range(self.n_fingers)
@@ -71,7 +78,9 @@ class Coordinator:
         events, self.pending = self.pending, []
         arm = not self.started  # a (re)started task re-arms the boards' watchdogs
         if not self.started:
-            self.task.begin(t_s, est)
+            begin_s = t_s if self._first_s is None else min(t_s, self._first_s)
+            self._first_s = None
+            self.task.begin(begin_s, est)
             self.started = True
             events.append(self._event(tick, t_ns, m.EventKind.TASK_START, f"task {self.task.name}"))
         phase = self.task.phase

@@ -109,7 +109,13 @@ class CoordinatorNode(Node):
 def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
     scenario = load_scenario(cfg.scenario, cfg.overrides())
     try:
-        ctl = Coordinator(hand_params(cfg), scenario.task, scenario.dt_s, source=cfg.name)
+        ctl = Coordinator(
+            hand_params(cfg),
+            scenario.task,
+            scenario.dt_s,
+            source=cfg.name,
+            first_step_s=scenario.impedance_every * scenario.dt_s,
+        )
     except ValueError as e:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None
     # lockstep: every reading is the tick's own, nothing can be stale

@@ -12,6 +12,7 @@ from service_cores import DT, encoder_readings, hold_coordinator
 
 from qddhand.hand_model.params import DEFAULT_PARAMS as P
 from qddhand.proto import messages as m
+from qddhand.services.coordinator.controller import Coordinator
 from qddhand.services.coordinator.impedance import MAX_HORIZON_S, loop_delay_s
 from qddhand.services.foc.board import FocBoard
 from qddhand.services.foc.service import RotorSide
@@ -219,3 +220,24 @@ def test_collector_waits_longer_only_for_the_first_message():
         c.collect(k)
     assert inbox.timeouts == [40.0, None, None]
     assert inbox.timeout_s == 10.0  # back to the per-message timeout
+
+
+def test_a_late_first_step_keeps_the_task_on_the_sessions_timeline():
+    """A coordinator first stepping 315 ms late (realtime on a loaded machine, measured)
+    begins the scenario's task at its first step's session time: its phases change on the
+    ticks the judge measures on (palm_regrasp's push0 at 0.4 s), not 315 ms later; a task
+    set afterwards begins where it is set."""
+    from qddhand.scenarios.loader import load_scenario
+
+    sc = load_scenario("palm_regrasp")
+    boards = [FocBoard(P, f) for f in range(2)]
+    for b in boards:
+        b.read_encoders((-0.3763, 2.0098), DT)
+
+    def phases(first_step_s, ticks):
+        c = Coordinator(P, sc.task, DT, first_step_s=first_step_s)
+        return [c.step(k, encoder_readings(boards, k)).state.phase for k in ticks][1:]
+
+    first = sc.impedance_every * DT
+    assert phases(first, (320, 405)) == phases(first, (5, 405)) == ["push0"]
+    assert phases(None, (320, 405)) == ["approach"]  # without: 315 ms behind the judge
