@@ -271,8 +271,9 @@ def resim(
     scenario, source = scenario_of(rec, {**own, **extra}, notes)
     params = hand_params_of(rec, notes)
     try:
-        first_s = scenario.impedance_every * scenario.dt_s
-        coordinator = Coordinator(params, scenario.task, scenario.dt_s, first_step_s=first_s)
+        coordinator = Coordinator(
+            params, scenario.task, scenario.dt_s, first_step_s=scenario.impedance_period_s
+        )
     except (ValueError, TypeError, KeyError) as e:
         raise RecordingError(f"scenario {scenario.name} [task]: {e}") from None
     res = ResimResult(

@@ -66,6 +66,11 @@ class Scenario:
     def dt_ns(self) -> int:
         return round(self.dt_s * 1e9)
 
+    @property
+    def impedance_period_s(self) -> float:
+        """The coordinator's step period, s: its first step is at this session time."""
+        return self.impedance_every * self.dt_s
+
 
 def scenario_dir() -> Path:
     return Path(str(resources.files("qddhand.scenarios")))

@@ -114,7 +114,7 @@ def body(cfg: ServiceConfig, bus: Bus, log: ServiceLog) -> None:
             scenario.task,
             scenario.dt_s,
             source=cfg.name,
-            first_step_s=scenario.impedance_every * scenario.dt_s,
+            first_step_s=scenario.impedance_period_s,
         )
     except ValueError as e:
         raise ConfigError(f"scenario {scenario.name} [task]: {e}") from None

@@ -113,6 +113,19 @@ def damage(data: bytes, chunks, draw) -> tuple[str, bytes, int | None]:
     return f"{kind}@{at}", bytes(b), hit
 
 
+def flip_mid_chunk(recording: Path, chunks, d: Path):
+    """The recording with 3 bytes flipped in the middle of its middle chunk, as ``d``/bad.mcap:
+    (that chunk's index, the chunk, the file)."""
+    data = bytearray(recording.read_bytes())
+    k = len(chunks) // 2
+    c = chunks[k]
+    at = c.chunk_start_offset + c.chunk_length // 2
+    data[at : at + 3] = bytes(x ^ 0xA5 for x in data[at : at + 3])
+    bad = d / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    return k, c, bad
+
+
 def run_reader(argv, bad: Path, tmp: str, places) -> tuple[int, str, str]:
     """A READERS command line run on file ``bad`` with its outputs in ``tmp``."""
     args = [str(bad) if a == "F" else a.replace("O/", f"{tmp}/") for a in argv]
@@ -125,13 +138,7 @@ def test_a_damaged_chunk_is_named_by_every_command_that_reads_the_messages(
 ):
     """The fuzz's claim on one sure case (its draws may flip no chunk for some command):
     3 bytes flipped mid-chunk make the command exit 2 with one line naming that chunk."""
-    data = bytearray(recording.read_bytes())
-    k = len(chunks) // 2
-    c = chunks[k]
-    at = c.chunk_start_offset + c.chunk_length // 2
-    data[at : at + 3] = bytes(x ^ 0xA5 for x in data[at : at + 3])
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(data))
+    k, c, bad = flip_mid_chunk(recording, chunks, tmp_path)
     code, _, err = run_reader(READERS[cmd][0], bad, str(tmp_path), places)
     assert code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
     assert f"chunk {k + 1} (byte {c.chunk_start_offset}, " in err, err
@@ -173,13 +180,7 @@ def test_a_reading_command_on_a_damaged_file_ends_in_one_line(
 
 
 def test_recover_skips_a_damaged_chunk_and_keeps_the_others(recording, chunks, tmp_path):
-    data = bytearray(recording.read_bytes())
-    k = len(chunks) // 2
-    mid = chunks[k]
-    at = mid.chunk_start_offset + mid.chunk_length // 2
-    data[at : at + 3] = bytes(x ^ 0xA5 for x in data[at : at + 3])
-    bad = tmp_path / "bad.mcap"
-    bad.write_bytes(bytes(data))
+    k, mid, bad = flip_mid_chunk(recording, chunks, tmp_path)
     n = len(chunks)
     with pytest.raises(RecordingError, match=rf"chunk {k + 1} \(byte {mid.chunk_start_offset}, "):
         digest(bad)

@@ -238,6 +238,6 @@ def test_a_late_first_step_keeps_the_task_on_the_sessions_timeline():
         c = Coordinator(P, sc.task, DT, first_step_s=first_step_s)
         return [c.step(k, encoder_readings(boards, k)).state.phase for k in ticks][1:]
 
-    first = sc.impedance_every * DT
+    first = sc.impedance_period_s
     assert phases(first, (320, 405)) == phases(first, (5, 405)) == ["push0"]
     assert phases(None, (320, 405)) == ["approach"]  # without: 315 ms behind the judge
