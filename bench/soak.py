@@ -9,9 +9,10 @@ counted against what the recorder found lost, and each loop's deadline misses, p
 sample. Prints a table per sample and a summary, and writes a PNG (``--png``).
 
 Targets: after the first minute (the baseline, measured in this run) no process grows by
-more than 5 % of its RSS per 30 min (a least-squares slope over the samples after it);
-zero messages lost; the object held throughout (the scenario's verdict: the box within
-5 mm of its place in the hand from 1.3 s to the end).
+more than 5 % of its RSS per 30 min (a least-squares slope over the samples after it; the
+median of the pairwise slopes beside it); zero messages lost; the object held throughout
+(the scenario's verdict: the box within 5 mm of its place in the hand from 1.3 s to the
+end).
 
 Why a form-closure grasp and not ``hold_ball``: the ball of ``hold_ball`` sits 7.7 mm above
 the line of the squeezing fingertips, so the squeeze pushes it up (0.8 N against its 0.3 N
@@ -105,16 +106,20 @@ class Sampler:
         return row
 
 
-def growth(rows: list[dict], name: str) -> tuple[float, float] | None:
-    """(RSS at the end of the first minute, MiB; its least-squares growth per 30 min as a
-    share of it) of process ``name`` over the samples after the first minute."""
+def growth(rows: list[dict], name: str) -> tuple[float, float, float] | None:
+    """(RSS at the end of the first minute, MiB; its growth per 30 min as a share of it, by
+    the least-squares slope and by the median of the pairwise slopes) of process ``name``
+    over the samples after the first minute. The median slope (Theil-Sen) is the trend
+    without a backlog's spike that came back; the target is judged on the least squares."""
     pts = [(r["t_s"], r["procs"][name][0]) for r in rows if name in r["procs"]]
     late = [(t, v) for t, v in pts if t >= SETTLE_S]
     if len(late) < 3:
         return None
     t, v = np.array(late).T
     slope = np.polyfit(t, v, 1)[0]  # MiB/s
-    return v[0], slope * 1800 / v[0]
+    i, j = np.triu_indices(len(t), 1)
+    median = float(np.median((v[j] - v[i]) / (t[j] - t[i])))
+    return v[0], slope * 1800 / v[0], median * 1800 / v[0]
 
 
 def health_by_sample(rec_path: Path, hand_id: str, walls_ns: list[int]):
@@ -255,16 +260,19 @@ def report(rows, health, res, gaps, *, png: Path, a) -> None:
         "recorder found missing against those counts)"
     )
     print()
-    worst = 0.0
-    print(f"{'process':14s} {'RSS@1min MiB':>13s} {'growth /30min':>14s} {'CPU % med':>10s}")
+    worst = worst_median = 0.0
+    print(
+        f"{'process':14s} {'RSS@1min MiB':>13s} {'growth /30min':>14s} {'median slope':>13s}"
+        f" {'CPU % med':>10s}"
+    )
     for n in names:
         g = growth(rows, n)
         cpu = np.nanmedian([r["procs"][n][1] for r in rows if n in r["procs"]] or [np.nan])
         if g is None:
-            print(f"{n:14s} {'(too short)':>13s} {'':>14s} {cpu:10.1f}")
+            print(f"{n:14s} {'(too short)':>13s} {'':>28s} {cpu:10.1f}")
             continue
-        worst = max(worst, g[1])
-        print(f"{n:14s} {g[0]:13.1f} {100 * g[1]:13.2f}% {cpu:10.1f}")
+        worst, worst_median = max(worst, g[1]), max(worst_median, g[2])
+        print(f"{n:14s} {g[0]:13.1f} {100 * g[1]:13.2f}% {100 * g[2]:12.2f}% {cpu:10.1f}")
     total_min = rows[-1]["t_s"] / 60 if rows else 0.0
     written = rows[-1]["file_mib"] if rows else 0.0
     misses = health[-1]["misses"] if health else {}
@@ -292,7 +300,12 @@ def report(rows, health, res, gaps, *, png: Path, a) -> None:
             figure=f"{100 * worst:.2f} % RSS growth per 30 min (worst process)",
             baseline="RSS at the end of the first minute (this run)",
             ratio=worst,
-            extra={"minutes": a.minutes, "lost_gaps": len(gaps), "passed": bool(res.passed)},
+            extra={
+                "minutes": a.minutes,
+                "lost_gaps": len(gaps),
+                "passed": bool(res.passed),
+                "worst_median_slope": round(worst_median, 4),
+            },
         )
 
 

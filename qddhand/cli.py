@@ -74,6 +74,10 @@ def cmd_service(a: argparse.Namespace) -> int:
             body = lambda c, bus, log: make(c)(c, bus, log)  # noqa: E731
     else:
         body = _service_body(a.name)
+        if a.name == "recorder":  # before the bus starts Zenoh's threads (its arenas)
+            from qddhand.services.shell.memory import bound_heap
+
+            bound_heap()
     return run_service(cfg, body, router=a.name == "router")
 
 
