@@ -4,7 +4,9 @@ A reading command reads chunks with their CRCs checked (recorder.reader); when o
 :func:`damage_line` names every damaged chunk with its byte offset and time range and points
 to ``qddhand recover``, which salvages the intact ones. ``qddhand info --verify`` and
 ``replay`` (before it publishes anything) check the chunks first (:func:`check_chunks`)
-without decoding a message."""
+without decoding a message. mcap's reader skips an attachment's CRC: every opening checks
+them (:func:`damaged_attachments`), so a flipped byte in the scenario file a recording
+carries is named, not read as a broken scenario."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import dataclasses
 import io
 import os
 import struct
+import zlib
 from pathlib import Path
 
 import zstandard
@@ -116,6 +119,30 @@ def check_chunks(
         whole = start_ns is None and end_ns is None
         raise RecordingError(_line(path, session_s, n, bad, whole))
     return n
+
+
+def damaged_attachments(f: io.BufferedIOBase, summary) -> list[str]:
+    """The names of the attachments of an open file whose CRC does not match, each record
+    read whole at the offset ``summary`` (its mcap Summary) indexes (a CRC of 0: none
+    written, nothing to check)."""
+    bad = []
+    for ix in summary.attachment_indexes:
+        f.seek(ix.offset)
+        raw = f.read(ix.length)
+        crc = int.from_bytes(raw[-4:], "little") if len(raw) == ix.length else -1
+        if crc and zlib.crc32(raw[9:-4]) != crc:  # after the opcode and record length
+            bad.append(ix.name)
+    return bad
+
+
+def attachment_line(path: Path, names: list[str]) -> str:
+    """The one line for damaged attachments, pointing to ``qddhand recover``."""
+    which = ", ".join(repr(n) for n in names)
+    word = "attachment" if len(names) == 1 else "attachments"
+    return (
+        f"{path}: {word} {which} damaged (its CRC does not match); `qddhand recover {path} "
+        "-o OUT.mcap` salvages the rest without it"
+    )
 
 
 def damage_line(path: Path, session_s, error: BaseException) -> str:

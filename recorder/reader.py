@@ -26,7 +26,13 @@ from mcap.records import Channel, Schema
 from qddhand.proto import keys
 from qddhand.proto.errors import ProtoError
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import READ_ERRORS, damage_line, open_sized
+from qddhand.recorder.chunks import (
+    READ_ERRORS,
+    attachment_line,
+    damage_line,
+    damaged_attachments,
+    open_sized,
+)
 from qddhand.recorder.errors import RecordingError
 from qddhand.services.shell.schemas import user_type
 
@@ -163,6 +169,10 @@ class BadUserSchema(SkippedChannel):
     """A user stream's channel whose recorded schema the generic type refuses: skipped."""
 
 
+class DamagedAttachment(RecordingError):
+    """An attachment whose CRC does not match (the message is the whole line)."""
+
+
 class Recording:
     """A complete qddhand recording (times in ns; log time: recorder.timebase)."""
 
@@ -173,6 +183,8 @@ class Recording:
             summary = reader.get_summary()
             if summary is None or summary.statistics is None:
                 raise RecordingError("it has no MCAP summary section")
+            if bad := damaged_attachments(f, summary):
+                raise DamagedAttachment(attachment_line(path, bad))
             self.metadata: dict[str, dict[str, Any]] = {
                 r.name: fmt.decode_metadata(r.metadata) for r in reader.iter_metadata()
             }
@@ -296,6 +308,8 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
         raise _truncated(p, ", no MCAP footer")
     try:
         rec = Recording(p)
+    except DamagedAttachment:
+        raise
     except RecordingError as e:
         raise RecordingError(f"{p} is not a qddhand recording: {e}") from None
     except READ_ERRORS as e:  # it has its footer: bytes changed since

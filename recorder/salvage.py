@@ -8,7 +8,8 @@ a complete chunk, and every schema, channel, metadata record and attachment befo
 is written to a new, finished MCAP file. A chunk whose record is whole but whose content
 is damaged (its CRC does not match) is skipped and counted, and the salvage goes on with the
 next; the schemas and channels come from the file's summary too when it still reads, so that
-the messages after a damaged chunk keep their channels.
+the messages after a damaged chunk keep their channels. An attachment whose CRC the
+summary's index shows wrong is left out, named in the ``recovered`` record.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from qddhand.recorder import format as fmt
-from qddhand.recorder.chunks import READ_ERRORS, open_sized
+from qddhand.recorder.chunks import READ_ERRORS, damaged_attachments, open_sized
 from qddhand.recorder.errors import RecordingError
 from qddhand.recorder.reader import MAGIC, check_file
 from qddhand.recorder.writer import McapOut
@@ -72,6 +73,7 @@ class _Copier:
 
     def __init__(self, out: McapOut) -> None:
         self.out = out
+        self.damaged_attachments: set[str] = set()  # by the summary's index: left out
         self.schemas: dict[int, Schema] = {}
         self.channels: dict[int, int] = {}  # old channel id -> new
         self.messages = 0
@@ -88,7 +90,7 @@ class _Copier:
             self.messages += 1
         elif isinstance(r, Metadata):
             self.out.metadata_raw(r.name, r.metadata)
-        elif isinstance(r, Attachment):
+        elif isinstance(r, Attachment) and r.name not in self.damaged_attachments:
             self.out.attachment(r.name, r.data, r.media_type, r.log_time)
 
 
@@ -108,9 +110,11 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
         w = McapOut(dst)
         copier = _Copier(w)
         with contextlib.suppress(*READ_ERRORS):  # a cut file has no summary
+            f.seek(0)  # complete_prefix read on: the reader starts at the magic
             summary = make_reader(f).get_summary()
             for r in [*summary.schemas.values(), *summary.channels.values()]:
                 copier.add(r)
+            copier.damaged_attachments = set(damaged_attachments(f, summary))
         f.seek(0)
         records = StreamReader(_Bounded(f, keep), emit_chunks=True).records
         damaged = 0
@@ -136,6 +140,7 @@ def recover(path: str | os.PathLike[str], out: str | os.PathLike[str]) -> tuple[
                     "messages": copier.messages,
                     "chunks": chunks,
                     "damaged_chunks": damaged,
+                    "damaged_attachments": sorted(copier.damaged_attachments),
                 },
             )
         finally:

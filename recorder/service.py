@@ -63,6 +63,10 @@ FLUSH_S = 0.5  # wall s between durable flushes: the most a killed recorder lose
 GRACE_S = 2.0  # wall s to wait for a verdict once every watched service is gone, queue empty
 DRAIN_S = 0.5  # wall s at most spent draining the queue when stopping
 BATCH = 4096  # samples handled between two checks of the loop conditions
+#: samples in one pass that make a backlog (about 60 ms of a 2-finger hand's streams, 4.5 MiB
+#: of Zenoh buffers; a pass takes about 90 when the loop keeps up): once it has drained, the
+#: heap's free pages go back (a 30-min soak kept 12 MiB of a smaller one than BATCH for good)
+BACKLOG = 512
 IDLE_S = 0.01  # wall s asleep when the queue is empty: the loop drains it in batches
 
 
@@ -253,7 +257,7 @@ def _record(
     gone_since: float | None = None
     told = False  # the stop's error line logged
     next_flush = time.monotonic() + FLUSH_S
-    backlog = False  # the last pass took a whole BATCH: samples were queued
+    backlog = False  # a pass took BACKLOG samples or more: they had queued
 
     def handle(s: zenoh.Sample) -> None:
         att = s.attachment
@@ -271,7 +275,7 @@ def _record(
         while n < BATCH and (s := try_recv()) is not None:
             handle(s)
             n += 1
-        if n == BATCH:
+        if n >= BACKLOG:
             backlog = True
         elif backlog:  # drained: give back what the queued samples' buffers held
             backlog = False

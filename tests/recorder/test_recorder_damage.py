@@ -195,3 +195,28 @@ def test_recover_skips_a_damaged_chunk_and_keeps_the_others(recording, chunks, t
     assert r.metadata["recovered"]["damaged_chunks"] == 1
     assert 0 < messages < open_recording(recording).message_count
     digest(tmp_path / "r.mcap")  # reads whole
+
+
+def test_a_damaged_attachment_is_named_by_every_reader_and_left_out_by_recover(
+    recording, places, tmp_path
+):
+    """mcap's reader skips an attachment's CRC: a byte flipped in the scenario file the
+    recording carries was read as a broken scenario (``view`` then printed a note with a
+    UnicodeDecodeError before its error line)."""
+    with open(recording, "rb") as f:
+        (ix, *_) = [a for a in make_reader(f).get_summary().attachment_indexes]
+    data = bytearray(recording.read_bytes())
+    data[ix.offset + ix.length - 10] ^= 0x5A  # in its data, before the CRC
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    for cmd, (argv, _) in READERS.items():
+        if cmd == "recover":
+            continue
+        code, _, err = run_reader(argv, bad, str(tmp_path), places)
+        assert code == 2 and err.count("\n") == 1, (cmd, err)
+        assert f"attachment {ix.name!r} damaged (its CRC does not match)" in err, (cmd, err)
+        assert f"`qddhand recover {bad} -o OUT.mcap`" in err, (cmd, err)
+    messages, _ = recover(bad, tmp_path / "r.mcap")
+    r = open_recording(tmp_path / "r.mcap")
+    assert ix.name not in r.attachments and messages == r.message_count
+    assert r.metadata["recovered"]["damaged_attachments"] == [ix.name]
