@@ -1,8 +1,11 @@
 """The file under mcap's writer, and a clean stop when it cannot be written (a full disk).
 
-:class:`Sink` is the stream :class:`mcap.writer.Writer` writes to: whole writes straight to
-a file descriptor (no buffer of its own, so a failed write leaves nothing pending), its
-position known. At each durable flush :meth:`Sink.checkpoint` notes the position and the
+:class:`Sink` is the stream :class:`mcap.writer.Writer` writes to, its position known. It
+holds what the writer writes until :meth:`Sink.fsync` and then writes it whole: the writer
+writes a chunk and its message indexes in two writes with Python work between them, and a
+disk that filled in between lost the chunk on the disk already (CI: a loaded recorder, a
+file at 435 KB cut back to 216). A killed recorder still loses at most what came after its
+last durable flush. At each durable flush :meth:`Sink.checkpoint` notes the position and the
 writer's summary state; after a failed write :meth:`Sink.rewind` cuts the file back to that
 position and gives the writer that state back, so that its ``finish()`` writes a summary
 and footer describing exactly what lies before it: a valid file of everything flushed.
@@ -96,34 +99,42 @@ class Sink:
         except OSError:
             self.reserve.release()
             raise
-        self.pos = 0
+        self.pos = 0  # bytes written, held ones included
+        self._written = 0  # bytes on the file
+        self._held: list[bytes] = []
         self._at: _Checkpoint | None = None
 
     # the stream interface mcap's Writer uses
     def write(self, data: bytes) -> int:
-        if self._fd is None:
-            return len(data)
-        view = memoryview(data)
-        while view:
-            n = os.pwrite(self._fd, view, self.pos)
-            self.pos += n
-            view = view[n:]
+        if self._fd is not None:
+            self._held.append(bytes(data))
+            self.pos += len(data)
         return len(data)
 
     def tell(self) -> int:
         return self.pos
 
     def flush(self) -> None:
-        """Nothing is buffered here (see :meth:`fsync`)."""
+        """Nothing is written before :meth:`fsync`."""
 
     def fsync(self) -> None:
-        if self._fd is not None:
-            os.fsync(self._fd)
+        """Write what is held, then fsync (OSError, e.g. ENOSPC, part of it written)."""
+        if self._fd is None:
+            return
+        held, self._held = self._held, []
+        for data in held:
+            view = memoryview(data)
+            while view:
+                n = os.pwrite(self._fd, view, self._written)
+                self._written += n
+                view = view[n:]
+        os.fsync(self._fd)
 
     def checkpoint(self, writer: Writer, summary_bytes: int) -> None:
         """Note this position and ``writer``'s summary state (call it once everything written
         is on disk), then grow the reserve to ``summary_bytes`` + SLACK (OSError when the
         disk cannot give it: the checkpoint holds, the reserve as it was)."""
+        assert not self._held, "checkpoint after fsync"
         stats = _get(writer, "statistics")
         self._at = _Checkpoint(
             self.pos,
@@ -142,7 +153,8 @@ class Sink:
         self.reserve.release()
         if self._fd is not None:
             os.ftruncate(self._fd, at.pos)
-        self.pos = at.pos
+        self.pos = self._written = at.pos
+        self._held = []
         for k, v in at.state.items():
             _set(writer, k, copy.copy(v))
         _set(writer, "statistics", dataclasses.replace(at.statistics))
@@ -157,7 +169,9 @@ class Sink:
         self.close()
 
     def close(self) -> None:
-        """Close the file and release the reserve (idempotent)."""
+        """Close the file and release the reserve (idempotent); what was not fsynced is
+        not written."""
+        self._held = []
         self.reserve.release()
         if self._fd is not None:
             fd, self._fd = self._fd, None

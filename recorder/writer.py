@@ -61,6 +61,7 @@ class McapOut:
         self._chunks = 0  # chunks written at the last checkpoint
         try:
             self._w.start(profile=fmt.PROFILE, library=f"qddhand {_version('qddhand')}")
+            self._sink.fsync()
             self._sink.checkpoint(self._w, summary_bytes(self._w))
         except OSError as e:
             self._sink.close()
